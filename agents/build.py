@@ -1,0 +1,70 @@
+"""Build one robot's controller from a scenario: solve its gains, make its law.
+
+This is what an agent does at start-up. It uses only the robot's own entry of the
+scenario (and the sensor model, for the noise bound): the controllers are fully
+decentralised.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from agents.control import FollowerLaw, LeaderLaw
+from agents.lmi import GainResult, design_from_spec
+from agents.offsets import make_offset
+from agents.references import make_reference
+from protocol.errors import DesignError
+from protocol.scenario import Scenario
+
+__all__ = ["Controller", "build_controller"]
+
+
+@dataclass(frozen=True)
+class Controller:
+    """A robot's control law together with the design that produced its gains."""
+
+    robot: str
+    law: LeaderLaw | FollowerLaw
+    design: GainResult
+
+
+def build_controller(scenario: Scenario, robot_id: str) -> Controller:
+    """Solve robot ``robot_id``'s LMI design and build its control law.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The validated scenario.
+    robot_id : str
+        Which robot.
+
+    Returns
+    -------
+    Controller
+
+    Raises
+    ------
+    protocol.errors.DesignError
+        If the design is infeasible or the solver fails; the message names the robot.
+    """
+    robot = scenario.robot(robot_id)
+    try:
+        design = design_from_spec(robot.design, delta_e=scenario.sensors.delta_e())
+    except DesignError as exc:
+        raise type(exc)(f"robot {robot_id}: {exc}") from exc
+    dt = scenario.sim.dt
+    law: LeaderLaw | FollowerLaw
+    if robot.is_leader:
+        law = LeaderLaw(design.K, make_reference(robot.reference), dt, robot.v_min)
+    else:
+        law = FollowerLaw(
+            design.K,
+            design.P,
+            sigma=robot.sigma,
+            rho=robot.rho,
+            offset=make_offset(robot.offset),
+            dt=dt,
+            v_min=robot.v_min,
+            feedforward=robot.feedforward,
+        )
+    return Controller(robot=robot_id, law=law, design=design)

@@ -1,0 +1,1 @@
+"""The contract every platoon process agrees on: scenario schema, messages, constants."""

@@ -1,0 +1,42 @@
+"""Numbers that every process must agree on, defined once.
+
+Controllers take every number from the scenario; the defaults a scenario falls
+back to live here and nowhere else.
+"""
+
+from __future__ import annotations
+
+from typing import Final
+
+#: Default world-enforced actuator limits (scenario ``[limits]``).
+DEFAULT_ACCEL_LIMIT: Final[float] = 2.0  # |a| max, m/s^2
+DEFAULT_OMEGA_LIMIT: Final[float] = 3.0  # |omega| max, rad/s
+DEFAULT_SPEED_LIMIT: Final[float] = 2.0  # |v| max, m/s
+
+#: Default low-speed regularisation of the (u1, u2) -> (a, omega) map (theory.md §2):
+#: omega divides by sign(v) * max(|v|, v_min).
+DEFAULT_V_MIN: Final[float] = 0.05  # m/s
+
+#: Default width of the follower's continuous boundary layer (Remark 1, theory.md §4).
+DEFAULT_RHO: Final[float] = 1e-3
+
+#: Margin used to make the strict LMIs non-strict: ``X < 0`` is solved as
+#: ``X <= -LMI_MARGIN * I``. The paper's epsilon_0 is 2e-9; that is below Clarabel's
+#: tolerances, so we use a margin the solver can resolve and verify it independently.
+DEFAULT_LMI_MARGIN: Final[float] = 1e-7
+
+#: An LMI counts as satisfied by the independent numpy check when its margin
+#: (the smallest eigenvalue of the matrix that must be positive definite) exceeds
+#: this; solver round-off makes exact zero meaningless.
+LMI_CHECK_TOLERANCE: Final[float] = 1e-9
+
+#: Fraction of a run, at its end, over which "steady state" metrics are taken.
+STEADY_STATE_FRACTION: Final[float] = 0.10
+
+#: Normal noise is unbounded; the steady-state bound uses this many standard deviations
+#: as its "max |delta|". Documented in docs/theory-notes (the bound is then not a hard
+#: guarantee for normal noise).
+NORMAL_NOISE_SIGMAS: Final[float] = 3.0
+
+#: Scenario schema version this code reads.
+SCENARIO_SCHEMA_VERSION: Final[int] = 1

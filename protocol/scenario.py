@@ -1,0 +1,1212 @@
+"""The TOML scenario schema: what a run simulates, read once and validated up front.
+
+A scenario file names the robots, their start states, the leader's reference, each
+follower's desired offset, the sensor noise, the world limits and, for every robot, how
+its gain is obtained. ``docs/scenarios.md`` documents every field; this module is the
+schema itself. Every model is frozen and rejects unknown keys.
+
+Use :func:`load_scenario` (a file) or :func:`parse_scenario` (a string). Any problem with
+the input raises :class:`~protocol.errors.ScenarioError` with a one-line message
+``<file>: <field path>: <what is wrong>``, for example::
+
+    scenarios/x.toml: robot[1] (f1).follows: 'ghost' names no robot (ids: leader, f1)
+
+Examples
+--------
+>>> scn = parse_scenario('''
+... schema = 1
+... name = "demo"
+... [sim]
+... dt = 0.01
+... duration = 1.0
+... seed = 0
+... [[robot]]
+... id = "leader"
+... start = { x = 0.0, y = 0.0 }
+... reference = { kind = "ramp", start = [0.0, 0.0], velocity = [0.4, 0.4] }
+... design = { method = "noise", alpha = 0.04, b = 1.55 }
+... ''', "demo.toml")
+>>> scn.leader.id, scn.ticks
+('leader', 100)
+"""
+
+from __future__ import annotations
+
+import difflib
+import functools
+import os
+import re
+import tomllib
+from collections.abc import Mapping, Sequence
+from typing import Annotated, Any, Literal, Self, get_args
+
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    Strict,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
+
+from protocol.constants import (
+    DEFAULT_ACCEL_LIMIT,
+    DEFAULT_LMI_MARGIN,
+    DEFAULT_OMEGA_LIMIT,
+    DEFAULT_RHO,
+    DEFAULT_SPEED_LIMIT,
+    DEFAULT_V_MIN,
+    NORMAL_NOISE_SIGMAS,
+    SCENARIO_SCHEMA_VERSION,
+)
+from protocol.errors import ScenarioError
+
+__all__ = [
+    "ROBOT_ID_PATTERN",
+    "CircleRef",
+    "ConstantOffset",
+    "DecayDesign",
+    "Design",
+    "ExponentialOffset",
+    "GainSpec",
+    "InputBoundDesign",
+    "LemniscateRef",
+    "Limits",
+    "NoNoise",
+    "Noise",
+    "NoiseDesign",
+    "NormalNoise",
+    "Offset",
+    "RampRef",
+    "Reference",
+    "Robot",
+    "Scenario",
+    "Sensors",
+    "Sim",
+    "Start",
+    "UniformNoise",
+    "WaypointsRef",
+    "load_scenario",
+    "parse_scenario",
+]
+
+#: A robot id becomes a Zenoh key segment, so it is restricted to these characters.
+ROBOT_ID_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
+
+# ---------------------------------------------------------------------------------------
+# Field types
+# ---------------------------------------------------------------------------------------
+
+#: A finite float. TOML integers are accepted; booleans, strings, nan and inf are not.
+FiniteFloat = Annotated[float, Strict(), Field(allow_inf_nan=False)]
+PositiveFloat = Annotated[FiniteFloat, Field(gt=0)]
+NonNegativeFloat = Annotated[FiniteFloat, Field(ge=0)]
+
+
+def _check_pair(value: Any) -> Any:
+    """Give a clear message for an array that is not exactly ``[x, y]``."""
+    if isinstance(value, list | tuple) and len(value) != 2:
+        raise ValueError(f"must be [x, y] (exactly 2 numbers), got {len(value)} items")
+    return value
+
+
+#: A point or vector of the plane, ``[x, y]`` in TOML.
+Vec2 = Annotated[tuple[FiniteFloat, FiniteFloat], BeforeValidator(_check_pair)]
+Row4 = tuple[FiniteFloat, FiniteFloat, FiniteFloat, FiniteFloat]
+
+# Validation-context flag that parse_scenario sets: the input is a TOML file, so the
+# Python names of aliased fields (``from_``, ``robots``, ``schema_version``) are unknown keys.
+_CONTEXT_TOML = "toml"
+
+
+class _FieldError(ValueError):
+    """A validation error that knows which field, relative to its model, is wrong.
+
+    Parameters
+    ----------
+    path : str
+        Dotted path of the field, relative to the model whose validator raises, e.g.
+        ``"high"`` or ``"robot[1] (f1).follows"``.
+    message : str
+        What is wrong, without the path.
+    """
+
+    def __init__(self, path: str, message: str) -> None:
+        super().__init__(f"{path}: {message}")
+        self.path = path
+        self.message = message
+
+
+class _Model(BaseModel):
+    """Base of every schema model: frozen, unknown keys rejected."""
+
+    model_config = ConfigDict(
+        frozen=True,
+        extra="forbid",
+        validate_by_alias=True,
+        validate_by_name=True,
+    )
+
+
+def _reject_python_names(data: Any, info: ValidationInfo, names: Mapping[str, str]) -> Any:
+    """In a TOML file, reject the Python attribute names of aliased fields.
+
+    ``validate_by_name`` lets Python code write ``ExponentialOffset(from_=...)``; a file
+    must still use the TOML key (``from``), so ``from_`` there is an unknown key.
+    """
+    if isinstance(data, Mapping) and info.context and info.context.get(_CONTEXT_TOML):
+        for python_name, toml_key in names.items():
+            if python_name in data:
+                raise _FieldError(python_name, f"unknown key (the TOML key is '{toml_key}')")
+    return data
+
+
+# ---------------------------------------------------------------------------------------
+# Simulation, limits
+# ---------------------------------------------------------------------------------------
+
+
+class Sim(_Model):
+    """The ``[sim]`` table: time step, length and seed of a run.
+
+    Attributes
+    ----------
+    dt : float
+        World step, s (> 0). Commands are held constant over a step.
+    duration : float
+        Length of the run, s (> 0, at least one step).
+    seed : int
+        Seed of every random stream of the run (>= 0).
+    """
+
+    dt: PositiveFloat
+    duration: PositiveFloat
+    seed: Annotated[int, Strict(), Field(ge=0)]
+
+    @model_validator(mode="after")
+    def _at_least_one_tick(self) -> Self:
+        if self.duration / self.dt < 1.0 - 1e-9:
+            raise _FieldError(
+                "duration", f"must be at least one step dt ({self.dt!r}), got {self.duration!r}"
+            )
+        return self
+
+
+class Limits(_Model):
+    """The ``[limits]`` table: actuator limits the world enforces.
+
+    Attributes
+    ----------
+    accel : float
+        ``|a|`` limit, m/s² (> 0).
+    omega : float
+        ``|ω|`` limit, rad/s (> 0).
+    speed : float
+        ``|v|`` limit, m/s (> 0).
+    """
+
+    accel: PositiveFloat = DEFAULT_ACCEL_LIMIT
+    omega: PositiveFloat = DEFAULT_OMEGA_LIMIT
+    speed: PositiveFloat = DEFAULT_SPEED_LIMIT
+
+
+# ---------------------------------------------------------------------------------------
+# Noise
+# ---------------------------------------------------------------------------------------
+
+
+class NoNoise(_Model):
+    """No noise: ``{ dist = "none" }``."""
+
+    dist: Literal["none"] = "none"
+
+    def bound(self) -> float:
+        """Return the bound on ``|δ|`` of one component: 0."""
+        return 0.0
+
+
+class UniformNoise(_Model):
+    """Noise uniform on ``[low, high)``, drawn independently for each component.
+
+    Attributes
+    ----------
+    low, high : float
+        Interval ends (``high >= low``). The paper's noise is ``U(0, h)``, not zero-mean.
+    """
+
+    dist: Literal["uniform"]
+    low: FiniteFloat
+    high: FiniteFloat
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Self:
+        if self.high < self.low:
+            raise _FieldError("high", f"must be >= low ({self.low!r}), got {self.high!r}")
+        return self
+
+    def bound(self) -> float:
+        """Return the bound on ``|δ|`` of one component: ``max(|low|, |high|)``."""
+        return max(abs(self.low), abs(self.high))
+
+
+class NormalNoise(_Model):
+    """Gaussian noise ``N(mean, std²)``, drawn independently for each component.
+
+    Attributes
+    ----------
+    std : float
+        Standard deviation (>= 0).
+    mean : float
+        Mean, default 0.
+    """
+
+    dist: Literal["normal"]
+    std: NonNegativeFloat
+    mean: FiniteFloat = 0.0
+
+    def bound(self) -> float:
+        """Return the nominal bound on ``|δ|``: ``NORMAL_NOISE_SIGMAS * std + |mean|``.
+
+        Normal noise is unbounded; this bound is exceeded with small probability.
+        """
+        return NORMAL_NOISE_SIGMAS * self.std + abs(self.mean)
+
+
+#: A noise model, chosen by ``dist``.
+Noise = Annotated[NoNoise | UniformNoise | NormalNoise, Field(discriminator="dist")]
+
+
+class Sensors(_Model):
+    """The ``[sensors]`` table: the noise added to each measured quantity.
+
+    Attributes
+    ----------
+    position : Noise
+        Added to each component of the measured position (absolute for the leader,
+        relative to the predecessor for a follower).
+    velocity : Noise
+        Added to each component of the measured Cartesian velocity.
+    heading : Noise
+        Added to the robot's own heading (odometry).
+    speed : Noise
+        Added to the robot's own speed (odometry).
+    """
+
+    position: Noise = NoNoise()
+    velocity: Noise = NoNoise()
+    heading: Noise = NoNoise()
+    speed: Noise = NoNoise()
+
+    def delta_e(self) -> float:
+        r"""Return the bound :math:`\Delta_e = \max \|\delta\|^2` on the error noise.
+
+        The error noise is the 4-vector of position (2) and velocity (2) noise:
+
+        .. math:: \Delta_e = 2 b_p^2 + 2 b_v^2
+
+        where :math:`b_p`, :math:`b_v` bound one component of the position and velocity
+        noise (``bound()`` of each model). Heading and speed noise are not included.
+
+        Returns
+        -------
+        float
+            :math:`\Delta_e`, in the units of ``‖e‖²``.
+
+        References
+        ----------
+        theory.md §3, Lemma 1.
+        """
+        bp = self.position.bound()
+        bv = self.velocity.bound()
+        return 2.0 * bp * bp + 2.0 * bv * bv
+
+    @property
+    def is_noise_free(self) -> bool:
+        """Whether every quantity has ``dist = "none"``."""
+        return all(
+            isinstance(n, NoNoise) for n in (self.position, self.velocity, self.heading, self.speed)
+        )
+
+
+# ---------------------------------------------------------------------------------------
+# References (leader)
+# ---------------------------------------------------------------------------------------
+
+
+class CircleRef(_Model):
+    """Circle ``center + radius·(cos(ωt + phase), sin(ωt + phase))``.
+
+    Attributes
+    ----------
+    center : tuple of float
+        Centre ``(x, y)``, m.
+    radius : float
+        Radius, m (> 0).
+    omega : float
+        Angular rate, rad/s (nonzero; negative turns clockwise).
+    phase : float
+        Angle at ``t = 0``, rad.
+    """
+
+    kind: Literal["circle"]
+    center: Vec2
+    radius: PositiveFloat
+    omega: FiniteFloat
+    phase: FiniteFloat = 0.0
+
+    @field_validator("omega")
+    @classmethod
+    def _nonzero(cls, v: float) -> float:
+        if v == 0.0:
+            raise ValueError("must be nonzero")
+        return v
+
+
+class RampRef(_Model):
+    """Straight line at constant velocity: ``start + velocity·t``.
+
+    Attributes
+    ----------
+    start : tuple of float
+        Position at ``t = 0``, m.
+    velocity : tuple of float
+        Velocity ``(vx, vy)``, m/s.
+    """
+
+    kind: Literal["ramp"]
+    start: Vec2
+    velocity: Vec2
+
+
+class LemniscateRef(_Model):
+    r"""Lemniscate of Gerono (a figure eight), with :math:`\vartheta = \omega t + \varphi`.
+
+    .. math:: p(t) = c + a\,\bigl(\sin\vartheta,\ \tfrac12 \sin 2\vartheta\bigr)
+
+    It crosses itself at ``c``, where it is at ``t = 0`` when ``phase = 0``, heading
+    along ``(1, 1)/√2`` for ``ω > 0``. ``agents.references.Lemniscate`` evaluates it.
+
+    Attributes
+    ----------
+    center : tuple of float
+        Centre ``c`` (the crossing point), m.
+    size : float
+        Half-width ``a``: the curve spans ``|x − c_x| ≤ a``, ``|y − c_y| ≤ a/2``, m (> 0).
+    omega : float
+        Rate of the parameter ϑ, rad/s (nonzero); one lap takes ``2π/|ω|``.
+    phase : float
+        Parameter ϑ at ``t = 0``, rad.
+    """
+
+    kind: Literal["lemniscate"]
+    center: Vec2
+    size: PositiveFloat
+    omega: FiniteFloat
+    phase: FiniteFloat = 0.0
+
+    @field_validator("omega")
+    @classmethod
+    def _nonzero(cls, v: float) -> float:
+        if v == 0.0:
+            raise ValueError("must be nonzero")
+        return v
+
+
+class WaypointsRef(_Model):
+    """Smooth path through ``points`` travelled at (about) constant ``speed``.
+
+    ``agents.references.Waypoints`` fits a natural cubic spline through the points
+    against chord length and re-times it by ``s = speed·t``; after the last point the
+    reference continues along the end tangent.
+
+    Attributes
+    ----------
+    points : tuple of tuple of float
+        At least two points; consecutive points must differ.
+    speed : float
+        Path speed (chord length per second), m/s (> 0).
+    """
+
+    kind: Literal["waypoints"]
+    points: Annotated[tuple[Vec2, ...], Field(min_length=2)]
+    speed: PositiveFloat
+
+    @model_validator(mode="after")
+    def _distinct(self) -> Self:
+        for i in range(1, len(self.points)):
+            if self.points[i] == self.points[i - 1]:
+                raise _FieldError(
+                    f"points[{i}]",
+                    f"{list(self.points[i])} repeats points[{i - 1}] "
+                    "(consecutive points must differ)",
+                )
+        return self
+
+
+#: A leader reference, chosen by ``kind``.
+Reference = Annotated[
+    CircleRef | RampRef | LemniscateRef | WaypointsRef, Field(discriminator="kind")
+]
+
+# ---------------------------------------------------------------------------------------
+# Offsets (followers)
+# ---------------------------------------------------------------------------------------
+
+
+class ConstantOffset(_Model):
+    """Constant desired offset ``d(t) = value`` of a follower from its predecessor.
+
+    Attributes
+    ----------
+    value : tuple of float
+        ``(d_x, d_y)`` = follower position minus predecessor position, m.
+    """
+
+    kind: Literal["constant"]
+    value: Vec2
+
+
+class ExponentialOffset(_Model):
+    """Offset ``d(t) = to + (from − to)·e^{−rate·t}`` (a stable exosystem, Assumption 1).
+
+    Attributes
+    ----------
+    from_ : tuple of float
+        ``d(0)``, m. TOML key ``from``.
+    to : tuple of float
+        ``d(∞)``, m.
+    rate : float
+        Decay rate λ, 1/s (> 0).
+    """
+
+    kind: Literal["exponential"]
+    from_: Vec2 = Field(alias="from")
+    to: Vec2
+    rate: PositiveFloat
+
+    @model_validator(mode="before")
+    @classmethod
+    def _toml_keys(cls, data: Any, info: ValidationInfo) -> Any:
+        return _reject_python_names(data, info, {"from_": "from"})
+
+
+#: A follower offset, chosen by ``kind``.
+Offset = Annotated[ConstantOffset | ExponentialOffset, Field(discriminator="kind")]
+
+# ---------------------------------------------------------------------------------------
+# Designs (how each robot's gain K is obtained)
+# ---------------------------------------------------------------------------------------
+
+
+class DecayDesign(_Model):
+    """Theorem 1: decay rate α only.
+
+    Attributes
+    ----------
+    alpha : float
+        ``V̇ ≤ −αV``; the error norm decays at α/2 (> 0).
+    margin : float
+        Strict LMIs ``X < 0`` are solved as ``X ≤ −margin·I`` (> 0).
+    """
+
+    method: Literal["decay"]
+    alpha: PositiveFloat
+    margin: PositiveFloat = DEFAULT_LMI_MARGIN
+
+
+class InputBoundDesign(_Model):
+    """Theorem 2: decay α and ``‖K e‖ < η`` on the box ``|e_p| ≤ μ₁``, ``|e_v| ≤ μ₂``.
+
+    Attributes
+    ----------
+    alpha : float
+        Decay rate (> 0).
+    eta : float
+        Bound on the feedback norm ``‖K e‖`` (> 0).
+    mu1 : float
+        Bound on each position error component at the start (> 0).
+    mu2 : float
+        Bound on each velocity error component at the start (> 0).
+    margin : float
+        LMI margin (> 0).
+    """
+
+    method: Literal["input-bound"]
+    alpha: PositiveFloat
+    eta: PositiveFloat
+    mu1: PositiveFloat
+    mu2: PositiveFloat
+    margin: PositiveFloat = DEFAULT_LMI_MARGIN
+
+
+class NoiseDesign(_Model):
+    """Noise design (theory.md §3): decay α and noise weight b, minimising κ(R).
+
+    Attributes
+    ----------
+    alpha : float
+        Decay rate (> 0).
+    b : float
+        Weight of the noise term ``b δᵀQδ`` (> 0).
+    margin : float
+        LMI margin (> 0).
+    """
+
+    method: Literal["noise"]
+    alpha: PositiveFloat
+    b: PositiveFloat
+    margin: PositiveFloat = DEFAULT_LMI_MARGIN
+
+
+class GainSpec(_Model):
+    """A pinned gain ``K`` (e.g. the paper's printed one), optionally to be certified.
+
+    The optional parameters say which guarantee to check the given ``K`` against:
+    ``alpha`` alone (Theorem 1), ``alpha`` with ``eta``, ``mu1``, ``mu2`` (Theorem 2),
+    ``alpha`` with ``b`` (noise bound).
+
+    Attributes
+    ----------
+    K : tuple of tuple of float
+        The 2×4 gain of ``u = K e + ...`` (sign convention ``u = +K e``).
+    alpha : float or None
+        Decay rate to certify (> 0).
+    eta, mu1, mu2 : float or None
+        Input-bound parameters to certify (> 0); all three or none, and they need
+        ``alpha``.
+    b : float or None
+        Noise weight to certify (> 0); needs ``alpha``.
+    margin : float
+        LMI margin of the certification (> 0).
+    """
+
+    method: Literal["gain"]
+    K: tuple[Row4, Row4]
+    alpha: PositiveFloat | None = None
+    eta: PositiveFloat | None = None
+    mu1: PositiveFloat | None = None
+    mu2: PositiveFloat | None = None
+    b: PositiveFloat | None = None
+    margin: PositiveFloat = DEFAULT_LMI_MARGIN
+
+    @field_validator("K", mode="before")
+    @classmethod
+    def _shape(cls, v: Any) -> Any:
+        if isinstance(v, Sequence) and not isinstance(v, str):
+            rows = list(v)
+            lengths = [
+                len(r) if isinstance(r, Sequence) and not isinstance(r, str) else None for r in rows
+            ]
+            if len(rows) != 2 or any(n != 4 for n in lengths):
+                shape = ", ".join("?" if n is None else str(n) for n in lengths)
+                raise ValueError(
+                    f"must be a 2x4 matrix (2 rows of 4 numbers), got {len(rows)} row(s) "
+                    f"of length [{shape}]"
+                )
+        return v
+
+    @model_validator(mode="after")
+    def _parameters_go_together(self) -> Self:
+        bound = {"eta": self.eta, "mu1": self.mu1, "mu2": self.mu2}
+        given = [k for k, v in bound.items() if v is not None]
+        if given and len(given) < 3:
+            missing = ", ".join(k for k in bound if bound[k] is None)
+            raise _FieldError(
+                given[0],
+                f"given without {missing} (eta, mu1 and mu2 go together)",
+            )
+        if self.alpha is None:
+            if given:
+                raise _FieldError("alpha", "required when eta, mu1 and mu2 are given")
+            if self.b is not None:
+                raise _FieldError("alpha", "required when b is given")
+        return self
+
+
+#: How a robot's gain is obtained, chosen by ``method``.
+Design = Annotated[
+    DecayDesign | InputBoundDesign | NoiseDesign | GainSpec, Field(discriminator="method")
+]
+
+# ---------------------------------------------------------------------------------------
+# Robots
+# ---------------------------------------------------------------------------------------
+
+
+class Start(_Model):
+    """Initial state of a robot.
+
+    Attributes
+    ----------
+    x, y : float
+        Position, m.
+    theta : float
+        Heading, rad (default 0).
+    v : float
+        Speed, m/s (default 0).
+    """
+
+    x: FiniteFloat
+    y: FiniteFloat
+    theta: FiniteFloat = 0.0
+    v: FiniteFloat = 0.0
+
+
+class Robot(_Model):
+    """One ``[[robot]]`` table.
+
+    The leader is the one robot without ``follows``; it tracks ``reference``. A follower
+    keeps ``offset`` from the robot it follows.
+
+    Attributes
+    ----------
+    id : str
+        Unique id, ``^[A-Za-z0-9_-]{1,64}$`` (it is a Zenoh key segment).
+    follows : str or None
+        Id of the predecessor; ``None`` for the leader.
+    start : Start
+        Initial state.
+    reference : Reference or None
+        The leader's reference (required for the leader, forbidden for followers).
+    offset : Offset or None
+        Desired position minus the predecessor's (required for followers, forbidden for
+        the leader).
+    sigma : float
+        Assumed bound σ on the predecessor's acceleration (>= 0, followers only;
+        0 turns the robust term off).
+    rho : float
+        Width of the robust term's boundary layer (> 0).
+    feedforward : bool
+        Feed the offset's derivatives forward (theory.md §4; followers only).
+    v_min : float
+        Low-speed regularisation of the (u1, u2) → (a, ω) map, m/s (> 0).
+    design : Design
+        How the gain ``K`` is obtained.
+    """
+
+    id: Annotated[str, Strict(), Field(pattern=ROBOT_ID_PATTERN)]
+    follows: Annotated[str, Strict()] | None = None
+    start: Start
+    reference: Reference | None = None
+    offset: Offset | None = None
+    sigma: NonNegativeFloat = 0.0
+    rho: PositiveFloat = DEFAULT_RHO
+    feedforward: Annotated[bool, Strict()] = False
+    v_min: PositiveFloat = DEFAULT_V_MIN
+    design: Design
+
+    @model_validator(mode="after")
+    def _role_fields(self) -> Self:
+        if self.follows is None:
+            if self.reference is None:
+                raise _FieldError(
+                    "reference",
+                    "required: a robot without 'follows' is the leader and needs a reference",
+                )
+            if self.offset is not None:
+                raise _FieldError("offset", "not allowed on the leader (it has no predecessor)")
+            if self.sigma > 0.0:
+                raise _FieldError(
+                    "sigma", f"must be 0 on the leader (it has no predecessor), got {self.sigma!r}"
+                )
+            if self.feedforward:
+                raise _FieldError("feedforward", "not allowed on the leader (it has no offset)")
+        else:
+            if self.offset is None:
+                raise _FieldError("offset", "required for a follower")
+            if self.reference is not None:
+                raise _FieldError(
+                    "reference", "not allowed on a follower (only the leader has one)"
+                )
+        return self
+
+    @property
+    def is_leader(self) -> bool:
+        """Whether this robot is the leader (it has no ``follows``)."""
+        return self.follows is None
+
+    @property
+    def role(self) -> Literal["leader", "follower"]:
+        """``"leader"`` or ``"follower"``."""
+        return "leader" if self.follows is None else "follower"
+
+
+# ---------------------------------------------------------------------------------------
+# Scenario
+# ---------------------------------------------------------------------------------------
+
+
+def _robot_label(index: int, robot_id: object) -> str:
+    """``robot[1] (f1)``, or ``robot[1]`` when the id is not a valid id."""
+    if isinstance(robot_id, str) and re.fullmatch(ROBOT_ID_PATTERN, robot_id):
+        return f"robot[{index}] ({robot_id})"
+    return f"robot[{index}]"
+
+
+class Scenario(_Model):
+    """A whole scenario file.
+
+    Build one with :func:`load_scenario` or :func:`parse_scenario`. Equality and hashing
+    ignore :attr:`text` and :attr:`source`.
+
+    Attributes
+    ----------
+    schema_version : int
+        TOML key ``schema``; must equal ``SCENARIO_SCHEMA_VERSION``.
+    name : str
+        Non-empty name of the scenario.
+    description : str
+        Free text.
+    sim : Sim
+        Time step, duration, seed.
+    limits : Limits
+        Actuator limits (defaults from :mod:`protocol.constants`).
+    sensors : Sensors
+        Measurement noise (default: none).
+    robots : tuple of Robot
+        TOML ``[[robot]]``, in file order.
+    """
+
+    schema_version: Annotated[int, Strict()] = Field(alias="schema")
+    name: Annotated[str, Strict()]
+    description: Annotated[str, Strict()] = ""
+    sim: Sim
+    limits: Limits = Limits()
+    sensors: Sensors = Sensors()
+    robots: tuple[Robot, ...] = Field(alias="robot")
+
+    _text: str = ""
+    _source: str = "<string>"
+
+    @model_validator(mode="before")
+    @classmethod
+    def _toml_keys(cls, data: Any, info: ValidationInfo) -> Any:
+        return _reject_python_names(data, info, {"schema_version": "schema", "robots": "robot"})
+
+    @field_validator("schema_version")
+    @classmethod
+    def _schema(cls, v: int) -> int:
+        if v != SCENARIO_SCHEMA_VERSION:
+            raise ValueError(
+                f"unsupported schema version {v}, this code reads {SCENARIO_SCHEMA_VERSION}"
+            )
+        return v
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v: str) -> str:
+        if not v.strip():
+            raise ValueError("must not be empty")
+        return v
+
+    @model_validator(mode="after")
+    def _topology(self) -> Self:
+        robots = self.robots
+        if not robots:
+            raise _FieldError("robot", "no robots (add at least one [[robot]] table)")
+        labels = [_robot_label(i, r.id) for i, r in enumerate(robots)]
+        first: dict[str, int] = {}
+        for i, r in enumerate(robots):
+            if r.id in first:
+                raise _FieldError(
+                    f"{labels[i]}.id", f"duplicate id '{r.id}' (also robot[{first[r.id]}])"
+                )
+            first[r.id] = i
+        ids = ", ".join(r.id for r in robots)
+        for i, r in enumerate(robots):
+            if r.follows is None:
+                continue
+            if r.follows == r.id:
+                raise _FieldError(f"{labels[i]}.follows", "a robot cannot follow itself")
+            if r.follows not in first:
+                raise _FieldError(
+                    f"{labels[i]}.follows", f"'{r.follows}' names no robot (ids: {ids})"
+                )
+        leaders = [i for i, r in enumerate(robots) if r.follows is None]
+        if len(leaders) > 1:
+            names = ", ".join(robots[i].id for i in leaders)
+            raise _FieldError(
+                f"{labels[leaders[1]]}.follows",
+                f"two leaders: {names} (every robot but the leader needs 'follows')",
+            )
+        follows = {r.id: r.follows for r in robots}
+        for r in robots:
+            path = [r.id]
+            seen = {r.id}
+            nxt = r.follows
+            while nxt is not None:
+                if nxt in seen:
+                    loop = [*path[path.index(nxt) :], nxt]
+                    what = f"cycle in follows: {' -> '.join(loop)}"
+                    if not leaders:
+                        raise _FieldError("robot", f"no leader (every robot has 'follows'); {what}")
+                    raise _FieldError(f"{labels[first[loop[0]]]}.follows", what)
+                seen.add(nxt)
+                path.append(nxt)
+                nxt = follows[nxt]
+            # The walk ended at a robot without ``follows``: with one leader and no
+            # cycle, every follower reaches the leader.
+        return self
+
+    def __eq__(self, other: object) -> bool:
+        """Compare the schema fields, ignoring :attr:`text` and :attr:`source`."""
+        if not isinstance(other, Scenario):
+            return NotImplemented
+        return type(self) is type(other) and self.__dict__ == other.__dict__
+
+    def __hash__(self) -> int:
+        """Hash the schema fields, consistently with ``==``."""
+        return hash((type(self), *self.__dict__.values()))
+
+    # -- convenience -----------------------------------------------------------------
+
+    @property
+    def text(self) -> str:
+        """The raw TOML text this scenario was parsed from (``""`` if built in Python).
+
+        :meth:`with_overrides` keeps it unchanged, so after an override it no longer
+        describes the scenario exactly.
+        """
+        return self._text
+
+    @property
+    def source(self) -> str:
+        """Where :attr:`text` came from: the file path, or the ``source`` given."""
+        return self._source
+
+    @property
+    def leader(self) -> Robot:
+        """The leader (the one robot without ``follows``)."""
+        return next(r for r in self.robots if r.follows is None)
+
+    @property
+    def ticks(self) -> int:
+        """Number of world steps of the run, ``round(duration / dt)`` (>= 1)."""
+        return round(self.sim.duration / self.sim.dt)
+
+    def robot(self, robot_id: str) -> Robot:
+        """Return the robot with id ``robot_id``.
+
+        Raises
+        ------
+        KeyError
+            If no robot has that id.
+        """
+        for r in self.robots:
+            if r.id == robot_id:
+                return r
+        raise KeyError(robot_id)
+
+    def predecessor(self, robot_id: str) -> str | None:
+        """Return the id of the robot that ``robot_id`` follows, ``None`` for the leader.
+
+        Raises
+        ------
+        KeyError
+            If no robot has that id.
+        """
+        return self.robot(robot_id).follows
+
+    def chain_order(self) -> tuple[str, ...]:
+        """Return the robot ids so that each comes after its predecessor.
+
+        Among robots whose predecessor is already placed, file order decides, so a file
+        that already lists predecessors first keeps its order.
+        """
+        placed: list[str] = []
+        done: set[str] = set()
+        pending = list(self.robots)
+        while pending:
+            for j, r in enumerate(pending):
+                if r.follows is None or r.follows in done:
+                    placed.append(r.id)
+                    done.add(r.id)
+                    del pending[j]
+                    break
+        return tuple(placed)
+
+    def with_overrides(self, seed: int | None = None, noise_free: bool = False) -> Scenario:
+        """Return a copy with the seed replaced and/or every noise turned off.
+
+        Parameters
+        ----------
+        seed : int or None
+            New ``sim.seed`` (>= 0); ``None`` keeps the file's.
+        noise_free : bool
+            If true, every ``[sensors]`` entry becomes ``{ dist = "none" }``.
+
+        Returns
+        -------
+        Scenario
+            The copy; :attr:`text` and :attr:`source` are those of ``self``.
+
+        Raises
+        ------
+        ScenarioError
+            If ``seed`` is not an integer >= 0.
+        """
+        update: dict[str, Any] = {}
+        if seed is not None:
+            if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+                raise ScenarioError(
+                    f"{self.source}: sim.seed: must be an integer >= 0, got {seed!r}"
+                )
+            update["sim"] = self.sim.model_copy(update={"seed": seed})
+        if noise_free:
+            update["sensors"] = Sensors()
+        return self.model_copy(update=update)
+
+
+# ---------------------------------------------------------------------------------------
+# Loading and error messages
+# ---------------------------------------------------------------------------------------
+
+_UNION_FIELDS = frozenset(
+    {"position", "velocity", "heading", "speed", "reference", "offset", "design"}
+)
+_UNION_TAGS = frozenset(
+    {
+        "none",
+        "uniform",
+        "normal",
+        "circle",
+        "ramp",
+        "lemniscate",
+        "waypoints",
+        "constant",
+        "exponential",
+        "decay",
+        "input-bound",
+        "noise",
+        "gain",
+    }
+)
+
+
+@functools.cache
+def _known_keys() -> tuple[str, ...]:
+    """Every TOML key of the schema, to suggest a fix for a misspelt one."""
+    keys: set[str] = set()
+    pending: list[type[BaseModel]] = [Scenario]
+    seen: set[type[BaseModel]] = set()
+    while pending:
+        model = pending.pop()
+        if model in seen:
+            continue
+        seen.add(model)
+        for name, info in model.model_fields.items():
+            keys.add(info.alias or name)
+            pending.extend(t for t in _models_in(info.annotation) if t not in seen)
+    return tuple(sorted(keys))
+
+
+def _models_in(annotation: Any) -> list[type[BaseModel]]:
+    """The model classes mentioned anywhere in a type annotation."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return [annotation]
+    found: list[type[BaseModel]] = []
+    for arg in get_args(annotation):
+        found.extend(_models_in(arg))
+    return found
+
+
+def _toml_type(value: object) -> str:
+    """Name of a parsed TOML value's type, as the TOML spec calls it."""
+    if isinstance(value, bool):
+        return "boolean"
+    if isinstance(value, int):
+        return "integer"
+    if isinstance(value, float):
+        return "float"
+    if isinstance(value, str):
+        return "string"
+    if isinstance(value, Mapping):
+        return "table"
+    if isinstance(value, list | tuple):
+        return "array"
+    return "date/time"
+
+
+def _show(value: object) -> str:
+    """Short one-line rendering of an input value."""
+    text = repr(value)
+    text = text.replace("\n", " ")
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _format_loc(loc: tuple[int | str, ...], data: object) -> str:
+    """Render a pydantic location as a field path, dropping union tags."""
+    parts: list[str] = []
+    prev: int | str | None = None
+    node: object = data
+    for item in loc:
+        if isinstance(item, str) and item in _UNION_TAGS and prev in _UNION_FIELDS:
+            prev = item
+            continue  # the tag of a discriminated union, not a key of the file
+        if isinstance(item, int):
+            if parts == ["robot"] and isinstance(node, list) and 0 <= item < len(node):
+                robot = node[item]
+                rid = robot.get("id") if isinstance(robot, Mapping) else None
+                parts[-1] = _robot_label(item, rid)
+            else:
+                parts[-1] = f"{parts[-1]}[{item}]" if parts else f"[{item}]"
+            node = node[item] if isinstance(node, list) and 0 <= item < len(node) else None
+        else:
+            parts.append(item)
+            node = node.get(item) if isinstance(node, Mapping) else None
+        prev = item
+    return ".".join(parts)
+
+
+def _describe(err: Mapping[str, Any]) -> tuple[str, str]:
+    """Return ``(extra path, message)`` for one pydantic error."""
+    kind = err["type"]
+    ctx = err.get("ctx") or {}
+    value = err.get("input")
+    got = f"got {_toml_type(value)} {_show(value)}"
+    if kind == "value_error":
+        exc = ctx.get("error")
+        if isinstance(exc, _FieldError):
+            return exc.path, exc.message
+        return "", str(exc)
+    if kind == "extra_forbidden":
+        key = err["loc"][-1] if err["loc"] else ""
+        close = difflib.get_close_matches(str(key), _known_keys(), n=1, cutoff=0.75)
+        return "", f"unknown key (did you mean '{close[0]}'?)" if close else "unknown key"
+    if kind == "missing":
+        return "", "required field missing"
+    if kind in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
+        op = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<"}.get(kind, "<=")
+        limit = next(iter(ctx.values()))
+        shown = f"{limit:g}" if isinstance(limit, int | float) else str(limit)
+        return "", f"must be {op} {shown}, got {_show(value)}"
+    if kind == "finite_number":
+        return "", f"must be a finite number, got {_show(value)}"
+    if kind in ("float_type", "float_parsing"):
+        return "", f"must be a number, {got}"
+    if kind in ("int_type", "int_parsing", "int_from_float"):
+        return "", f"must be an integer, {got}"
+    if kind in ("string_type",):
+        return "", f"must be a string, {got}"
+    if kind in ("bool_type", "bool_parsing"):
+        return "", f"must be true or false, {got}"
+    if kind in ("model_type", "model_attributes_type", "dict_type"):
+        return "", f"must be a table, {got}"
+    if kind in ("tuple_type", "list_type"):
+        return "", f"must be an array, {got}"
+    if kind in ("too_short", "too_long"):
+        n = ctx.get("actual_length")
+        lo = ctx.get("min_length")
+        hi = ctx.get("max_length")
+        if lo is not None and hi is not None and lo == hi:
+            want = f"exactly {lo}"
+        elif kind == "too_short":
+            want = f"at least {lo}"
+        else:
+            want = f"at most {hi}"
+        return "", f"must have {want} items, got {n}"
+    if kind == "string_pattern_mismatch":
+        return (
+            "",
+            f"must match {ctx.get('pattern')} (letters, digits, '_', '-'), got {_show(value)}",
+        )
+    if kind == "string_too_short":
+        return "", "must not be empty"
+    if kind == "union_tag_invalid":
+        return "", (
+            f"{ctx.get('discriminator')} must be one of {ctx.get('expected_tags')}, "
+            f"got {_show(ctx.get('tag'))}"
+        )
+    if kind == "union_tag_not_found":
+        return "", f"missing the key {ctx.get('discriminator')}"
+    if kind == "literal_error":
+        return "", f"must be {ctx.get('expected')}, got {_show(value)}"
+    return "", str(err.get("msg", kind)).replace("\n", " ")
+
+
+def _validation_message(source: str, exc: ValidationError, data: object) -> str:
+    """Turn a pydantic ``ValidationError`` into the one-line ``ScenarioError`` message."""
+    errors = exc.errors(include_url=False)
+    # A misspelt key shows up as an unknown key plus, often, a missing one: the unknown
+    # key is the cause, so report it first.
+    errors.sort(key=lambda e: e["type"] != "extra_forbidden")
+    first = errors[0]
+    path = _format_loc(tuple(first["loc"]), data)
+    extra, message = _describe(first)
+    if extra:
+        path = f"{path}.{extra}" if path else extra
+    line = f"{source}: {path}: {message}" if path else f"{source}: {message}"
+    more = len(errors) - 1
+    if more:
+        line += f" (and {more} more error{'s' if more > 1 else ''})"
+    return line.replace("\n", " ")
+
+
+def parse_scenario(text: str, source: str = "<string>") -> Scenario:
+    """Parse and validate a scenario from TOML text.
+
+    Parameters
+    ----------
+    text : str
+        The TOML document.
+    source : str
+        Name of where it came from (a path), used in error messages and kept as
+        :attr:`Scenario.source`.
+
+    Returns
+    -------
+    Scenario
+        The validated scenario, with :attr:`Scenario.text` set to ``text``.
+
+    Raises
+    ------
+    ScenarioError
+        If the text is not valid TOML or does not satisfy the schema. The message is
+        one line, ``<source>: <field path>: <what is wrong>``.
+    """
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{source}: TOML syntax error: {exc}".replace("\n", " ")) from None
+    try:
+        scenario = Scenario.model_validate(data, context={_CONTEXT_TOML: True})
+    except ValidationError as exc:
+        raise ScenarioError(_validation_message(source, exc, data)) from None
+    scenario._text = text
+    scenario._source = source
+    return scenario
+
+
+def load_scenario(path: str | os.PathLike[str]) -> Scenario:
+    """Read, parse and validate a scenario file.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The ``.toml`` file (UTF-8).
+
+    Returns
+    -------
+    Scenario
+        The validated scenario; :attr:`Scenario.source` is ``str(path)``.
+
+    Raises
+    ------
+    ScenarioError
+        If the file cannot be read, is not UTF-8 or TOML, or is invalid.
+    """
+    source = os.fspath(path)
+    try:
+        with open(source, "rb") as fh:
+            raw = fh.read()
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise ScenarioError(f"{source}: cannot read scenario file: {reason}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{source}: not UTF-8 text (byte {exc.start})") from None
+    return parse_scenario(text, source)

@@ -1,0 +1,150 @@
+"""The in-process reference run: the world and every robot's law in one process.
+
+No bus is involved. This is the ground truth that the distributed runtime must
+reproduce bit for bit: the same :class:`world.world.World` and the same
+:mod:`agents.control` laws, exchanging the same :mod:`protocol.messages` records.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from agents.build import Controller, build_controller
+from agents.offsets import make_offset
+from agents.references import make_reference
+from protocol.errors import StepContractError
+from protocol.scenario import Scenario
+from tools.trajectory import Trajectory
+from world.world import Status, World
+
+__all__ = ["RunResult", "fill_true_errors", "run_in_process"]
+
+#: Called with (ticks done, ticks total) about once per percent of the run.
+ProgressFn = Callable[[int, int], None]
+
+
+@dataclass
+class RunResult:
+    """Everything a run produced, for the summary, the files and the plots."""
+
+    scenario: Scenario
+    world: World
+    controllers: dict[str, Controller]
+    trajectory: Trajectory
+    wall_time: float
+    design_time: float
+
+
+def fill_true_errors(scenario: Scenario, traj: Trajectory) -> None:
+    """Compute the true errors, targets, offsets and Cartesian accelerations of a run.
+
+    The error is the one the robot's law regulates (theory.md §3, §4), evaluated on
+    the true states rather than the noisy measurements. For a follower with offset
+    feed-forward the velocity error subtracts ``ḋ``, as its law does.
+    """
+    state = traj.state
+    x, y, th, v = state[..., 0], state[..., 1], state[..., 2], state[..., 3]
+    vx = v * np.cos(th)
+    vy = v * np.sin(th)
+    for i, robot in enumerate(scenario.robots):
+        if robot.is_leader:
+            ref = make_reference(robot.reference)
+            samples = [ref.sample(float(t)) for t in traj.t]
+            p = np.array([s[0] for s in samples])
+            pd = np.array([s[1] for s in samples])
+            traj.target[:, i] = p
+            traj.error[:, i, 0] = x[:, i] - p[:, 0]
+            traj.error[:, i, 1] = y[:, i] - p[:, 1]
+            traj.error[:, i, 2] = vx[:, i] - pd[:, 0]
+            traj.error[:, i, 3] = vy[:, i] - pd[:, 1]
+        else:
+            j = traj.column(robot.follows)
+            off = make_offset(robot.offset)
+            samples = [off.sample(float(t)) for t in traj.t]
+            d = np.array([s[0] for s in samples])
+            dd = np.array([s[1] for s in samples]) if robot.feedforward else np.zeros_like(d)
+            traj.offset[:, i] = d
+            traj.target[:, i, 0] = x[:, j] + d[:, 0]
+            traj.target[:, i, 1] = y[:, j] + d[:, 1]
+            traj.error[:, i, 0] = x[:, i] - x[:, j] - d[:, 0]
+            traj.error[:, i, 1] = y[:, i] - y[:, j] - d[:, 1]
+            traj.error[:, i, 2] = vx[:, i] - vx[:, j] - dd[:, 0]
+            traj.error[:, i, 3] = vy[:, i] - vy[:, j] - dd[:, 1]
+    a = traj.cmd[..., 0]
+    w = traj.cmd[..., 1]
+    thk = th[:-1]
+    vk = v[:-1]
+    traj.accel[..., 0] = a * np.cos(thk) - vk * w * np.sin(thk)
+    traj.accel[..., 1] = a * np.sin(thk) + vk * w * np.cos(thk)
+
+
+def run_in_process(scenario: Scenario, progress: ProgressFn | None = None) -> RunResult:
+    """Run ``scenario`` to the end in this process.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Validated scenario (apply seed overrides before calling).
+    progress : callable, optional
+        ``progress(done, total)``, called about once per percent.
+
+    Returns
+    -------
+    RunResult
+
+    Raises
+    ------
+    protocol.errors.DesignError
+        If a robot's design fails (the message names the robot).
+    protocol.errors.StepContractError
+        If the world rejects a step.
+    """
+    t0 = time.perf_counter()
+    controllers = {r.id: build_controller(scenario, r.id) for r in scenario.robots}
+    design_time = time.perf_counter() - t0
+    world = World(scenario)
+    ticks = world.ticks
+    traj = Trajectory.empty(
+        world.robot_ids,
+        tuple(r.follows or "" for r in scenario.robots),
+        ticks,
+        scenario.sim.dt,
+    )
+    laws = [controllers[rid].law for rid in world.robot_ids]
+    every = max(1, ticks // 100)
+    t_loop = time.perf_counter()
+    while world.status is Status.RUNNING:
+        k = world.k
+        traj.state[k] = world.plant._state
+        measurements = world.measure()
+        commands = {}
+        for law, meas in zip(laws, measurements, strict=True):
+            cmd = law.step(meas)
+            commands[cmd.robot] = cmd
+            col = world.index[cmd.robot]
+            traj.requested[k, col] = (cmd.a, cmd.omega)
+            traj.u[k, col] = cmd.u
+            traj.u_fb[k, col] = cmd.u_fb
+        status = world.step(commands)
+        if status.status is Status.FAILED:
+            raise StepContractError(status.message)
+        a_applied, w_applied = world.last_applied  # type: ignore[misc]
+        traj.cmd[k, :, 0] = a_applied
+        traj.cmd[k, :, 1] = w_applied
+        if progress is not None and (k + 1) % every == 0:
+            progress(k + 1, ticks)
+    traj.state[world.k] = world.plant._state
+    wall = time.perf_counter() - t_loop
+    fill_true_errors(scenario, traj)
+    return RunResult(
+        scenario=scenario,
+        world=world,
+        controllers=controllers,
+        trajectory=traj,
+        wall_time=wall,
+        design_time=design_time,
+    )

@@ -1,0 +1,136 @@
+"""``platoon run``: run a scenario, write its summary, trajectory and plots."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+from protocol.scenario import Scenario, load_scenario
+from tools.reference import RunResult, run_in_process
+from tools.summary import DesignInfo, build_summary
+
+__all__ = ["run_scenario", "summarise_in_process", "write_outputs"]
+
+
+def summarise_in_process(result: RunResult) -> dict[str, Any]:
+    """The summary of an in-process run."""
+    designs = {
+        rid: DesignInfo(
+            method=c.design.method,
+            K=c.design.K,
+            P=c.design.P,
+            certificate=c.design.certificate.to_dict(),
+        )
+        for rid, c in result.controllers.items()
+    }
+    sats = {rid: result.world.saturations(rid).to_dict() for rid in result.world.robot_ids}
+    return build_summary(
+        result.scenario,
+        result.trajectory,
+        designs,
+        sats,
+        mode="in-process",
+        wall_time=result.wall_time,
+        extra={"design_time": result.design_time},
+    )
+
+
+def write_outputs(result: RunResult, summary: dict[str, Any], out_dir: Path, *, plots: bool) -> list[Path]:
+    """Write ``summary.json``, ``trajectory.npz`` and (optionally) ``plots/*.png``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = [out_dir / "summary.json", out_dir / "trajectory.npz"]
+    written[0].write_text(json.dumps(summary, indent=2, allow_nan=True) + "\n")
+    result.trajectory.save(written[1])
+    if plots:
+        from tools.plots import make_plots
+
+        scen = result.scenario
+        eta = {r: summary["robots"][r]["eta"] for r in summary["robots"]}
+        sigma = {r.id: r.sigma for r in scen.robots if not r.is_leader}
+        written += make_plots(result.trajectory, out_dir / "plots", title=scen.name, eta=eta, sigma=sigma)
+    return written
+
+
+def _fmt(x: Any) -> str:
+    if x is None:
+        return "—"
+    if isinstance(x, bool):
+        return "yes" if x else "no"
+    if isinstance(x, float):
+        return f"{x:.4g}"
+    return str(x)
+
+
+def print_summary(summary: dict[str, Any], console: Console) -> None:
+    """Print the per-robot metrics and the checks as tables."""
+    robots = Table(title=f"{summary['scenario']} — seed {summary['seed']}, {summary['ticks']} ticks, "
+                   f"{summary['wall_time']:.2f} s wall")
+    for col in ("robot", "role", "method", "K (kp, kv)", "final |e_p|", "steady |e_p|", "max |Ke|", "eta",
+                "noise bound", "saturations"):
+        robots.add_column(col)
+    for rid, r in summary["robots"].items():
+        K = r["K"]
+        robots.add_row(
+            rid, r["role"], r["design"]["method"], f"{K[0][0]:.4g}, {K[0][2]:.4g}",
+            _fmt(r["final_position_error"]), _fmt(r["steady_state_position_error"]),
+            _fmt(r["max_feedback_norm"]), _fmt(r["eta"]), _fmt(r["noise_bound"]),
+            str(r["saturations"]["total"]),
+        )
+    console.print(robots)
+    checks = Table(title="checks")
+    for col in ("check", "robot", "kind", "result", "value", "limit", "note"):
+        checks.add_column(col)
+    for c in summary["checks"]:
+        verdict = {True: "[green]pass[/]", False: "[red]FAIL[/]", None: "[yellow]n/a[/]"}[c["passed"]]
+        if c["kind"] == "assumption" and c["passed"] is False:
+            verdict = "[yellow]violated[/]"
+        checks.add_row(c["name"], c["robot"], c["kind"], verdict, _fmt(c["value"]), _fmt(c["limit"]), c["note"])
+    console.print(checks)
+
+
+def run_scenario(
+    path: Path,
+    *,
+    out_dir: Path | None,
+    seed: int | None,
+    noise_free: bool,
+    plots: bool,
+    quiet: bool,
+) -> bool:
+    """Run a scenario in-process and write its outputs; return whether it passed."""
+    scenario: Scenario = load_scenario(path)
+    if seed is not None or noise_free:
+        scenario = scenario.with_overrides(seed=seed, noise_free=noise_free)
+    out = out_dir if out_dir is not None else Path("out") / scenario.name
+    console = Console(stderr=True)
+    show_bar = sys.stderr.isatty() and not quiet
+    if show_bar:
+        with Progress(
+            TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} ticks"),
+            TimeRemainingColumn(), console=console, transient=True,
+        ) as bar:
+            task = bar.add_task(scenario.name, total=scenario.ticks)
+            result = run_in_process(scenario, progress=lambda done, _total: bar.update(task, completed=done))
+    else:
+        result = run_in_process(scenario)
+    summary = summarise_in_process(result)
+    write_outputs(result, summary, out, plots=plots)
+    out_console = Console()
+    if not quiet:
+        print_summary(summary, out_console)
+    n_pass = sum(1 for c in summary["checks"] if c["kind"] == "guarantee" and c["passed"] is True)
+    n_fail = len(summary["failed_checks"])
+    n_na = sum(1 for c in summary["checks"] if c["kind"] == "guarantee" and c["passed"] is None)
+    verdict = "PASSED" if summary["passed"] else "FAILED"
+    out_console.print(
+        f"{verdict}: {n_pass} guarantee checks passed, {n_fail} failed, {n_na} not applicable; "
+        f"{summary['ticks']} ticks in {summary['wall_time']:.2f} s; wrote {out}/summary.json",
+        highlight=False,
+    )
+    return bool(summary["passed"])

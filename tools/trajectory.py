@@ -1,0 +1,107 @@
+"""The per-tick trajectory of a run, and its file format (``trajectory.npz``).
+
+One run of ``T`` ticks and ``N`` robots gives these arrays (documented in
+``docs/outputs.md``); robots are in scenario order:
+
+======================  ============  =====================================================
+key                     shape         meaning
+======================  ============  =====================================================
+``t``                   (T+1,)        sim time ``k·dt`` of tick ``k = 0..T``
+``robots``              (N,)          robot ids
+``follows``             (N,)          predecessor id, ``""`` for the leader
+``state``               (T+1, N, 4)   true ``(x, y, θ, v)`` at tick ``k``
+``error``               (T+1, N, 4)   true error ``e`` (theory.md §3/§4) at tick ``k``
+``target``              (T+1, N, 2)   where the robot should be: reference, or
+                                      predecessor + ``d(t)``
+``offset``              (T+1, N, 2)   ``d(t)`` for followers, NaN for the leader
+``cmd``                 (T, N, 2)     applied ``(a, ω)`` over ``[t_k, t_{k+1})``, saturated
+``requested``           (T, N, 2)     ``(a, ω)`` as the agent sent it
+``u``                   (T, N, 2)     Cartesian ``u`` of the law
+``u_fb``                (T, N, 2)     feedback part ``K ẽ``
+``accel``               (T, N, 2)     the robot's actual Cartesian acceleration
+                                      at ``t_k`` (``s`` of Assumption 2)
+======================  ============  =====================================================
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["Trajectory"]
+
+_FIELDS = ("t", "state", "error", "target", "offset", "cmd", "requested", "u", "u_fb", "accel")
+
+
+@dataclass
+class Trajectory:
+    """Arrays of one run; see the module docstring for their meaning."""
+
+    robots: tuple[str, ...]
+    follows: tuple[str, ...]
+    t: np.ndarray
+    state: np.ndarray
+    error: np.ndarray
+    target: np.ndarray
+    offset: np.ndarray
+    cmd: np.ndarray
+    requested: np.ndarray
+    u: np.ndarray
+    u_fb: np.ndarray
+    accel: np.ndarray
+
+    @classmethod
+    def empty(cls, robots: tuple[str, ...], follows: tuple[str, ...], ticks: int, dt: float) -> Trajectory:
+        """Preallocate the arrays of a run of ``ticks`` ticks."""
+        n = len(robots)
+        nan = np.nan
+        return cls(
+            robots=robots,
+            follows=follows,
+            t=np.arange(ticks + 1, dtype=np.float64) * dt,
+            state=np.full((ticks + 1, n, 4), nan),
+            error=np.full((ticks + 1, n, 4), nan),
+            target=np.full((ticks + 1, n, 2), nan),
+            offset=np.full((ticks + 1, n, 2), nan),
+            cmd=np.full((ticks, n, 2), nan),
+            requested=np.full((ticks, n, 2), nan),
+            u=np.full((ticks, n, 2), nan),
+            u_fb=np.full((ticks, n, 2), nan),
+            accel=np.full((ticks, n, 2), nan),
+        )
+
+    @property
+    def ticks(self) -> int:
+        """Number of steps ``T``."""
+        return int(self.cmd.shape[0])
+
+    def column(self, robot: str) -> int:
+        """Index of ``robot`` along the robot axis."""
+        return self.robots.index(robot)
+
+    def save(self, path: Path) -> None:
+        """Write ``path`` as an uncompressed ``.npz``."""
+        np.savez(
+            path,
+            robots=np.array(self.robots),
+            follows=np.array(self.follows),
+            **{f: getattr(self, f) for f in _FIELDS},
+        )
+
+    @classmethod
+    def load(cls, path: Path) -> Trajectory:
+        """Read a file written by :meth:`save`."""
+        with np.load(path, allow_pickle=False) as z:
+            return cls(
+                robots=tuple(str(r) for r in z["robots"]),
+                follows=tuple(str(r) for r in z["follows"]),
+                **{f: z[f] for f in _FIELDS},
+            )
+
+    def equal(self, other: Trajectory) -> bool:
+        """Bit-identical comparison of every array (NaN equals NaN)."""
+        if self.robots != other.robots or self.follows != other.follows:
+            return False
+        return all(np.array_equal(getattr(self, f), getattr(other, f), equal_nan=True) for f in _FIELDS)
