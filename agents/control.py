@@ -49,7 +49,9 @@ def effective_speed(v: float, v_min: float) -> float:
     return mag if v >= 0.0 else -mag
 
 
-def cartesian_to_unicycle(u1: float, u2: float, theta: float, v: float, v_min: float) -> tuple[float, float]:
+def cartesian_to_unicycle(
+    u1: float, u2: float, theta: float, v: float, v_min: float
+) -> tuple[float, float]:
     r"""Invert ``u = M(θ, v)·[a, ω]ᵀ`` (theory.md §2).
 
     .. math::
@@ -79,7 +81,9 @@ def cartesian_to_unicycle(u1: float, u2: float, theta: float, v: float, v_min: f
     return c * u1 + s * u2, (-s * u1 + c * u2) / effective_speed(v, v_min)
 
 
-def _gain_rows(K: Sequence[Sequence[float]] | np.ndarray, name: str) -> tuple[tuple[float, ...], ...]:
+def _gain_rows(
+    K: Sequence[Sequence[float]] | np.ndarray, name: str
+) -> tuple[tuple[float, ...], ...]:
     arr = np.asarray(K, dtype=np.float64)
     if arr.shape != (2, 4):
         raise PlatoonDimensionError(f"{name} must be 2x4, got shape {arr.shape}")
@@ -115,7 +119,13 @@ class LeaderLaw:
         Low-speed regularisation of the (a, ω) map.
     """
 
-    def __init__(self, K: Sequence[Sequence[float]] | np.ndarray, reference: Trajectory, dt: float, v_min: float) -> None:
+    def __init__(
+        self,
+        K: Sequence[Sequence[float]] | np.ndarray,
+        reference: Trajectory,
+        dt: float,
+        v_min: float,
+    ) -> None:
         self.K = _gain_rows(K, "K")
         self.reference = reference
         self.dt = float(dt)

@@ -17,7 +17,9 @@ K = np.array([[-1.0, 0.0, -1.5, 0.0], [0.0, -1.0, 0.0, -1.5]])
 
 
 def _m(theta: float, v: float) -> np.ndarray:
-    return np.array([[math.cos(theta), -v * math.sin(theta)], [math.sin(theta), v * math.cos(theta)]])
+    return np.array(
+        [[math.cos(theta), -v * math.sin(theta)], [math.sin(theta), v * math.cos(theta)]]
+    )
 
 
 @pytest.mark.parametrize("theta", [0.0, 0.7, -2.0, math.pi])
@@ -41,7 +43,7 @@ def test_map_at_rest_is_finite_and_uses_v_min() -> None:
 
 def test_map_then_world_saturation() -> None:
     # The map itself never clips: saturation belongs to the world (theory.md §1).
-    a, w = cartesian_to_unicycle(0.0, 10.0, 0.0, 0.0, v_min=0.05)
+    _, w = cartesian_to_unicycle(0.0, 10.0, 0.0, 0.0, v_min=0.05)
     assert w == pytest.approx(200.0)
 
 
@@ -50,7 +52,14 @@ def test_leader_law_zero_error_gives_feedforward() -> None:
     law = LeaderLaw(K, ref, dt=0.01, v_min=0.05)
     k = 100
     t = k * 0.01
-    meas = Measurement(k=k, robot="leader", pos=(0.4 * t, 0.4 * t), vel=(0.4, 0.4), theta=math.pi / 4, v=0.4 * math.sqrt(2))
+    meas = Measurement(
+        k=k,
+        robot="leader",
+        pos=(0.4 * t, 0.4 * t),
+        vel=(0.4, 0.4),
+        theta=math.pi / 4,
+        v=0.4 * math.sqrt(2),
+    )
     cmd = law.step(meas)
     assert cmd.u_fb == pytest.approx((0.0, 0.0), abs=1e-15)
     assert (cmd.a, cmd.omega) == pytest.approx((0.0, 0.0), abs=1e-15)
@@ -67,7 +76,9 @@ def test_leader_law_is_u_equals_plus_Ke() -> None:
 def _follower(sigma: float, rho: float = 1e-3) -> FollowerLaw:
     P = np.diag([2.0, 2.0, 1.0, 1.0])
     P[0, 2] = P[2, 0] = P[1, 3] = P[3, 1] = 0.3
-    return FollowerLaw(K, P, sigma=sigma, rho=rho, offset=Constant(value=(-1.0, 0.0)), dt=0.01, v_min=0.05)
+    return FollowerLaw(
+        K, P, sigma=sigma, rho=rho, offset=Constant(value=(-1.0, 0.0)), dt=0.01, v_min=0.05
+    )
 
 
 def test_follower_sigma_zero_is_linear() -> None:
@@ -103,7 +114,9 @@ def test_follower_boundary_layer_is_continuous() -> None:
     robust = []
     for s in (scale * (1 - 1e-9), scale * (1 + 1e-9)):
         e = direction * s
-        meas = Measurement(k=0, robot="f1", pos=(e[0] - 1.0, e[1]), vel=(e[2], e[3]), theta=0.0, v=0.3)
+        meas = Measurement(
+            k=0, robot="f1", pos=(e[0] - 1.0, e[1]), vel=(e[2], e[3]), theta=0.0, v=0.3
+        )
         cmd = law.step(meas)
         robust.append(np.array(cmd.u) - np.array(cmd.u_fb))
     assert np.linalg.norm(robust[0] - robust[1]) < 1e-9
@@ -112,4 +125,6 @@ def test_follower_boundary_layer_is_continuous() -> None:
 
 def test_bad_gain_shape_named() -> None:
     with pytest.raises(PlatoonDimensionError, match="K must be 2x4"):
-        LeaderLaw(np.zeros((4, 2)), Ramp(start=(0.0, 0.0), velocity=(0.0, 0.0)), dt=0.01, v_min=0.05)
+        LeaderLaw(
+            np.zeros((4, 2)), Ramp(start=(0.0, 0.0), velocity=(0.0, 0.0)), dt=0.01, v_min=0.05
+        )

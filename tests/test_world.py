@@ -22,7 +22,10 @@ def case2() -> Scenario:
 
 
 def _zero_commands(world: World) -> dict[str, Command]:
-    return {rid: Command(k=world.k, robot=rid, a=0.0, omega=0.0, u=(0.0, 0.0), u_fb=(0.0, 0.0)) for rid in world.robot_ids}
+    return {
+        rid: Command(k=world.k, robot=rid, a=0.0, omega=0.0, u=(0.0, 0.0), u_fb=(0.0, 0.0))
+        for rid in world.robot_ids
+    }
 
 
 def test_contract_order_is_enforced(case2: Scenario) -> None:
@@ -92,7 +95,9 @@ def _noise(scn: Scenario, ticks: int) -> dict[str, np.ndarray]:
     out: dict[str, list[list[float]]] = {rid: [] for rid in world.robot_ids}
     for _ in range(ticks):
         for m, c in zip(world.measure(), clean.measure(), strict=True):
-            out[m.robot].append([m.pos[0] - c.pos[0], m.pos[1] - c.pos[1], m.vel[0] - c.vel[0], m.vel[1] - c.vel[1]])
+            out[m.robot].append(
+                [m.pos[0] - c.pos[0], m.pos[1] - c.pos[1], m.vel[0] - c.vel[0], m.vel[1] - c.vel[1]]
+            )
         world.step(_zero_commands(world))
         clean.step(_zero_commands(clean))
     return {rid: np.array(v) for rid, v in out.items()}
@@ -112,7 +117,9 @@ def test_noise_is_seeded_bounded_and_independent(case2: Scenario) -> None:
 
 
 def test_adding_a_robot_leaves_other_robots_noise_unchanged(case2: Scenario) -> None:
-    text = case2.text + """
+    text = (
+        case2.text
+        + """
 [[robot]]
 id = "f3"
 follows = "f2"
@@ -120,6 +127,7 @@ start = { x = 0.0, y = -3.0, theta = 0.0, v = 0.0 }
 offset = { kind = "constant", value = [0.0, -1.0] }
 design = { method = "gain", K = [[-1.0, 0.0, -1.5, 0.0], [0.0, -1.0, 0.0, -1.5]] }
 """
+    )
     from protocol.scenario import parse_scenario
 
     bigger = parse_scenario(text, "bigger.toml")

@@ -53,13 +53,29 @@ def cli() -> None:
 
 @cli.command()
 @click.argument("scenario", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--in-process", "in_process", is_flag=True, help="Run world and agents in this process (the reference run).")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Output directory [default: out/<scenario name>].")
-@click.option("--seed", type=click.IntRange(min=0), default=None, help="Override the scenario's seed.")
-@click.option("--noise-free", is_flag=True, help="Turn every sensor's noise off (enables the decay checks).")
+@click.option(
+    "--in-process",
+    "in_process",
+    is_flag=True,
+    help="Run world and agents in this process (the reference run).",
+)
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Output directory [default: out/<scenario name>].",
+)
+@click.option(
+    "--seed", type=click.IntRange(min=0), default=None, help="Override the scenario's seed."
+)
+@click.option(
+    "--noise-free", is_flag=True, help="Turn every sensor's noise off (enables the decay checks)."
+)
 @click.option("--no-plots", is_flag=True, help="Skip the PNG figures.")
-@click.option("--allow-failed-checks", is_flag=True, help="Exit 0 even when a guarantee check fails.")
+@click.option(
+    "--allow-failed-checks", is_flag=True, help="Exit 0 even when a guarantee check fails."
+)
 @click.option("--quiet", "-q", is_flag=True, help="Print only the final line.")
 def run(
     scenario: Path,
@@ -106,22 +122,45 @@ def _parse_gain(text: str) -> list[list[float]]:
         return [[kp, 0.0, kv, 0.0], [0.0, kp, 0.0, kv]]
     if len(values) == 8:
         return [values[:4], values[4:]]
-    raise click.BadParameter(f"expected KP,KV (2 numbers) or the 8 entries of K row by row, got {len(values)}")
+    raise click.BadParameter(
+        f"expected KP,KV (2 numbers) or the 8 entries of K row by row, got {len(values)}"
+    )
 
 
 @cli.command()
-@click.option("--method", type=click.Choice(["decay", "input-bound", "noise"]), default=None,
-              help="Design method (theory.md §3).")
-@click.option("--verify-gain", "verify", default=None, metavar="KP,KV",
-              help="Certify an explicit gain instead: KP,KV or the 8 entries of K.")
-@click.option("--alpha", type=float, default=None, help="Decay rate of V (Theorem 1); ||e|| decays at alpha/2.")
+@click.option(
+    "--method",
+    type=click.Choice(["decay", "input-bound", "noise"]),
+    default=None,
+    help="Design method (theory.md §3).",
+)
+@click.option(
+    "--verify-gain",
+    "verify",
+    default=None,
+    metavar="KP,KV",
+    help="Certify an explicit gain instead: KP,KV or the 8 entries of K.",
+)
+@click.option(
+    "--alpha",
+    type=float,
+    default=None,
+    help="Decay rate of V (Theorem 1); ||e|| decays at alpha/2.",
+)
 @click.option("--eta", type=float, default=None, help="Bound on ||K e|| (Theorem 2).")
 @click.option("--mu1", type=float, default=None, help="Position-error box half-width (Theorem 2).")
 @click.option("--mu2", type=float, default=None, help="Velocity-error box half-width (Theorem 2).")
 @click.option("--b", "b", type=float, default=None, help="Noise weight b of Lemma 1.")
-@click.option("--delta-e", type=float, default=None, help="Noise bound Delta_e = max ||delta||^2, for the error bound.")
+@click.option(
+    "--delta-e",
+    type=float,
+    default=None,
+    help="Noise bound Delta_e = max ||delta||^2, for the error bound.",
+)
 @click.option("--margin", type=float, default=None, help="Strictness margin of the LMIs.")
-@click.option("--json", "as_json", is_flag=True, help="Print one JSON object with K, P and certificate.")
+@click.option(
+    "--json", "as_json", is_flag=True, help="Print one JSON object with K, P and certificate."
+)
 def design(
     method: str | None,
     verify: str | None,
@@ -140,7 +179,15 @@ def design(
     try:
         K = _parse_gain(verify) if verify is not None else None
         result = run_design(
-            method=method, K=K, alpha=alpha, eta=eta, mu1=mu1, mu2=mu2, b=b, delta_e=delta_e, margin=margin
+            method=method,
+            K=K,
+            alpha=alpha,
+            eta=eta,
+            mu1=mu1,
+            mu2=mu2,
+            b=b,
+            delta_e=delta_e,
+            margin=margin,
         )
     except click.BadParameter as exc:
         _fail(f"--verify-gain: {exc.message}", EXIT_BAD_INPUT)

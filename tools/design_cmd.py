@@ -18,7 +18,9 @@ __all__ = ["print_design", "run_design"]
 def _need(method: str, **params: float | None) -> None:
     missing = [name for name, value in params.items() if value is None]
     if missing:
-        raise DesignError(f"--method {method} needs " + ", ".join(f"--{m.replace('_', '-')}" for m in missing))
+        raise DesignError(
+            f"--method {method} needs " + ", ".join(f"--{m.replace('_', '-')}" for m in missing)
+        )
 
 
 def run_design(
@@ -42,7 +44,9 @@ def run_design(
         box = (eta, mu1, mu2)
         if any(v is not None for v in box) and any(v is None for v in box):
             raise DesignError("--eta, --mu1 and --mu2 go together")
-        return verify_gain(np.array(K), alpha=alpha, eta=eta, mu1=mu1, mu2=mu2, b=b, delta_e=delta_e, margin=m)
+        return verify_gain(
+            np.array(K), alpha=alpha, eta=eta, mu1=mu1, mu2=mu2, b=b, delta_e=delta_e, margin=m
+        )
     if method is None:
         raise DesignError("give --method decay|input-bound|noise, or --verify-gain KP,KV")
     if method == "decay":

@@ -41,7 +41,9 @@ def summarise_in_process(result: RunResult) -> dict[str, Any]:
     )
 
 
-def write_outputs(result: RunResult, summary: dict[str, Any], out_dir: Path, *, plots: bool) -> list[Path]:
+def write_outputs(
+    result: RunResult, summary: dict[str, Any], out_dir: Path, *, plots: bool
+) -> list[Path]:
     """Write ``summary.json``, ``trajectory.npz`` and (optionally) ``plots/*.png``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     written = [out_dir / "summary.json", out_dir / "trajectory.npz"]
@@ -53,7 +55,9 @@ def write_outputs(result: RunResult, summary: dict[str, Any], out_dir: Path, *, 
         scen = result.scenario
         eta = {r: summary["robots"][r]["eta"] for r in summary["robots"]}
         sigma = {r.id: r.sigma for r in scen.robots if not r.is_leader}
-        written += make_plots(result.trajectory, out_dir / "plots", title=scen.name, eta=eta, sigma=sigma)
+        written += make_plots(
+            result.trajectory, out_dir / "plots", title=scen.name, eta=eta, sigma=sigma
+        )
     return written
 
 
@@ -69,17 +73,35 @@ def _fmt(x: Any) -> str:
 
 def print_summary(summary: dict[str, Any], console: Console) -> None:
     """Print the per-robot metrics and the checks as tables."""
-    robots = Table(title=f"{summary['scenario']} — seed {summary['seed']}, {summary['ticks']} ticks, "
-                   f"{summary['wall_time']:.2f} s wall")
-    for col in ("robot", "role", "method", "K (kp, kv)", "final |e_p|", "steady |e_p|", "max |Ke|", "eta",
-                "noise bound", "saturations"):
+    robots = Table(
+        title=f"{summary['scenario']} — seed {summary['seed']}, {summary['ticks']} ticks, "
+        f"{summary['wall_time']:.2f} s wall"
+    )
+    for col in (
+        "robot",
+        "role",
+        "method",
+        "K (kp, kv)",
+        "final |e_p|",
+        "steady |e_p|",
+        "max |Ke|",
+        "eta",
+        "noise bound",
+        "saturations",
+    ):
         robots.add_column(col)
     for rid, r in summary["robots"].items():
         K = r["K"]
         robots.add_row(
-            rid, r["role"], r["design"]["method"], f"{K[0][0]:.4g}, {K[0][2]:.4g}",
-            _fmt(r["final_position_error"]), _fmt(r["steady_state_position_error"]),
-            _fmt(r["max_feedback_norm"]), _fmt(r["eta"]), _fmt(r["noise_bound"]),
+            rid,
+            r["role"],
+            r["design"]["method"],
+            f"{K[0][0]:.4g}, {K[0][2]:.4g}",
+            _fmt(r["final_position_error"]),
+            _fmt(r["steady_state_position_error"]),
+            _fmt(r["max_feedback_norm"]),
+            _fmt(r["eta"]),
+            _fmt(r["noise_bound"]),
             str(r["saturations"]["total"]),
         )
     console.print(robots)
@@ -87,10 +109,14 @@ def print_summary(summary: dict[str, Any], console: Console) -> None:
     for col in ("check", "robot", "kind", "result", "value", "limit", "note"):
         checks.add_column(col)
     for c in summary["checks"]:
-        verdict = {True: "[green]pass[/]", False: "[red]FAIL[/]", None: "[yellow]n/a[/]"}[c["passed"]]
+        verdict = {True: "[green]pass[/]", False: "[red]FAIL[/]", None: "[yellow]n/a[/]"}[
+            c["passed"]
+        ]
         if c["kind"] == "assumption" and c["passed"] is False:
             verdict = "[yellow]violated[/]"
-        checks.add_row(c["name"], c["robot"], c["kind"], verdict, _fmt(c["value"]), _fmt(c["limit"]), c["note"])
+        checks.add_row(
+            c["name"], c["robot"], c["kind"], verdict, _fmt(c["value"]), _fmt(c["limit"]), c["note"]
+        )
     console.print(checks)
 
 
@@ -112,11 +138,17 @@ def run_scenario(
     show_bar = sys.stderr.isatty() and not quiet
     if show_bar:
         with Progress(
-            TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} ticks"),
-            TimeRemainingColumn(), console=console, transient=True,
+            TextColumn("[bold]{task.description}"),
+            BarColumn(),
+            TextColumn("{task.completed}/{task.total} ticks"),
+            TimeRemainingColumn(),
+            console=console,
+            transient=True,
         ) as bar:
             task = bar.add_task(scenario.name, total=scenario.ticks)
-            result = run_in_process(scenario, progress=lambda done, _total: bar.update(task, completed=done))
+            result = run_in_process(
+                scenario, progress=lambda done, _total: bar.update(task, completed=done)
+            )
     else:
         result = run_in_process(scenario)
     summary = summarise_in_process(result)

@@ -69,7 +69,7 @@ class Check:
 
 def steady_state_start(ticks: int) -> int:
     """First tick of the steady-state window (the last 10 % of the run)."""
-    return min(ticks, int(math.floor((1.0 - STEADY_STATE_FRACTION) * ticks)))
+    return min(ticks, math.floor((1.0 - STEADY_STATE_FRACTION) * ticks))
 
 
 def _norms(x: np.ndarray) -> np.ndarray:
@@ -202,8 +202,21 @@ def checks_for_robot(
         )
 
     # Theorem 1 / 4 in noise-free runs: ||e(t)|| <= sqrt(kappa(P)) e^{-alpha (t-t0)/2} ||e(t0)||.
-    if alpha is not None and scenario.sensors.delta_e() == 0.0 and not _has_odometry_noise(scenario):
-        checks.append(_decay_check(scenario, traj, robot_id, design, float(alpha), hypotheses(need_phi=True, steady=False)))
+    if (
+        alpha is not None
+        and scenario.sensors.delta_e() == 0.0
+        and not _has_odometry_noise(scenario)
+    ):
+        checks.append(
+            _decay_check(
+                scenario,
+                traj,
+                robot_id,
+                design,
+                float(alpha),
+                hypotheses(need_phi=True, steady=False),
+            )
+        )
     return checks
 
 
@@ -213,7 +226,12 @@ def _has_odometry_noise(scenario: Scenario) -> bool:
 
 
 def _decay_check(
-    scenario: Scenario, traj: Trajectory, robot_id: str, design: DesignInfo, alpha: float, missing: str
+    scenario: Scenario,
+    traj: Trajectory,
+    robot_id: str,
+    design: DesignInfo,
+    alpha: float,
+    missing: str,
 ) -> Check:
     robot = scenario.robot(robot_id)
     i = traj.column(robot_id)
@@ -229,7 +247,9 @@ def _decay_check(
     if missing:
         return Check("decay", robot_id, "guarantee", None, None, 1.0, missing)
     if t0 >= traj.ticks:
-        return Check("decay", robot_id, "guarantee", None, None, 1.0, "the (a, omega) map never became exact")
+        return Check(
+            "decay", robot_id, "guarantee", None, None, 1.0, "the (a, omega) map never became exact"
+        )
     eigs = np.linalg.eigvalsh(design.P)
     kappa = float(eigs[-1] / eigs[0])
     e_t0 = float(err_norm[t0])
@@ -253,7 +273,13 @@ def _decay_check(
     )
 
 
-def robot_metrics(scenario: Scenario, traj: Trajectory, robot_id: str, design: DesignInfo, saturations: dict[str, int]) -> dict[str, Any]:
+def robot_metrics(
+    scenario: Scenario,
+    traj: Trajectory,
+    robot_id: str,
+    design: DesignInfo,
+    saturations: dict[str, int],
+) -> dict[str, Any]:
     """The ``summary["robots"][id]`` entry."""
     robot = scenario.robot(robot_id)
     i = traj.column(robot_id)

@@ -53,7 +53,9 @@ class Trajectory:
     accel: np.ndarray
 
     @classmethod
-    def empty(cls, robots: tuple[str, ...], follows: tuple[str, ...], ticks: int, dt: float) -> Trajectory:
+    def empty(
+        cls, robots: tuple[str, ...], follows: tuple[str, ...], ticks: int, dt: float
+    ) -> Trajectory:
         """Preallocate the arrays of a run of ``ticks`` ticks."""
         n = len(robots)
         nan = np.nan
@@ -104,4 +106,6 @@ class Trajectory:
         """Bit-identical comparison of every array (NaN equals NaN)."""
         if self.robots != other.robots or self.follows != other.follows:
             return False
-        return all(np.array_equal(getattr(self, f), getattr(other, f), equal_nan=True) for f in _FIELDS)
+        return all(
+            np.array_equal(getattr(self, f), getattr(other, f), equal_nan=True) for f in _FIELDS
+        )

@@ -151,7 +151,9 @@ class Plant:
         tuple of ndarray
             The applied (saturated) ``a`` and ``ω``.
         """
-        a_sat, w_sat = self.saturate(np.asarray(a, dtype=np.float64), np.asarray(omega, dtype=np.float64))
+        a_sat, w_sat = self.saturate(
+            np.asarray(a, dtype=np.float64), np.asarray(omega, dtype=np.float64)
+        )
         s = self._state
         h = self._dt
         k1 = unicycle_rhs(s, a_sat, w_sat)

@@ -14,11 +14,10 @@ sequential within a stream, so the values do not depend on the block size.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
-
-import math
 
 import numpy as np
 
@@ -31,7 +30,12 @@ __all__ = ["NOISE_BLOCK_TICKS", "NoiseSource", "SensorModel"]
 NOISE_BLOCK_TICKS = 1024
 
 #: The measured quantities, with the number of components of each.
-QUANTITIES: tuple[tuple[str, int], ...] = (("position", 2), ("velocity", 2), ("heading", 1), ("speed", 1))
+QUANTITIES: tuple[tuple[str, int], ...] = (
+    ("position", 2),
+    ("velocity", 2),
+    ("heading", 1),
+    ("speed", 1),
+)
 
 
 class NoiseSpec(Protocol):
@@ -121,7 +125,9 @@ class SensorModel:
         self._sensors = tuple(
             _RobotSensors(
                 **{
-                    q: NoiseSource(getattr(sensors, q), width, named_stream(seed, f"sensor/{rid}/{q}"))
+                    q: NoiseSource(
+                        getattr(sensors, q), width, named_stream(seed, f"sensor/{rid}/{q}")
+                    )
                     for q, width in QUANTITIES
                 }
             )

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 
 import numpy as np
 
@@ -30,7 +30,7 @@ from world.sensors import SensorModel
 __all__ = ["Status", "StepStatus", "World"]
 
 
-class Status(str, Enum):
+class Status(StrEnum):
     """Lifecycle of a world."""
 
     RUNNING = "running"
@@ -65,13 +65,18 @@ class World:
             None if r.follows is None else index[r.follows] for r in scenario.robots
         )
         initial = np.array(
-            [[r.start.x, r.start.y, r.start.theta, r.start.v] for r in scenario.robots], dtype=np.float64
+            [[r.start.x, r.start.y, r.start.theta, r.start.v] for r in scenario.robots],
+            dtype=np.float64,
         )
         lim = scenario.limits
         self.dt = scenario.sim.dt
         self.ticks = scenario.ticks
-        self.plant = Plant(initial, Limits(accel=lim.accel, omega=lim.omega, speed=lim.speed), self.dt)
-        self.sensors = SensorModel(self.robot_ids, self.predecessors, scenario.sensors, scenario.sim.seed)
+        self.plant = Plant(
+            initial, Limits(accel=lim.accel, omega=lim.omega, speed=lim.speed), self.dt
+        )
+        self.sensors = SensorModel(
+            self.robot_ids, self.predecessors, scenario.sensors, scenario.sim.seed
+        )
         # Commands are applied in robot-id order, never in arrival order.
         self._apply_order = sorted(range(len(self.robot_ids)), key=lambda i: self.robot_ids[i])
         self.k = 0
@@ -90,13 +95,17 @@ class World:
 
     def _require_running(self, action: str) -> None:
         if self.status is not Status.RUNNING:
-            raise StepContractError(f"cannot {action}: the world is {self.status.value} at tick {self.k}")
+            raise StepContractError(
+                f"cannot {action}: the world is {self.status.value} at tick {self.k}"
+            )
 
     def measure(self) -> list[Measurement]:
         """Measurements of tick ``k``, one per robot in scenario order (call once per tick)."""
         self._require_running("measure")
         if self._measured:
-            raise StepContractError(f"tick {self.k} was already measured; step() before measuring again")
+            raise StepContractError(
+                f"tick {self.k} was already measured; step() before measuring again"
+            )
         self._measured = True
         return self.sensors.measure(self.k, self.plant._state)
 
