@@ -7,10 +7,10 @@ decentralised.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from agents.control import FollowerLaw, LeaderLaw
-from agents.lmi import GainResult, design_from_spec
+from agents.lmi import GainResult, design_from_spec, follower_noise_bound
 from agents.offsets import make_offset
 from agents.references import make_reference
 from protocol.errors import DesignError
@@ -52,6 +52,8 @@ def build_controller(scenario: Scenario, robot_id: str) -> Controller:
         design = design_from_spec(robot.design, delta_e=scenario.sensors.delta_e())
     except DesignError as exc:
         raise type(exc)(f"robot {robot_id}: {exc}") from exc
+    if not robot.is_leader:
+        design = _with_follower_bound(design, scenario.sensors.delta_e(), robot.sigma, robot.rho)
     dt = scenario.sim.dt
     law: LeaderLaw | FollowerLaw
     if robot.is_leader:
@@ -68,3 +70,19 @@ def build_controller(scenario: Scenario, robot_id: str) -> Controller:
             feedforward=robot.feedforward,
         )
     return Controller(robot=robot_id, law=law, design=design)
+
+
+def _with_follower_bound(
+    design: GainResult, delta_e: float, sigma: float, rho: float
+) -> GainResult:
+    """Replace the linear-loop noise bound by the follower's (robust term included).
+
+    The design's bound covers ``ė = (A+BK)e + BKδ`` only; a follower's law (22) adds the
+    robust term, whose effect :func:`agents.lmi.follower_noise_bound` accounts for.
+    """
+    cert = design.certificate
+    if cert.noise_bound is None or sigma == 0.0:
+        return design
+    bound = follower_noise_bound(design.P, cert.alpha, cert.b, delta_e, sigma, rho)
+    message = f"{cert.message}; follower bound with sigma={sigma:g}, rho={rho:g}: {bound:.4g}"
+    return replace(design, certificate=replace(cert, noise_bound=bound, message=message))

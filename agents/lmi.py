@@ -92,7 +92,9 @@ __all__ = [
     "design_input_bound",
     "design_noise",
     "ellipsoid_level",
+    "follower_noise_bound",
     "gain_from_lyapunov",
+    "robust_term_allowance",
     "verify_gain",
 ]
 
@@ -1270,3 +1272,81 @@ def design_from_spec(spec: Any, *, delta_e: float) -> GainResult:
     return verify_gain(
         gain, alpha=alpha, eta=eta, mu1=mu1, mu2=mu2, b=b, delta_e=delta, margin=margin
     )
+
+
+def robust_term_allowance(P: Any, sigma: float, rho: float, delta_e: float) -> float:
+    r"""Worst-case contribution ``γ`` of the follower's robust term to ``V̇`` (our addition).
+
+    For a follower, ``V = eᵀPe`` also receives ``2wᵀ(−s − σ·w̃/max(‖w̃‖, ρ))`` with
+    ``w = BᵀPe``, ``w̃ = BᵀP(e + δ)`` and ``‖s‖ ≤ σ`` (Assumption 2). With
+    ``c = ‖BᵀP‖₂·√Δ_e ≥ ‖BᵀPδ‖`` this term is at most
+
+    .. math::
+        \gamma = \max\Bigl(4\sigma c,\; \frac{\sigma(\rho + c)^2}{2\rho}\Bigr)
+
+    (``4σc`` outside the boundary layer, ``σ(ρ+c)²/(2ρ)`` inside it), so that
+    ``V̇ ≤ −αV + b δᵀPδ + γ`` wherever the noise LMI holds. The paper's Remark 2 states a
+    follower bound without this term; theory.md §4 leaves it open. ``γ = 0`` when
+    ``σ = 0`` (the law is then the leader's linear law). Derivation: docs/theory-notes.md.
+
+    Parameters
+    ----------
+    P : array_like, shape (4, 4)
+        Lyapunov matrix of the design.
+    sigma : float
+        Assumed bound on the predecessor's acceleration, ≥ 0.
+    rho : float
+        Boundary-layer width, > 0.
+    delta_e : float
+        ``Δ_e = max ‖δ‖²``, ≥ 0.
+
+    Returns
+    -------
+    float
+        ``γ ≥ 0``.
+    """
+    P_mat = as_matrix(P, (4, 4), "P")
+    _check_positive("sigma", sigma, allow_zero=True)
+    _check_positive("rho", rho)
+    _check_positive("delta_e", delta_e, allow_zero=True)
+    if sigma == 0.0:
+        return 0.0
+    c = float(np.linalg.norm(B.T @ P_mat, 2)) * float(np.sqrt(delta_e))
+    return max(4.0 * sigma * c, sigma * (rho + c) ** 2 / (2.0 * rho))
+
+
+def follower_noise_bound(
+    P: Any, alpha: float, b: float, delta_e: float, sigma: float, rho: float
+) -> float:
+    r"""Steady-state error bound of a follower running law (22) under measurement noise.
+
+    From ``V̇ ≤ −αV + b δᵀPδ + γ`` (see :func:`robust_term_allowance`) and Lemma 1,
+
+    .. math::
+        \|e(\infty)\|^2 \le \frac{b\,\lambda_{max}(P)\,\Delta_e + \gamma}{\alpha\,\lambda_{min}(P)}
+
+    which reduces to theory.md §3's ``(b/α) κ(R) Δ_e`` when ``σ = 0``. It holds only while
+    Assumption 2 does (``‖s‖ ≤ σ`` for the predecessor).
+
+    Parameters
+    ----------
+    P : array_like, shape (4, 4)
+        Lyapunov matrix that certifies the noise LMI for ``alpha`` and ``b``.
+    alpha, b : float
+        Parameters of the certified noise LMI, > 0.
+    delta_e : float
+        ``Δ_e = max ‖δ‖²``.
+    sigma, rho : float
+        The follower's robust-term parameters.
+
+    Returns
+    -------
+    float
+        The bound on ``‖e(∞)‖``.
+    """
+    P_mat = as_matrix(P, (4, 4), "P")
+    alpha = _check_positive("alpha", alpha)
+    b = _check_positive("b", b)
+    eigs = np.linalg.eigvalsh(P_mat)
+    gamma = robust_term_allowance(P_mat, sigma, rho, delta_e)
+    return float(np.sqrt((b * eigs[-1] * delta_e + gamma) / (alpha * eigs[0])))

@@ -15,7 +15,7 @@ DEFAULT_SPEED_LIMIT: Final[float] = 2.0  # |v| max, m/s
 
 #: Default low-speed regularisation of the (u1, u2) -> (a, omega) map (theory.md §2):
 #: omega divides by sign(v) * max(|v|, v_min).
-DEFAULT_V_MIN: Final[float] = 0.05  # m/s
+DEFAULT_V_MIN: Final[float] = 0.01  # m/s
 
 #: Default width of the follower's continuous boundary layer (Remark 1, theory.md §4).
 DEFAULT_RHO: Final[float] = 1e-3

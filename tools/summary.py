@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from agents.lmi import robust_term_allowance
+from agents.offsets import make_offset
 from protocol.constants import STEADY_STATE_FRACTION
 from protocol.scenario import Scenario
 from tools.trajectory import Trajectory
@@ -30,6 +32,9 @@ __all__ = ["Check", "DesignInfo", "build_summary", "checks_for_robot", "steady_s
 #: Relative floor below which an error norm counts as "decayed to round-off": the
 #: decay check stops comparing there, since float64 cannot follow the bound further.
 _DECAY_FLOOR = 1e-9
+
+#: ``‖ḋ(t)‖`` below which the offset term ``φ`` of eq. (21) counts as vanished, m/s.
+PHI_TOLERANCE = 1e-9
 
 
 @dataclass(frozen=True)
@@ -111,32 +116,26 @@ def checks_for_robot(
     i = traj.column(robot_id)
     cert = design.certificate
     err = traj.error[:, i, :]
-    ticks = traj.ticks
-    ss = steady_state_start(ticks)
     checks: list[Check] = []
     certified = bool(cert.get("certified", False))
     alpha = cert.get("alpha")
-    phi_zero = True
-    assumption2_run = True
-    assumption2_steady = True
+    phi_zero = robot.is_leader or robot.offset.kind == "constant" or robot.feedforward
+    assumption2 = True
     if not robot.is_leader:
         j = traj.column(robot.follows)
-        s_pred = _norms(traj.accel[:, j, :])
-        peak = _max(s_pred)
-        assumption2_run = peak <= robot.sigma
-        assumption2_steady = _max(s_pred[ss:]) <= robot.sigma
+        peak = _max(_norms(traj.accel[:, j, :]))
+        assumption2 = peak <= robot.sigma
         checks.append(
             Check(
                 "assumption2",
                 robot_id,
                 "assumption",
-                assumption2_run,
+                assumption2,
                 peak,
                 robot.sigma,
                 f"max ||s|| of predecessor {robot.follows} over the run vs sigma",
             )
         )
-        phi_zero = robot.offset.kind == "constant" or robot.feedforward
 
     if design.method == "gain" and alpha is not None:
         checks.append(
@@ -151,27 +150,21 @@ def checks_for_robot(
             )
         )
 
-    def hypotheses(*, need_phi: bool, steady: bool) -> str:
+    # Theorem 2 / 5: ||K e(t)|| < eta for all t >= 0 when e(0) lies in the mu-box. Its
+    # hypotheses must hold from t = 0.
+    eta = cert.get("eta")
+    if eta is not None:
+        fb = _norms(err[:-1] @ design.K.T)
+        value = _max(fb)
         missing = []
         if not certified:
             missing.append("the gain is not certified")
-        if not robot.is_leader:
-            if need_phi and not phi_zero:
-                missing.append("the offset varies without feed-forward (phi != 0)")
-            if not (assumption2_steady if steady else assumption2_run):
-                missing.append("Assumption 2 did not hold")
-        return "; ".join(missing)
-
-    # Theorem 2 / 5: ||K e(t)|| < eta for all t when e(0) lies in the mu-box.
-    eta = cert.get("eta")
-    if eta is not None:
-        e0 = err[0]
-        fb = _norms(err[:-1] @ design.K.T)
-        value = _max(fb)
-        in_box = _e0_in_box(e0, cert["mu1"], cert["mu2"])
-        missing = hypotheses(need_phi=True, steady=False)
-        if not in_box:
-            missing = "; ".join(filter(None, ["e(0) is outside the certified box", missing]))
+        if not _e0_in_box(err[0], cert["mu1"], cert["mu2"]):
+            missing.append("e(0) is outside the certified box")
+        if not phi_zero:
+            missing.append("the offset varies without feed-forward (phi != 0)")
+        if not assumption2:
+            missing.append("Assumption 2 did not hold")
         checks.append(
             Check(
                 "feedback_bound",
@@ -180,41 +173,52 @@ def checks_for_robot(
                 None if missing else value < eta,
                 value,
                 float(eta),
-                missing or "max ||K e|| on the true error; e(0) in the certified box",
+                "; ".join(missing) or "max ||K e|| on the true error; e(0) in the certified box",
             )
         )
 
-    # Noise design: ||e(inf)|| <= sqrt((b/alpha) kappa Delta_e).
+    if alpha is None:
+        return checks
+    # Noise design (Lemma 1 and our follower extension): ||e(inf)|| <= noise_bound.
     bound = cert.get("noise_bound")
     if bound is not None and scenario.sensors.delta_e() > 0.0:
-        value = _max(_norms(err[ss:]))
-        missing = hypotheses(need_phi=False, steady=True)
-        checks.append(
-            Check(
-                "noise_bound",
-                robot_id,
-                "guarantee",
-                None if missing else value <= bound,
-                value,
-                float(bound),
-                missing or "max ||e|| over the last 10 % of the run",
+        if _has_odometry_noise(scenario):
+            checks.append(
+                Check(
+                    "noise_bound",
+                    robot_id,
+                    "guarantee",
+                    None,
+                    None,
+                    float(bound),
+                    "heading/speed noise is outside the bound's model",
+                )
             )
-        )
-
-    # Theorem 1 / 4 in noise-free runs: ||e(t)|| <= sqrt(kappa(P)) e^{-alpha (t-t0)/2} ||e(t0)||.
-    if (
-        alpha is not None
-        and scenario.sensors.delta_e() == 0.0
-        and not _has_odometry_noise(scenario)
-    ):
+        else:
+            checks.append(
+                _envelope_check(
+                    "noise_bound",
+                    scenario,
+                    traj,
+                    robot_id,
+                    design,
+                    float(alpha),
+                    float(bound) ** 2,
+                    certified,
+                )
+            )
+    # Theorem 1 / 4 in noise-free runs: ||e|| decays at alpha/2 (for a follower with
+    # sigma > 0, to the ball its boundary layer leaves).
+    if _noise_free(scenario):
+        residual_sq = 0.0
+        if not robot.is_leader:
+            lam_min = float(np.linalg.eigvalsh(design.P)[0])
+            residual_sq = robust_term_allowance(design.P, robot.sigma, robot.rho, 0.0) / (
+                float(alpha) * lam_min
+            )
         checks.append(
-            _decay_check(
-                scenario,
-                traj,
-                robot_id,
-                design,
-                float(alpha),
-                hypotheses(need_phi=True, steady=False),
+            _envelope_check(
+                "decay", scenario, traj, robot_id, design, float(alpha), residual_sq, certified
             )
         )
     return checks
@@ -225,51 +229,108 @@ def _has_odometry_noise(scenario: Scenario) -> bool:
     return s.heading.dist != "none" or s.speed.dist != "none"
 
 
-def _decay_check(
+def _noise_free(scenario: Scenario) -> bool:
+    return scenario.sensors.delta_e() == 0.0 and not _has_odometry_noise(scenario)
+
+
+def hypotheses_hold_from(scenario: Scenario, traj: Trajectory, robot_id: str) -> int:
+    """First tick from which the error-dynamics theorems' hypotheses hold to the end.
+
+    They hold at tick ``k`` when the (a, ω) map is exact (``|v| ≥ v_min``), no input of
+    the robot saturates, and, for a follower, its predecessor's acceleration is within
+    ``σ`` (Assumption 2) and the offset term ``φ = −ḋ`` is negligible (below
+    :data:`PHI_TOLERANCE`, unless feed-forward removes it). Returns ``traj.ticks`` when
+    they never do.
+    """
+    robot = scenario.robot(robot_id)
+    i = traj.column(robot_id)
+    bad = np.abs(traj.state[:-1, i, 3]) < robot.v_min
+    bad |= np.any(traj.cmd[:, i, :] != traj.requested[:, i, :], axis=1)
+    if not robot.is_leader:
+        j = traj.column(robot.follows)
+        bad |= _norms(traj.accel[:, j, :]) > robot.sigma
+        if robot.offset.kind != "constant" and not robot.feedforward:
+            offset = make_offset(robot.offset)
+            phi = np.array([math.hypot(*offset.sample(float(t))[1]) for t in traj.t[:-1]])
+            bad |= phi > PHI_TOLERANCE
+    idx = np.flatnonzero(bad)
+    return int(idx[-1]) + 1 if idx.size else 0
+
+
+def _envelope_check(
+    name: str,
     scenario: Scenario,
     traj: Trajectory,
     robot_id: str,
     design: DesignInfo,
     alpha: float,
-    missing: str,
+    residual_sq: float,
+    certified: bool,
 ) -> Check:
-    robot = scenario.robot(robot_id)
+    r"""Check ``‖e(t)‖² ≤ κ(P)·e^{−α(t−t0)}·‖e(t0)‖² + r²`` for every ``t ≥ t0``.
+
+    From ``V̇ ≤ −αV + c`` (Theorem 1/4 with ``c = 0``; Lemma 1 and
+    :func:`agents.lmi.robust_term_allowance` otherwise) it follows that
+    ``V(t) ≤ e^{−α(t−t0)} V(t0) + c/α``, hence the envelope, with ``r² = c/(α λmin(P))``.
+    ``t0`` is :func:`hypotheses_hold_from`; the check applies only when ``t0`` is no later
+    than the start of the steady-state window (the last 10 % of the run). For ``decay`` the value is the largest
+    ratio of ``‖e‖`` to the envelope (limit 1); for ``noise_bound`` it is the largest
+    ``‖e‖`` over the last 10 % of the run (limit ``r``), and the check also fails if ``‖e‖``
+    leaves the envelope anywhere after ``t0``.
+    """
+    if not certified:
+        return Check(name, robot_id, "guarantee", None, None, None, "the gain is not certified")
     i = traj.column(robot_id)
     err_norm = _norms(traj.error[:, i, :])
-    speed = np.abs(traj.state[:, i, 3])
-    saturated = np.any(traj.cmd[:, i, :] != traj.requested[:, i, :], axis=1)
-    # The linear error dynamics hold only where the (a, omega) map is exact (|v| >= v_min)
-    # and nothing saturates; the bound is checked from the first tick after which both
-    # stay true.
-    bad = np.concatenate([(speed[:-1] < robot.v_min) | saturated, [False]])
-    idx = np.flatnonzero(bad)
-    t0 = int(idx[-1]) + 1 if idx.size else 0
-    if missing:
-        return Check("decay", robot_id, "guarantee", None, None, 1.0, missing)
-    if t0 >= traj.ticks:
+    t0 = hypotheses_hold_from(scenario, traj, robot_id)
+    dt = scenario.sim.dt
+    limit = 1.0 if name == "decay" else math.sqrt(residual_sq)
+    if t0 > steady_state_start(traj.ticks):
         return Check(
-            "decay", robot_id, "guarantee", None, None, 1.0, "the (a, omega) map never became exact"
+            name,
+            robot_id,
+            "guarantee",
+            None,
+            None,
+            limit,
+            "the hypotheses (|v| >= v_min, no saturation, Assumption 2, phi = 0) did not hold "
+            f"over the last 10 % of the run (only from t = {t0 * dt:.2f} s)",
         )
     eigs = np.linalg.eigvalsh(design.P)
     kappa = float(eigs[-1] / eigs[0])
-    e_t0 = float(err_norm[t0])
     tail = err_norm[t0:]
-    if e_t0 == 0.0:
-        return Check("decay", robot_id, "guarantee", True, 0.0, 1.0, "e(t0) = 0")
-    dt = scenario.sim.dt
     elapsed = np.arange(tail.size) * dt
-    envelope = math.sqrt(kappa) * np.exp(-0.5 * alpha * elapsed) * e_t0
-    live = tail > _DECAY_FLOOR * e_t0
-    ratio = tail[live] / envelope[live]
-    value = _max(ratio)
+    transient_sq = kappa * np.exp(-alpha * elapsed) * float(tail[0]) ** 2
+    envelope = np.sqrt(transient_sq + residual_sq)
+    # float64 cannot follow an exponential to zero: compare only above a round-off floor.
+    live = tail > _DECAY_FLOOR * max(float(tail[0]), 1e-300)
+    ratio = _max(tail[live] / envelope[live]) if np.any(live) else 0.0
+    within = ratio <= 1.0
+    where = f"from t0 = {t0 * dt:.2f} s"
+    if name == "decay":
+        return Check(
+            name,
+            robot_id,
+            "guarantee",
+            within,
+            ratio,
+            1.0,
+            f"max ||e(t)|| / envelope {where} (residual r = {math.sqrt(residual_sq):.3g})",
+        )
+    ss = max(steady_state_start(traj.ticks), t0)
+    steady = _max(err_norm[ss:])
+    settled = float(transient_sq[ss - t0]) < 0.01 * residual_sq
+    note = f"max ||e|| over the last 10 % of the run; envelope {where} holds: max ratio {ratio:.3g}"
+    if not settled:
+        note += "; the transient term has not yet decayed below 1 % of the bound"
     return Check(
-        "decay",
+        name,
         robot_id,
         "guarantee",
-        value <= 1.0,
-        value,
-        1.0,
-        f"max ||e(t)|| / (sqrt(kappa) e^(-alpha (t-t0)/2) ||e(t0)||) from t0 = {t0 * dt:.2f} s",
+        within and (steady <= limit or not settled),
+        steady,
+        limit,
+        note,
     )
 
 
@@ -353,7 +414,7 @@ def build_summary(
         "sim_time": traj.ticks * scenario.sim.dt,
         "wall_time": wall_time,
         "ticks_per_second": traj.ticks / wall_time if wall_time > 0 else None,
-        "noise_free": scenario.sensors.delta_e() == 0.0 and not _has_odometry_noise(scenario),
+        "noise_free": _noise_free(scenario),
         "robots": robots,
         "checks": [c.to_dict() for c in checks],
         "passed": not failed,

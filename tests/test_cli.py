@@ -1,0 +1,219 @@
+"""The ``platoon`` command line, run as a real process the way a user runs it."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers import SCENARIOS, run_cli
+
+CASE2 = SCENARIOS / "paper-5.2-formation-case2-printed.toml"
+
+
+def _one_line_error(stderr: str) -> str:
+    lines = [ln for ln in stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, stderr
+    assert "Traceback" not in stderr
+    assert lines[0].startswith("platoon: error: ")
+    return lines[0]
+
+
+def _short_case2(tmp_path: Path, duration: float = 3.0) -> Path:
+    text = CASE2.read_text().replace("duration = 60.0", f"duration = {duration}")
+    path = tmp_path / "case2-short.toml"
+    path.write_text(text)
+    return path
+
+
+def test_run_in_process_writes_summary_trajectory_and_plots(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    res = run_cli("run", str(_short_case2(tmp_path)), "--in-process", "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    assert "PASSED" in res.stdout
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["mode"] == "in-process" and summary["passed"] is True
+    with np.load(out / "trajectory.npz") as z:
+        assert z["state"].shape == (summary["ticks"] + 1, 3, 4)
+    for png in (
+        "paths",
+        "velocity_error",
+        "position_error",
+        "relative_position",
+        "control_norm",
+        "inputs",
+    ):
+        assert (out / "plots" / f"{png}.png").stat().st_size > 5000
+
+
+def test_run_seed_override_is_recorded(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    res = run_cli(
+        "run",
+        str(_short_case2(tmp_path, 0.5)),
+        "--in-process",
+        "--out",
+        str(out),
+        "--seed",
+        "99",
+        "--no-plots",
+        "-q",
+    )
+    assert res.returncode == 0, res.stderr
+    assert json.loads((out / "summary.json").read_text())["seed"] == 99
+
+
+def test_failed_check_sets_exit_status_unless_allowed(tmp_path: Path) -> None:
+    text = (
+        _short_case2(tmp_path, 0.5)
+        .read_text()
+        .replace("alpha = 0.04, b = 1.6", "alpha = 0.04, eta = 0.04, mu1 = 4, mu2 = 0.3")
+    )
+    path = tmp_path / "uncertified.toml"
+    path.write_text(text)
+    res = run_cli(
+        "run", str(path), "--in-process", "--out", str(tmp_path / "a"), "--no-plots", "-q"
+    )
+    assert res.returncode == 1
+    assert "FAILED" in res.stdout
+    res = run_cli(
+        "run",
+        str(path),
+        "--in-process",
+        "--out",
+        str(tmp_path / "b"),
+        "--no-plots",
+        "-q",
+        "--allow-failed-checks",
+    )
+    assert res.returncode == 0
+
+
+@pytest.mark.parametrize(
+    ("mutation", "expected"),
+    [
+        (lambda t: t.replace("dt = 0.01", "dt = -0.01"), "sim.dt"),
+        (lambda t: t.replace('follows = "f1"', 'follows = "ghost"'), "ghost"),
+        (lambda t: t.replace("seed = 7", "seed = 7\nsped = 3"), "sim.sped"),
+        (lambda t: t + "\n[[[", "TOML"),
+    ],
+)
+def test_bad_scenario_is_one_line_exit_2(tmp_path: Path, mutation, expected: str) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text(mutation(CASE2.read_text()))
+    res = run_cli("run", str(path), "--in-process", "--out", str(tmp_path / "o"))
+    assert res.returncode == 2
+    line = _one_line_error(res.stderr)
+    assert "bad.toml" in line and expected.lower() in line.lower()
+
+
+def test_missing_scenario_file(tmp_path: Path) -> None:
+    res = run_cli("run", str(tmp_path / "nope.toml"), "--in-process")
+    assert res.returncode == 2
+    assert "nope.toml" in _one_line_error(res.stderr)
+
+
+def test_infeasible_design_in_scenario_names_robot(tmp_path: Path) -> None:
+    text = _short_case2(tmp_path, 0.5).read_text()
+    gain = "K = [[-1.6724, 0.0, -0.7615, 0.0], [0.0, -1.6724, 0.0, -0.7615]], alpha = 0.04, b = 1.6"
+    infeasible = 'method = "input-bound", alpha = 0.04, eta = 0.001, mu1 = 4, mu2 = 0.3'
+    # Only the first robot (the leader) gets the infeasible design.
+    text = text.replace(f'method = "gain", {gain}', infeasible, 1)
+    path = tmp_path / "infeasible.toml"
+    path.write_text(text)
+    res = run_cli("run", str(path), "--in-process", "--out", str(tmp_path / "o"))
+    assert res.returncode == 3
+    line = _one_line_error(res.stderr)
+    assert "leader" in line and "eta" in line
+
+
+def test_design_input_bound_json() -> None:
+    res = run_cli(
+        "design",
+        "--method",
+        "input-bound",
+        "--alpha",
+        "0.04",
+        "--eta",
+        "0.04",
+        "--mu1",
+        "4",
+        "--mu2",
+        "0.3",
+        "--json",
+    )
+    assert res.returncode == 0, res.stderr
+    data = json.loads(res.stdout)
+    K, P = np.array(data["K"]), np.array(data["P"])
+    assert K.shape == (2, 4) and P.shape == (4, 4)
+    cert = data["certificate"]
+    assert cert["certified"] is True
+    assert min(cert["lmi_margins"].values()) > 0
+    assert all(re < 0 for re, _ in cert["closed_loop_eigenvalues"])
+
+
+def test_design_table_output() -> None:
+    res = run_cli(
+        "design", "--method", "noise", "--alpha", "0.04", "--b", "1.55", "--delta-e", "2e-6"
+    )
+    assert res.returncode == 0, res.stderr
+    assert "certificate" in res.stdout and "noise_bound" in res.stdout
+
+
+@pytest.mark.parametrize(
+    ("gain", "status"), [("-0.0007,-0.0469", 0), ("-0.0007,-0.0420", 0), ("-1.6724,-0.7615", 1)]
+)
+def test_verify_printed_gains(gain: str, status: int) -> None:
+    res = run_cli(
+        "design",
+        "--verify-gain",
+        gain,
+        "--alpha",
+        "0.04",
+        "--eta",
+        "0.04",
+        "--mu1",
+        "4",
+        "--mu2",
+        "0.3",
+        "--json",
+    )
+    assert res.returncode == status, res.stderr
+    assert json.loads(res.stdout)["certificate"]["certified"] is (status == 0)
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (
+            [
+                "--method",
+                "input-bound",
+                "--alpha",
+                "0.04",
+                "--eta",
+                "0.001",
+                "--mu1",
+                "4",
+                "--mu2",
+                "0.3",
+            ],
+            "eta",
+        ),
+        (["--method", "input-bound", "--alpha", "0.04"], "--eta"),
+        (["--verify-gain", "1,2,3", "--alpha", "0.04"], "--verify-gain"),
+        (["--method", "decay", "--alpha", "-1"], "alpha"),
+        ([], "--method"),
+    ],
+)
+def test_design_errors_are_one_line(args: list[str], needle: str) -> None:
+    res = run_cli("design", *args)
+    assert res.returncode in (2, 3)
+    assert needle in _one_line_error(res.stderr)
+
+
+def test_distributed_mode_not_yet_built_is_a_clear_error(tmp_path: Path) -> None:
+    res = run_cli("run", str(_short_case2(tmp_path, 0.5)))
+    assert res.returncode == 2
+    assert "--in-process" in _one_line_error(res.stderr)
