@@ -8,13 +8,22 @@ status (docs/cli.md), never a traceback:
 1     a guarantee check failed (``run``), or a gain did not certify (``design --verify-gain``)
 2     bad input: a bad scenario file, flag or value
 3     an LMI design is infeasible or its solver failed
-4     the run itself failed (a step-contract violation)
+4     the run itself failed (a step-contract violation, the abort policy, a failed child)
+5     start-up timed out (the message names the missing agents)
+6     the bus could not be opened (port in use, endpoint unreachable)
+7     an agent lost its world before the end of the run
+130   interrupted (Ctrl-C or SIGTERM); every child process has been stopped
 ====  ==========================================================
 """
 
 from __future__ import annotations
 
+import ctypes
 import json
+import logging
+import os
+import re
+import signal
 import sys
 from pathlib import Path
 from typing import Any, NoReturn
@@ -22,6 +31,8 @@ from typing import Any, NoReturn
 import click
 
 from protocol.errors import DesignError, PlatoonError, ScenarioError, StepContractError
+from protocol.scenario import Scenario
+from tools.launcher import DIE_WITH_PARENT_ENV
 
 __all__ = ["main"]
 
@@ -30,6 +41,10 @@ EXIT_CHECKS_FAILED = 1
 EXIT_BAD_INPUT = 2
 EXIT_DESIGN = 3
 EXIT_RUNTIME = 4
+EXIT_TIMEOUT = 5
+EXIT_BUS = 6
+EXIT_WORLD_LOST = 7
+EXIT_INTERRUPTED = 130
 
 
 def _fail(message: str, status: int) -> NoReturn:
@@ -38,17 +53,118 @@ def _fail(message: str, status: int) -> NoReturn:
 
 
 def _exit_status(exc: PlatoonError) -> int:
+    from agents.process import WorldLost
+    from world.process import StartupTimeout, WorldFailure
+
     if isinstance(exc, DesignError):
         return EXIT_DESIGN
-    if isinstance(exc, StepContractError):
+    if isinstance(exc, StartupTimeout):
+        return EXIT_TIMEOUT
+    if isinstance(exc, WorldLost):
+        return EXIT_WORLD_LOST
+    if isinstance(exc, (StepContractError, WorldFailure)):
         return EXIT_RUNTIME
     return EXIT_BAD_INPUT
+
+
+def _zenoh_message(exc: Exception) -> str:
+    """Zenoh's error text without its Rust source location."""
+    text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    return re.sub(r" at /\S+\.rs:\d+\.?", "", text).strip()
+
+
+def die_with_parent() -> None:
+    """Ask the kernel to SIGTERM this process when the launcher that started it dies.
+
+    Only when the launcher set ``PLATOON_DIE_WITH_PARENT`` to its pid (Linux only);
+    a process started by hand is unaffected.
+    """
+    parent = os.environ.get(DIE_WITH_PARENT_ENV)
+    if not parent or not sys.platform.startswith("linux"):
+        return
+    libc = ctypes.CDLL(None, use_errno=True)
+    pr_set_pdeathsig = 1
+    libc.prctl(pr_set_pdeathsig, signal.SIGTERM)
+    if str(os.getppid()) != parent:  # the launcher died before prctl took effect
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
+def _setup_logging(verbose: bool) -> None:
+    logging.basicConfig(
+        level=logging.INFO if verbose else logging.WARNING,
+        format="%(name)s: %(levelname)s: %(message)s",
+        stream=sys.stderr,
+    )
+
+
+def _scenario_with_overrides(path: Path, seed: int | None, noise_free: bool) -> Scenario:
+    from protocol.scenario import load_scenario
+
+    scenario = load_scenario(path)
+    if seed is not None or noise_free:
+        scenario = scenario.with_overrides(seed=seed, noise_free=noise_free)
+    return scenario
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="platoon")
 def cli() -> None:
     """Simulate and control platoons of wheeled mobile robots (LMI designs)."""
+
+
+_CLOCK = click.Choice(["lockstep", "realtime"])
+_POLICY = click.Choice(["hold-brake", "abort"])
+
+
+def _runtime_options(f: Any) -> Any:
+    """Options shared by ``run`` (distributed) and ``world``."""
+    f = click.option(
+        "--hold",
+        "hold_s",
+        type=click.FloatRange(min=0.0),
+        default=0.5,
+        show_default=True,
+        help="Sim seconds a robot without commands holds its last one before braking.",
+    )(f)
+    f = click.option(
+        "--policy",
+        type=_POLICY,
+        default="hold-brake",
+        show_default=True,
+        help="What a robot gets when its agent is lost or late.",
+    )(f)
+    f = click.option(
+        "--startup-timeout",
+        "startup_timeout_s",
+        type=click.FloatRange(min=0.0, min_open=True),
+        default=60.0,
+        show_default=True,
+        help="Wall seconds to wait for every agent.",
+    )(f)
+    f = click.option(
+        "--deadline",
+        "deadline_s",
+        type=click.FloatRange(min=0.0, min_open=True),
+        default=5.0,
+        show_default=True,
+        help="Lockstep: wall seconds to wait for a tick's commands.",
+    )(f)
+    f = click.option(
+        "--clock", type=_CLOCK, default="lockstep", show_default=True, help="Lockstep or realtime."
+    )(f)
+    return f
+
+
+def _override_options(f: Any) -> Any:
+    f = click.option(
+        "--noise-free",
+        is_flag=True,
+        help="Turn every sensor's noise off (enables the decay checks).",
+    )(f)
+    f = click.option(
+        "--seed", type=click.IntRange(min=0), default=None, help="Override the scenario's seed."
+    )(f)
+    return f
 
 
 @cli.command()
@@ -66,11 +182,16 @@ def cli() -> None:
     default=None,
     help="Output directory [default: out/<scenario name>].",
 )
+@_override_options
+@_runtime_options
 @click.option(
-    "--seed", type=click.IntRange(min=0), default=None, help="Override the scenario's seed."
+    "--run", "run_id", default=None, help="Run id for the bus keys [default: <name>-<random>]."
 )
 @click.option(
-    "--noise-free", is_flag=True, help="Turn every sensor's noise off (enables the decay checks)."
+    "--listen",
+    default=None,
+    metavar="ENDPOINT",
+    help="Where the world listens [default: a free port on 127.0.0.1].",
 )
 @click.option("--no-plots", is_flag=True, help="Skip the PNG figures.")
 @click.option(
@@ -83,32 +204,197 @@ def run(
     out_dir: Path | None,
     seed: int | None,
     noise_free: bool,
+    clock: str,
+    deadline_s: float,
+    startup_timeout_s: float,
+    policy: str,
+    hold_s: float,
+    run_id: str | None,
+    listen: str | None,
     no_plots: bool,
     allow_failed_checks: bool,
     quiet: bool,
 ) -> None:
-    """Run SCENARIO and write summary.json, trajectory.npz and plots to --out."""
+    """Run SCENARIO and write summary.json, trajectory.npz and plots to --out.
+
+    By default the world and one agent per robot run as separate processes on a Zenoh
+    bus; --in-process runs the reference loop in this process instead.
+    """
+    from tools.launcher import LaunchError, LaunchOptions
     from tools.run_cmd import run_scenario
 
-    if not in_process:
-        _fail(
-            "the distributed runtime is not built yet (issue 'Distributed runtime'); "
-            "use --in-process",
-            EXIT_BAD_INPUT,
-        )
     try:
-        passed = run_scenario(
-            scenario,
+        if in_process:
+            passed = run_scenario(
+                scenario,
+                out_dir=out_dir,
+                seed=seed,
+                noise_free=noise_free,
+                plots=not no_plots,
+                quiet=quiet,
+            )
+        else:
+            launch = LaunchOptions(
+                out_dir=Path("."),
+                clock=clock,
+                run_id=run_id,
+                listen=listen,
+                seed=seed,
+                noise_free=noise_free,
+                deadline_s=deadline_s,
+                startup_timeout_s=startup_timeout_s,
+                policy=policy,
+                hold_s=hold_s,
+            )
+            passed = run_scenario(
+                scenario,
+                out_dir=out_dir,
+                seed=seed,
+                noise_free=noise_free,
+                plots=not no_plots,
+                quiet=quiet,
+                launch=launch,
+            )
+    except LaunchError as exc:
+        _fail(str(exc), exc.status if exc.status > 0 else EXIT_RUNTIME)
+    except PlatoonError as exc:
+        _fail(str(exc), _exit_status(exc))
+    except KeyboardInterrupt:
+        _fail("interrupted; every child process was stopped", EXIT_INTERRUPTED)
+    if not passed and not allow_failed_checks:
+        sys.exit(EXIT_CHECKS_FAILED)
+
+
+@cli.command()
+@click.argument("scenario", type=click.Path(dir_okay=False, path_type=Path))
+@click.option(
+    "--listen",
+    "listen",
+    multiple=True,
+    metavar="ENDPOINT",
+    help="Endpoint to listen on (repeatable) [default: tcp/127.0.0.1:7447].",
+)
+@click.option(
+    "--mode",
+    type=click.Choice(["peer", "router"]),
+    default="peer",
+    show_default=True,
+    help="Zenoh mode of the world's session (agents connect to it as clients).",
+)
+@click.option(
+    "--run", "run_id", default="default", show_default=True, help="Run id for the bus keys."
+)
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Write trajectory.npz and world.json here.",
+)
+@_override_options
+@_runtime_options
+@click.option("--verbose", "-v", is_flag=True, help="Log every event to stderr.")
+def world(
+    scenario: Path,
+    listen: tuple[str, ...],
+    mode: str,
+    run_id: str,
+    out_dir: Path | None,
+    seed: int | None,
+    noise_free: bool,
+    clock: str,
+    deadline_s: float,
+    startup_timeout_s: float,
+    policy: str,
+    hold_s: float,
+    verbose: bool,
+) -> None:
+    """Serve SCENARIO's world on the bus: integrate every robot, publish measurements."""
+    import zenoh
+
+    from protocol.keys import check_run_id
+    from tools.zconfig import DEFAULT_ENDPOINT, hub_config
+    from world.process import WorldOptions, serve
+
+    die_with_parent()
+    _setup_logging(verbose)
+    try:
+        check_run_id(run_id)
+        scen = _scenario_with_overrides(scenario, seed, noise_free)
+        conf = hub_config(list(listen) or [DEFAULT_ENDPOINT], mode=mode)
+        opts = WorldOptions(
+            run=run_id,
+            clock=clock,
+            deadline_s=deadline_s,
+            startup_timeout_s=startup_timeout_s,
+            policy=policy,
+            hold_s=hold_s,
             out_dir=out_dir,
             seed=seed,
             noise_free=noise_free,
-            plots=not no_plots,
-            quiet=quiet,
         )
+        serve(conf, scen, opts, status=lambda word: click.echo(f"platoon-world {run_id}: {word}"))
     except PlatoonError as exc:
         _fail(str(exc), _exit_status(exc))
-    if not passed and not allow_failed_checks:
-        sys.exit(EXIT_CHECKS_FAILED)
+    except zenoh.ZError as exc:
+        _fail(f"bus: {_zenoh_message(exc)}", EXIT_BUS)
+    except KeyboardInterrupt:
+        _fail("interrupted", EXIT_INTERRUPTED)
+
+
+@cli.command()
+@click.argument("scenario", type=click.Path(dir_okay=False, path_type=Path), required=False)
+@click.option("--robot", required=True, help="Id of the robot this agent controls.")
+@click.option(
+    "--connect",
+    "connect",
+    multiple=True,
+    metavar="ENDPOINT",
+    help="The world's endpoint (repeatable) [default: tcp/127.0.0.1:7447].",
+)
+@click.option("--run", "run_id", default=None, help="Run id [default: the only run that answers].")
+@_override_options
+@click.option(
+    "--fetch-timeout",
+    "fetch_timeout_s",
+    type=click.FloatRange(min=0.0, min_open=True),
+    default=30.0,
+    show_default=True,
+    help="Wall seconds to wait for the world's scenario.",
+)
+@click.option("--verbose", "-v", is_flag=True, help="Log to stderr.")
+def agent(
+    scenario: Path | None,
+    robot: str,
+    connect: tuple[str, ...],
+    run_id: str | None,
+    seed: int | None,
+    noise_free: bool,
+    fetch_timeout_s: float,
+    verbose: bool,
+) -> None:
+    """Control one robot: solve its gains, then answer every measurement with (a, omega).
+
+    Without SCENARIO the agent fetches the scenario from the world.
+    """
+    import zenoh
+
+    from agents.process import AgentOptions, serve
+    from tools.zconfig import DEFAULT_ENDPOINT, client_config
+
+    die_with_parent()
+    _setup_logging(verbose)
+    try:
+        scen = None if scenario is None else _scenario_with_overrides(scenario, seed, noise_free)
+        conf = client_config(list(connect) or [DEFAULT_ENDPOINT])
+        opts = AgentOptions(robot=robot, run=run_id, fetch_timeout_s=fetch_timeout_s)
+        serve(conf, opts, scen, status=lambda word: click.echo(f"platoon-agent {robot}: {word}"))
+    except PlatoonError as exc:
+        _fail(f"agent {robot}: {exc}", _exit_status(exc))
+    except zenoh.ZError as exc:
+        _fail(f"agent {robot}: bus: {_zenoh_message(exc)}", EXIT_BUS)
+    except KeyboardInterrupt:
+        _fail(f"agent {robot}: interrupted", EXIT_INTERRUPTED)
 
 
 def _parse_gain(text: str) -> list[list[float]]:

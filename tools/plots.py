@@ -1,6 +1,6 @@
 """PNG figures of a run: the analogues of the paper's Figs. 4–15.
 
-:func:`make_plots` draws, from a :class:`tools.trajectory.Trajectory`:
+:func:`make_plots` draws, from a :class:`protocol.trajectory.Trajectory`:
 
 =========================  =============================================  ==============
 file                       content                                        paper
@@ -29,7 +29,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from tools.trajectory import Trajectory
+from protocol.trajectory import Trajectory
 
 __all__ = ["MAX_POINTS", "make_plots"]
 

@@ -18,7 +18,7 @@ from agents.offsets import make_offset
 from agents.references import make_reference
 from protocol.errors import StepContractError
 from protocol.scenario import Scenario
-from tools.trajectory import Trajectory
+from protocol.trajectory import Trajectory
 from world.world import Status, World
 
 __all__ = ["RunResult", "fill_true_errors", "run_in_process"]

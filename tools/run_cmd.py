@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -12,6 +13,9 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
 from protocol.scenario import Scenario, load_scenario
+from protocol.trajectory import Trajectory
+from tools.launcher import LaunchOptions
+from tools.launcher import launch as launch_run
 from tools.reference import RunResult, run_in_process
 from tools.summary import DesignInfo, build_summary
 
@@ -42,22 +46,20 @@ def summarise_in_process(result: RunResult) -> dict[str, Any]:
 
 
 def write_outputs(
-    result: RunResult, summary: dict[str, Any], out_dir: Path, *, plots: bool
+    scenario: Scenario, traj: Trajectory, summary: dict[str, Any], out_dir: Path, *, plots: bool
 ) -> list[Path]:
     """Write ``summary.json``, ``trajectory.npz`` and (optionally) ``plots/*.png``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     written = [out_dir / "summary.json", out_dir / "trajectory.npz"]
     written[0].write_text(json.dumps(summary, indent=2, allow_nan=True) + "\n")
-    result.trajectory.save(written[1])
+    traj.save(written[1])
     if plots:
         from tools.plots import make_plots
 
-        scen = result.scenario
         eta = {r: summary["robots"][r]["eta"] for r in summary["robots"]}
-        sigma = {r.id: r.sigma for r in scen.robots if not r.is_leader}
-        written += make_plots(
-            result.trajectory, out_dir / "plots", title=scen.name, eta=eta, sigma=sigma
-        )
+        sigma = {r.id: r.sigma for r in scenario.robots if not r.is_leader}
+        written += make_plots(traj, out_dir / "plots", title=scenario.name, eta=eta, sigma=sigma)
+
     return written
 
 
@@ -128,12 +130,22 @@ def run_scenario(
     noise_free: bool,
     plots: bool,
     quiet: bool,
+    launch: LaunchOptions | None = None,
 ) -> bool:
-    """Run a scenario in-process and write its outputs; return whether it passed."""
+    """Run a scenario and write its outputs; return whether it passed.
+
+    With ``launch`` the run is distributed (:func:`tools.launcher.launch`), else in-process.
+    """
     scenario: Scenario = load_scenario(path)
     if seed is not None or noise_free:
         scenario = scenario.with_overrides(seed=seed, noise_free=noise_free)
     out = out_dir if out_dir is not None else Path("out") / scenario.name
+    if launch is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        summary = launch_run(path, load_scenario(path), replace(launch, out_dir=out))
+        traj = Trajectory.load(out / "trajectory.npz")
+        write_outputs(scenario, traj, summary, out, plots=plots)
+        return _report(summary, out, quiet)
     console = Console(stderr=True)
     show_bar = sys.stderr.isatty() and not quiet
     if show_bar:
@@ -152,7 +164,11 @@ def run_scenario(
     else:
         result = run_in_process(scenario)
     summary = summarise_in_process(result)
-    write_outputs(result, summary, out, plots=plots)
+    write_outputs(result.scenario, result.trajectory, summary, out, plots=plots)
+    return _report(summary, out, quiet)
+
+
+def _report(summary: dict[str, Any], out: Path, quiet: bool) -> bool:
     out_console = Console()
     if not quiet:
         print_summary(summary, out_console)

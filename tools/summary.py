@@ -25,7 +25,7 @@ from agents.lmi import robust_term_allowance
 from agents.offsets import make_offset
 from protocol.constants import STEADY_STATE_FRACTION
 from protocol.scenario import Scenario
-from tools.trajectory import Trajectory
+from protocol.trajectory import Trajectory
 
 __all__ = ["Check", "DesignInfo", "build_summary", "checks_for_robot", "steady_state_start"]
 
@@ -273,8 +273,9 @@ def _envelope_check(
     :func:`agents.lmi.robust_term_allowance` otherwise) it follows that
     ``V(t) ≤ e^{−α(t−t0)} V(t0) + c/α``, hence the envelope, with ``r² = c/(α λmin(P))``.
     ``t0`` is :func:`hypotheses_hold_from`; the check applies only when ``t0`` is no later
-    than the start of the steady-state window (the last 10 % of the run). For ``decay`` the value is the largest
-    ratio of ``‖e‖`` to the envelope (limit 1); for ``noise_bound`` it is the largest
+    than the start of the steady-state window (the last 10 % of the run). For ``decay``
+    the value is the largest ratio of ``‖e‖`` to the envelope (limit 1); for
+    ``noise_bound`` it is the largest
     ``‖e‖`` over the last 10 % of the run (limit ``r``), and the check also fails if ``‖e‖``
     leaves the envelope anywhere after ``t0``.
     """

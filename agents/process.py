@@ -1,0 +1,251 @@
+"""The agent process: one robot's controller on the bus.
+
+Start-up: fetch the scenario from the world (checking it equals the file given, if any),
+solve this robot's gains, publish them on ``agent/<robot>/gains`` (and serve them to
+queries), subscribe to ``meas/<robot>``, and only then declare the liveliness token
+``alive/agent/<robot>``: the world starts tick 0 when every token is present.
+
+Loop: one reply on ``cmd/<robot>`` per measurement, computed from that measurement alone
+(the controllers are fully decentralised). The agent exits when the world announces the
+end of the run, or reports the world's loss when its token disappears first.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import zenoh
+
+from agents.build import Controller, build_controller
+from protocol.bus import CMD_QOS, DATA_QOS, Inbox
+from protocol.errors import PlatoonError
+from protocol.keys import SCENARIO_ANY_RUN, RunKeys, check_run_id
+from protocol.scenario import Scenario, parse_scenario
+from protocol.wire import (
+    CmdMsg,
+    GainsMsg,
+    ProtocolError,
+    decode_event,
+    decode_meas,
+    decode_scenario,
+    encode,
+)
+
+__all__ = ["AgentFailure", "AgentOptions", "WorldLost", "fetch_scenario", "serve"]
+
+log = logging.getLogger("platoon.agent")
+
+
+class AgentFailure(PlatoonError, RuntimeError):
+    """The agent could not start or lost its world; the message says why."""
+
+
+class WorldLost(AgentFailure):
+    """The world's liveliness token disappeared before it announced the end of the run."""
+
+
+@dataclass(frozen=True)
+class AgentOptions:
+    """How an agent runs.
+
+    Attributes
+    ----------
+    robot : str
+        Which robot of the scenario this agent controls.
+    run : str or None
+        Run id; None asks the bus and requires exactly one run to answer.
+    fetch_timeout_s : float
+        Wall time to wait for the world's scenario and liveliness.
+    """
+
+    robot: str
+    run: str | None = None
+    fetch_timeout_s: float = 30.0
+
+
+def fetch_scenario(
+    session: zenoh.Session, run: str | None, timeout_s: float
+) -> tuple[str, Scenario]:
+    """Ask the world for its scenario; return ``(run, scenario)``.
+
+    With ``run = None`` every world on the bus is asked, and exactly one must answer.
+    Queries are retried until ``timeout_s`` passes, since the world may still be starting.
+    """
+    selector = SCENARIO_ANY_RUN if run is None else RunKeys(run).scenario
+    deadline = time.monotonic() + timeout_s
+    while True:
+        left = deadline - time.monotonic()
+        replies = list(session.get(selector, timeout=max(0.1, min(2.0, left))))
+        found: dict[str, Scenario] = {}
+        for reply in replies:
+            sample = reply.ok
+            if sample is None:
+                continue
+            key = str(sample.key_expr)
+            key_run = key.split("/")[1]
+            try:
+                msg = decode_scenario(sample.payload.to_bytes(), run=key_run)
+            except ProtocolError as exc:
+                raise AgentFailure(f"the world at {key} sent a bad scenario: {exc}") from None
+            found[key_run] = parse_scenario(
+                msg.text, f"{msg.source} (from the world of run {key_run})"
+            )
+        if len(found) == 1:
+            ((run_id, scenario),) = found.items()
+            return run_id, scenario
+        if len(found) > 1:
+            raise AgentFailure(
+                f"several runs answer ({', '.join(sorted(found))}); choose one with --run"
+            )
+        if time.monotonic() >= deadline:
+            what = "any run" if run is None else f"run {run!r}"
+            raise AgentFailure(f"no world answered for {what} within {timeout_s:g} s")
+
+
+class _Agent:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        run: str,
+        scenario: Scenario,
+        controller: Controller,
+        startup_s: float,
+    ):
+        self.session = session
+        self.run = run
+        self.keys = RunKeys(run)
+        self.robot = controller.robot
+        self.law = controller.law
+        self.inbox = Inbox()
+        self.seq_cmd = 0
+        self.rejected = 0
+        key = self.keys.gains(self.robot)
+        d = controller.design
+        self.gains_payload = encode(
+            GainsMsg(
+                run=run,
+                seq=0,
+                k=0,
+                robot=self.robot,
+                method=d.method,
+                K=tuple(tuple(r) for r in d.K.tolist()),
+                P=tuple(tuple(r) for r in d.P.tolist()),
+                certificate=d.certificate.to_dict(),
+                startup_s=startup_s,
+            )
+        )
+        self.cmd_pub = session.declare_publisher(self.keys.cmd(self.robot), **CMD_QOS)
+        self.gains_pub = session.declare_publisher(key, **DATA_QOS)
+        self.gains_q = session.declare_queryable(key, self.inbox.sink("gains_query"))
+        self.meas_sub = session.declare_subscriber(
+            self.keys.meas(self.robot), self.inbox.sink("meas")
+        )
+        self.event_sub = session.declare_subscriber(self.keys.events, self.inbox.sink("event"))
+        self.world_sub = session.liveliness().declare_subscriber(
+            self.keys.alive_world, self.inbox.sink("world"), history=True
+        )
+        self.gains_pub.put(self.gains_payload)
+        self.token = session.liveliness().declare_token(self.keys.alive_agent(self.robot))
+
+    def close(self) -> None:
+        for entity in (self.token, self.meas_sub, self.event_sub, self.world_sub, self.gains_q):
+            entity.undeclare()
+
+    def loop(self) -> int:
+        """Serve until the run stops; return the number of commands sent."""
+        world_seen = False
+        while True:
+            got = self.inbox.get(None)
+            if got is None:
+                continue
+            tag, item = got
+            if tag == "meas":
+                try:
+                    msg = decode_meas(item.payload.to_bytes(), run=self.run, robot=self.robot)
+                except ProtocolError as exc:
+                    self.rejected += 1
+                    log.warning("rejected a measurement: %s", exc)
+                    continue
+                cmd = self.law.step(msg.meas)
+                self.cmd_pub.put(encode(CmdMsg(run=self.run, seq=self.seq_cmd, cmd=cmd)))
+                self.seq_cmd += 1
+            elif tag == "event":
+                try:
+                    ev = decode_event(item.payload.to_bytes(), run=self.run)
+                except ProtocolError:
+                    self.rejected += 1
+                    continue
+                if ev.kind == "stop":
+                    return self.seq_cmd
+            elif tag == "world":
+                if item.kind == zenoh.SampleKind.PUT:
+                    world_seen = True
+                elif world_seen:
+                    raise WorldLost(
+                        f"the world of run {self.run} disappeared before the end of the run"
+                    )
+            elif tag == "gains_query":
+                with item:
+                    item.reply(self.keys.gains(self.robot), self.gains_payload)
+
+
+def serve(
+    conf: zenoh.Config,
+    opts: AgentOptions,
+    scenario: Scenario | None,
+    status: Callable[[str], None] = lambda line: None,
+) -> int:
+    """Run one agent until the world stops the run.
+
+    Parameters
+    ----------
+    conf : zenoh.Config
+        Session configuration (connect endpoint etc.), see :mod:`tools.zconfig`.
+    opts : AgentOptions
+        Robot id, run id, timeouts.
+    scenario : Scenario or None
+        The scenario; None fetches it from the world's queryable.
+    status : callable
+        Called with status lines (``ready``) for a launcher to follow.
+
+    Returns
+    -------
+    int
+        Number of commands sent.
+
+    Raises
+    ------
+    AgentFailure
+        No world, several runs, or the world disappeared mid-run.
+    protocol.errors.DesignError
+        The robot's LMI design is infeasible (the message names the robot).
+    """
+    t0 = time.perf_counter()
+    if opts.run is not None:
+        check_run_id(opts.run)
+    with zenoh.open(conf) as session:
+        run, served = fetch_scenario(session, opts.run, opts.fetch_timeout_s)
+        if scenario is None:
+            scenario = served
+        elif scenario != served:
+            raise AgentFailure(
+                f"scenario {scenario.source} differs from the one the world of run {run} serves "
+                f"({served.source}); pass the same file and overrides, or none"
+            )
+        try:
+            scenario.robot(opts.robot)
+        except KeyError:
+            ids = ", ".join(r.id for r in scenario.robots)
+            raise AgentFailure(
+                f"robot {opts.robot!r} is not in scenario {scenario.name!r} (ids: {ids})"
+            ) from None
+        controller = build_controller(scenario, opts.robot)
+        agent = _Agent(session, run, scenario, controller, time.perf_counter() - t0)
+        try:
+            status("ready")
+            return agent.loop()
+        finally:
+            agent.close()

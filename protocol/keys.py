@@ -1,0 +1,134 @@
+"""The Zenoh key layout of a run. Every key of run ``<run>`` lives under ``platoon/<run>/``.
+
+========================================  ===========  =====================================
+key                                       direction    payload (:mod:`protocol.wire`)
+========================================  ===========  =====================================
+``platoon/<run>/meas/<robot>``            world→agent  ``meas``: one per tick per live robot
+``platoon/<run>/cmd/<robot>``             agent→world  ``cmd``: one reply per ``meas``
+``platoon/<run>/state/<robot>``           world→all    ``state``: ground truth per tick
+``platoon/<run>/agent/<robot>/gains``     agent→all    ``gains``: K, P, certificate (put once,
+                                                       and served by a queryable)
+``platoon/<run>/events``                  world→all    ``event``: start, stop, deadline misses,
+                                                       agents lost and joined, rejections
+``platoon/<run>/scenario``                queryable    ``scenario``: the scenario text, served
+                                                       by the world
+``platoon/<run>/alive/world``             liveliness   the world is up
+``platoon/<run>/alive/agent/<robot>``     liveliness   agent ``<robot>`` is up, gains solved
+========================================  ===========  =====================================
+
+Run ids and robot ids are single key segments: ``[A-Za-z0-9_-]``, 1–64 characters.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import Final
+
+from protocol.errors import PlatoonError
+
+__all__ = [
+    "PREFIX",
+    "RUN_ID_PATTERN",
+    "SCENARIO_ANY_RUN",
+    "KeyLayoutError",
+    "RunKeys",
+    "check_run_id",
+]
+
+PREFIX: Final[str] = "platoon"
+RUN_ID_PATTERN: Final[str] = r"^[A-Za-z0-9_-]{1,64}$"
+_SEGMENT = re.compile(RUN_ID_PATTERN)
+
+
+class KeyLayoutError(PlatoonError, ValueError):
+    """A run id or robot id that cannot be a key segment."""
+
+
+def check_run_id(run: str) -> str:
+    """Return ``run`` if it is a valid run id, else raise :class:`KeyLayoutError`."""
+    if not isinstance(run, str) or not _SEGMENT.match(run):
+        raise KeyLayoutError(f"run id {run!r} must match {RUN_ID_PATTERN}")
+    return run
+
+
+@dataclass(frozen=True, slots=True)
+class RunKeys:
+    """The keys of one run."""
+
+    run: str
+
+    def __post_init__(self) -> None:
+        check_run_id(self.run)
+
+    @property
+    def root(self) -> str:
+        """``platoon/<run>``."""
+        return f"{PREFIX}/{self.run}"
+
+    @property
+    def everything(self) -> str:
+        """``platoon/<run>/**``: every key of the run (for recorders and viewers)."""
+        return f"{self.root}/**"
+
+    def meas(self, robot: str) -> str:
+        """World → agent measurements of ``robot``."""
+        return f"{self.root}/meas/{robot}"
+
+    def cmd(self, robot: str) -> str:
+        """Agent → world commands of ``robot``."""
+        return f"{self.root}/cmd/{robot}"
+
+    @property
+    def cmd_all(self) -> str:
+        """Every robot's command key."""
+        return f"{self.root}/cmd/*"
+
+    def state(self, robot: str) -> str:
+        """Ground truth of ``robot``."""
+        return f"{self.root}/state/{robot}"
+
+    def gains(self, robot: str) -> str:
+        """``robot``'s gains and certificate."""
+        return f"{self.root}/agent/{robot}/gains"
+
+    @property
+    def gains_all(self) -> str:
+        """Every robot's gains key."""
+        return f"{self.root}/agent/*/gains"
+
+    @property
+    def events(self) -> str:
+        """World events."""
+        return f"{self.root}/events"
+
+    @property
+    def scenario(self) -> str:
+        """The world's scenario queryable."""
+        return f"{self.root}/scenario"
+
+    @property
+    def alive_world(self) -> str:
+        """The world's liveliness token."""
+        return f"{self.root}/alive/world"
+
+    def alive_agent(self, robot: str) -> str:
+        """Agent ``robot``'s liveliness token."""
+        return f"{self.root}/alive/agent/{robot}"
+
+    @property
+    def alive_agents(self) -> str:
+        """Every agent's liveliness token."""
+        return f"{self.root}/alive/agent/*"
+
+    def last_segment(self, key: str) -> str:
+        """The robot id at the end of ``meas``/``cmd``/``state``/``alive`` keys."""
+        return key.rsplit("/", 1)[-1]
+
+    def gains_robot(self, key: str) -> str:
+        """The robot id of a gains key ``.../agent/<robot>/gains``."""
+        return key.rsplit("/", 2)[-2]
+
+
+#: Wildcard over every run's scenario queryable, for agents that are given no run id.
+SCENARIO_ANY_RUN: Final[str] = f"{PREFIX}/*/scenario"

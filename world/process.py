@@ -1,0 +1,578 @@
+"""The world process: the plant of every robot on a Zenoh bus.
+
+One world serves one run. It publishes every live robot's measurement on
+``meas/<robot>``, collects the replies on ``cmd/<robot>``, integrates, and publishes the
+ground truth on ``state/<robot>`` (key layout: :mod:`protocol.keys`; messages:
+:mod:`protocol.wire`).
+
+Clocks
+------
+``lockstep``
+    For each tick ``k`` the world publishes the measurements, waits for the command of
+    tick ``k`` from every live, responsive agent (up to ``deadline_s`` of wall time), then
+    integrates with the commands applied in robot-id order. With every agent answering,
+    the run is bit-identical to the in-process reference.
+``realtime``
+    The world ticks every ``dt`` of a monotonic clock. A command for tick ``k`` that
+    arrives before tick ``k + 1`` is due is applied over step ``k``; otherwise that is a
+    deadline miss and the robot's previous command is held (zero-order hold).
+
+Losing an agent
+---------------
+An agent is *lost* when its liveliness token disappears (it died or disconnected) and
+*unresponsive* after a missed deadline; the world stops waiting for it in either case, and
+waits again once it answers a current tick or its token reappears. A robot without a
+fresh command gets the ``policy``: ``hold-brake`` holds its last command for ``hold_s``
+sim seconds and then brakes it to a stop (``a = −v/dt`` within the limit, ``ω = 0``);
+``abort`` ends the run as failed. Every change is an event on ``events``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from protocol.bus import DATA_QOS, MEAS_QOS, Inbox
+from protocol.errors import PlatoonError
+from protocol.keys import RunKeys
+from protocol.messages import Command
+from protocol.scenario import Scenario
+from protocol.trajectory import Trajectory
+from protocol.wire import (
+    EventMsg,
+    GainsMsg,
+    MeasMsg,
+    ProtocolError,
+    ScenarioMsg,
+    StateMsg,
+    decode_cmd,
+    decode_gains,
+    encode,
+)
+from world.world import Status, World
+
+__all__ = ["POLICIES", "WorldFailure", "WorldOptions", "serve"]
+
+log = logging.getLogger("platoon.world")
+
+POLICIES = ("hold-brake", "abort")
+CLOCKS = ("lockstep", "realtime")
+
+
+class WorldFailure(PlatoonError, RuntimeError):
+    """The world could not start or complete its run; the message says why."""
+
+
+class StartupTimeout(WorldFailure):
+    """Not every agent came up in time; the message names the missing ones."""
+
+
+@dataclass(frozen=True)
+class WorldOptions:
+    """How the world runs.
+
+    Attributes
+    ----------
+    run : str
+        Run id; every key is under ``platoon/<run>/``.
+    clock : {"lockstep", "realtime"}
+        See the module docstring.
+    deadline_s : float
+        Lockstep: wall time to wait for a tick's commands before declaring a miss.
+    startup_timeout_s : float
+        Wall time to wait for every agent's liveliness token and gains.
+    policy : {"hold-brake", "abort"}
+        What a robot without a fresh command gets.
+    hold_s : float
+        Sim seconds to hold the last command before braking.
+    out_dir : Path or None
+        Where to write ``trajectory.npz`` and ``world.json``.
+    seed, noise_free
+        The overrides already applied to the scenario, served to agents with it.
+    """
+
+    run: str
+    clock: str = "lockstep"
+    deadline_s: float = 5.0
+    startup_timeout_s: float = 60.0
+    policy: str = "hold-brake"
+    hold_s: float = 0.5
+    out_dir: Path | None = None
+    seed: int | None = None
+    noise_free: bool = False
+
+
+@dataclass
+class _Stats:
+    published: Counter[str] = field(default_factory=Counter)
+    received: Counter[str] = field(default_factory=Counter)
+    rejected: Counter[str] = field(default_factory=Counter)
+    rejection_reasons: Counter[str] = field(default_factory=Counter)
+    stale: Counter[str] = field(default_factory=Counter)
+    deadline_misses: Counter[str] = field(default_factory=Counter)
+    held_ticks: Counter[str] = field(default_factory=Counter)
+    braked_ticks: Counter[str] = field(default_factory=Counter)
+
+
+class _WorldBus:
+    """The world's Zenoh entities and per-key sequence numbers."""
+
+    def __init__(
+        self, session: zenoh.Session, keys: RunKeys, robots: tuple[str, ...], inbox: Inbox
+    ) -> None:
+        self.session = session
+        self.keys = keys
+        self.inbox = inbox
+        self.seq: Counter[str] = Counter()
+        self.meas_pub = {r: session.declare_publisher(keys.meas(r), **MEAS_QOS) for r in robots}
+        self.state_pub = {r: session.declare_publisher(keys.state(r), **DATA_QOS) for r in robots}
+        self.event_pub = session.declare_publisher(keys.events, **DATA_QOS)
+        self.cmd_sub = session.declare_subscriber(keys.cmd_all, inbox.sink("cmd"))
+        self.gains_sub = session.declare_subscriber(keys.gains_all, inbox.sink("gains"))
+        self.alive_sub = session.liveliness().declare_subscriber(
+            keys.alive_agents, inbox.sink("alive"), history=True
+        )
+        self.scenario_q = session.declare_queryable(keys.scenario, inbox.sink("scenario_query"))
+        self.token = session.liveliness().declare_token(keys.alive_world)
+
+    def next_seq(self, key: str) -> int:
+        n = self.seq[key]
+        self.seq[key] = n + 1
+        return n
+
+    def close(self) -> None:
+        for entity in (self.token, self.cmd_sub, self.gains_sub, self.alive_sub, self.scenario_q):
+            entity.undeclare()
+
+
+class _WorldServer:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        scenario: Scenario,
+        opts: WorldOptions,
+        status: Callable[[str], None],
+    ):
+        self.scenario = scenario
+        self.opts = opts
+        self.status = status
+        self.keys = RunKeys(opts.run)
+        self.world = World(scenario)
+        self.robots = self.world.robot_ids
+        self.dt = scenario.sim.dt
+        self.inbox = Inbox()
+        self.stats = _Stats()
+        self.events: list[dict[str, Any]] = []
+        self.alive: set[str] = set()
+        self.responsive: set[str] = set(self.robots)
+        self.gains: dict[str, GainsMsg] = {}
+        self.last_real: dict[str, tuple[int, Command]] = {}
+        self.mode: dict[str, str] = {}
+        self.started = False
+        self.failed: str | None = None
+        self.fresh: dict[str, Command] = {}
+        self.jitter: list[float] = []
+        self.bus = _WorldBus(session, self.keys, self.robots, self.inbox)
+        self.traj = Trajectory.empty(
+            self.robots, tuple(r.follows or "" for r in scenario.robots), self.world.ticks, self.dt
+        )
+
+    # ------------------------------------------------------------------ bus helpers
+
+    def event(self, kind: str, robot: str | None, detail: str) -> None:
+        k = self.world.k
+        msg = EventMsg(
+            run=self.opts.run,
+            seq=self.bus.next_seq(self.keys.events),
+            k=k,
+            kind=kind,
+            robot=robot,
+            detail=detail,
+        )
+        self.bus.event_pub.put(encode(msg))
+        self.stats.published[self.keys.events] += 1
+        self.events.append({"k": k, "kind": kind, "robot": robot, "detail": detail})
+        log.info("event %s robot=%s k=%d: %s", kind, robot, k, detail)
+
+    def reject(self, key: str, reason: str) -> None:
+        self.stats.rejected[key] += 1
+        self.stats.rejection_reasons[reason.split(":")[0]] += 1
+        self.event("rejected", None, f"{key}: {reason}")
+
+    def handle(self, tag: str, item: Any) -> None:
+        """Process one inbox item (never called from a Zenoh callback)."""
+        if tag == "cmd":
+            self._on_cmd(item)
+        elif tag == "alive":
+            self._on_alive(item)
+        elif tag in ("gains", "gains_reply"):
+            self._on_gains(tag, item)
+        elif tag == "scenario_query":
+            self._on_scenario_query(item)
+
+    def _on_cmd(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        self.stats.received[key] += 1
+        robot = self.keys.last_segment(key)
+        if robot not in self.world.index:
+            self.reject(key, f"unknown robot {robot!r}")
+            return
+        try:
+            msg = decode_cmd(sample.payload.to_bytes(), run=self.opts.run, robot=robot)
+        except ProtocolError as exc:
+            self.reject(key, str(exc))
+            return
+        k = self.world.k
+        if msg.k == k and self.world.status is Status.RUNNING:
+            self.fresh[robot] = msg.cmd
+            if robot not in self.responsive:
+                self.responsive.add(robot)
+                self.event("agent_responsive", robot, f"answered tick {k} again")
+        elif msg.k < k:
+            self.stats.stale[robot] += 1
+        else:
+            self.reject(key, f"future tick {msg.k} (current {k})")
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        robot = self.keys.last_segment(str(sample.key_expr))
+        if robot not in self.world.index:
+            return
+        if sample.kind == zenoh.SampleKind.PUT:
+            if robot in self.alive:
+                return
+            self.alive.add(robot)
+            self.responsive.add(robot)
+            if self.started:
+                self.event("agent_joined", robot, "liveliness token appeared")
+            self.bus.session.get(
+                self.keys.gains(robot), self.inbox.sink("gains_reply"), timeout=10.0
+            )
+        else:
+            if robot not in self.alive:
+                return
+            self.alive.discard(robot)
+            self.fresh.pop(robot, None)
+            self.event("agent_lost", robot, "liveliness token disappeared")
+            if not self.started:
+                # A replacement agent may solve different gains: fetch them again.
+                self.gains.pop(robot, None)
+
+    def _on_gains(self, tag: str, item: Any) -> None:
+        if tag == "gains_reply":
+            if item.ok is None:
+                return
+            sample = item.ok
+        else:
+            sample = item
+        key = str(sample.key_expr)
+        self.stats.received[key] += 1
+        robot = self.keys.gains_robot(key)
+        if robot not in self.world.index:
+            self.reject(key, f"unknown robot {robot!r}")
+            return
+        try:
+            msg = decode_gains(sample.payload.to_bytes(), run=self.opts.run, robot=robot)
+        except ProtocolError as exc:
+            self.reject(key, str(exc))
+            return
+        if robot in self.gains and self.started and self.gains[robot].K != msg.K:
+            self.event("gains_changed", robot, "a restarted agent published different gains")
+        self.gains.setdefault(robot, msg)
+
+    def _on_scenario_query(self, query: zenoh.Query) -> None:
+        reply = ScenarioMsg(
+            run=self.opts.run,
+            seq=self.bus.next_seq(self.keys.scenario),
+            k=self.world.k,
+            text=self.scenario.text,
+            source=str(self.scenario.source),
+            seed=self.opts.seed,
+            noise_free=self.opts.noise_free,
+        )
+        with query:
+            query.reply(self.keys.scenario, encode(reply))
+
+    def drain(self, timeout: float | None) -> bool:
+        """Handle one inbox item, waiting at most ``timeout``; False on timeout."""
+        got = self.inbox.get(timeout)
+        if got is None:
+            return False
+        self.handle(*got)
+        return True
+
+    # ------------------------------------------------------------------ phases
+
+    def wait_for_agents(self) -> float:
+        t0 = time.monotonic()
+        deadline = t0 + self.opts.startup_timeout_s
+        expected = set(self.robots)
+        while not (expected <= self.alive and expected <= set(self.gains)):
+            left = deadline - time.monotonic()
+            if left <= 0.0:
+                missing = sorted(expected - self.alive)
+                no_gains = sorted((expected & self.alive) - set(self.gains))
+                parts = []
+                if missing:
+                    parts.append("no agent for " + ", ".join(missing))
+                if no_gains:
+                    parts.append("no gains from " + ", ".join(no_gains))
+                raise StartupTimeout(
+                    f"start-up timed out after {self.opts.startup_timeout_s:g} s: "
+                    + "; ".join(parts)
+                )
+            self.drain(left)
+        return time.monotonic() - t0
+
+    def publish_meas(self) -> None:
+        for m in self.world.measure():
+            if m.robot in self.alive:
+                key = self.keys.meas(m.robot)
+                payload = encode(MeasMsg(run=self.opts.run, seq=self.bus.next_seq(key), meas=m))
+                self.bus.meas_pub[m.robot].put(payload)
+                self.stats.published[key] += 1
+
+    def fallback(self, robot: str) -> Command:
+        """The command of a robot without a fresh one this tick (the loss policy)."""
+        k = self.world.k
+        if self.opts.policy == "abort":
+            raise WorldFailure(f"robot {robot} has no command for tick {k} and the policy is abort")
+        last = self.last_real.get(robot)
+        if last is not None and (k - last[0]) * self.dt <= self.opts.hold_s:
+            mode = "hold"
+            self.stats.held_ticks[robot] += 1
+            a, w, u, u_fb = last[1].a, last[1].omega, last[1].u, last[1].u_fb
+        else:
+            mode = "brake"
+            self.stats.braked_ticks[robot] += 1
+            v = float(self.world.plant._state[self.world.index[robot], 3])
+            lim = self.world.plant.limits.accel
+            a, w, u, u_fb = min(max(-v / self.dt, -lim), lim), 0.0, (0.0, 0.0), (0.0, 0.0)
+        if self.mode.get(robot) != mode:
+            self.mode[robot] = mode
+            self.event("policy", robot, f"{mode} from tick {k}")
+        return Command(k=k, robot=robot, a=a, omega=w, u=u, u_fb=u_fb)
+
+    def apply(self, commands: dict[str, Command]) -> None:
+        k = self.world.k
+        for robot in self.robots:
+            cmd = commands.get(robot)
+            if cmd is None:
+                commands[robot] = self.fallback(robot)
+            else:
+                self.last_real[robot] = (k, cmd)
+                if self.mode.pop(robot, None) is not None:
+                    self.event("policy", robot, f"control resumed at tick {k}")
+        traj = self.traj
+        traj.state[k] = self.world.plant._state
+        for robot, cmd in commands.items():
+            col = self.world.index[robot]
+            traj.requested[k, col] = (cmd.a, cmd.omega)
+            traj.u[k, col] = cmd.u
+            traj.u_fb[k, col] = cmd.u_fb
+        status = self.world.step(commands)
+        if status.status is Status.FAILED:
+            raise WorldFailure(status.message)
+        a_applied, w_applied = self.world.last_applied  # type: ignore[misc]
+        traj.cmd[k, :, 0] = a_applied
+        traj.cmd[k, :, 1] = w_applied
+        self.publish_states(k)
+
+    def publish_states(self, k: int) -> None:
+        traj = self.traj
+        for i, robot in enumerate(self.robots):
+            x, y, th, v = traj.state[k, i].tolist()
+            applied = (
+                None if k >= traj.ticks else (float(traj.cmd[k, i, 0]), float(traj.cmd[k, i, 1]))
+            )
+            requested = (
+                None
+                if k >= traj.ticks
+                else (float(traj.requested[k, i, 0]), float(traj.requested[k, i, 1]))
+            )
+            key = self.keys.state(robot)
+            msg = StateMsg(
+                run=self.opts.run,
+                seq=self.bus.next_seq(key),
+                k=k,
+                robot=robot,
+                x=x,
+                y=y,
+                theta=th,
+                v=v,
+                applied=applied,
+                requested=requested,
+            )
+            self.bus.state_pub[robot].put(encode(msg))
+            self.stats.published[key] += 1
+
+    def tick_lockstep(self) -> None:
+        self.fresh = {}
+        self.publish_meas()
+        deadline = time.monotonic() + self.opts.deadline_s
+        while True:
+            awaiting = (self.alive & self.responsive) - set(self.fresh)
+            if not awaiting:
+                break
+            left = deadline - time.monotonic()
+            if left <= 0.0 or not self.drain(left):
+                if time.monotonic() < deadline:
+                    continue
+                for robot in sorted(awaiting):
+                    self.stats.deadline_misses[robot] += 1
+                    self.responsive.discard(robot)
+                    self.event(
+                        "deadline_miss",
+                        robot,
+                        f"no command for tick {self.world.k} within "
+                        f"{self.opts.deadline_s:g} s; not awaited until it answers",
+                    )
+                break
+        self.apply(dict(self.fresh))
+
+    def run_lockstep(self) -> None:
+        while self.world.status is Status.RUNNING:
+            self.tick_lockstep()
+
+    def run_realtime(self) -> None:
+        t0 = time.monotonic()
+        self.fresh = {}
+        self.publish_meas()
+        while self.world.status is Status.RUNNING:
+            k = self.world.k
+            due = t0 + (k + 1) * self.dt
+            while True:
+                left = due - time.monotonic()
+                if left <= 0.0:
+                    break
+                self.drain(left)
+            woke = time.monotonic()
+            self.jitter.append(woke - due)
+            for robot in sorted(self.alive - set(self.fresh)):
+                self.stats.deadline_misses[robot] += 1
+            commands = dict(self.fresh)
+            # Zero-order hold: a robot whose command for this tick is late keeps its last
+            # one, within the hold time, by the loss policy.
+            self.apply(commands)
+            self.fresh = {}
+            if self.world.status is Status.RUNNING:
+                self.publish_meas()
+
+    def report(self, wall: float, startup_wait: float) -> dict[str, Any]:
+        s = self.stats
+        jitter = np.abs(np.array(self.jitter)) if self.jitter else np.zeros(1)
+        return {
+            "run": self.opts.run,
+            "clock": self.opts.clock,
+            "policy": self.opts.policy,
+            "hold_s": self.opts.hold_s,
+            "deadline_s": self.opts.deadline_s,
+            "wall_time": wall,
+            "startup_wait_s": startup_wait,
+            "bus": {
+                "published": dict(sorted(s.published.items())),
+                "received": dict(sorted(s.received.items())),
+                "rejected": dict(sorted(s.rejected.items())),
+                "rejection_reasons": dict(s.rejection_reasons),
+                "stale_commands": dict(s.stale),
+                "deadline_misses": dict(s.deadline_misses),
+                "held_ticks": dict(s.held_ticks),
+                "braked_ticks": dict(s.braked_ticks),
+            },
+            "realtime": None
+            if self.opts.clock != "realtime"
+            else {
+                "ticks": len(self.jitter),
+                "jitter_p50_s": float(np.percentile(jitter, 50)),
+                "jitter_p99_s": float(np.percentile(jitter, 99)),
+                "jitter_max_s": float(jitter.max()),
+            },
+            "agents": {
+                r: {
+                    "method": g.method,
+                    "K": [list(row) for row in g.K],
+                    "P": [list(row) for row in g.P],
+                    "certificate": g.certificate,
+                    "startup_s": g.startup_s,
+                }
+                for r, g in sorted(self.gains.items())
+            },
+            "saturations": {r: self.world.saturations(r).to_dict() for r in self.robots},
+            "events": self.events,
+            "failed": self.failed,
+        }
+
+
+def serve(
+    conf: zenoh.Config,
+    scenario: Scenario,
+    opts: WorldOptions,
+    status: Callable[[str], None] = lambda line: None,
+) -> dict[str, Any]:
+    """Run the world for ``scenario`` on the bus configured by ``conf``.
+
+    Parameters
+    ----------
+    conf : zenoh.Config
+        Session configuration (listen endpoints etc.), see :mod:`tools.zconfig`.
+    scenario : Scenario
+        The validated scenario.
+    opts : WorldOptions
+        Clock, deadlines, policy, output directory.
+    status : callable
+        Called with one-word status lines (``ready``, ``running``, ``finished``) for a
+        launcher to follow.
+
+    Returns
+    -------
+    dict
+        The world report (also written to ``out_dir/world.json``).
+
+    Raises
+    ------
+    WorldFailure
+        Start-up timeout (naming the missing agents), abort policy, or a failed step.
+    """
+    if opts.clock not in CLOCKS:
+        raise WorldFailure(f"clock must be one of {CLOCKS}, got {opts.clock!r}")
+    if opts.policy not in POLICIES:
+        raise WorldFailure(f"policy must be one of {POLICIES}, got {opts.policy!r}")
+    with zenoh.open(conf) as session:
+        server = _WorldServer(session, scenario, opts, status)
+        try:
+            status("ready")
+            startup_wait = server.wait_for_agents()
+            server.started = True
+            server.event("start", None, f"{len(server.robots)} agents present; clock {opts.clock}")
+            status("running")
+            t0 = time.perf_counter()
+            try:
+                if opts.clock == "lockstep":
+                    server.run_lockstep()
+                else:
+                    server.run_realtime()
+            except WorldFailure as exc:
+                server.failed = str(exc)
+                server.event("stop", None, f"failed: {exc}")
+                raise
+            wall = time.perf_counter() - t0
+            server.traj.state[server.world.k] = server.world.plant._state
+            server.publish_states(server.world.k)
+            server.event("stop", None, f"finished after {server.world.k} ticks")
+            report = server.report(wall, startup_wait)
+            if opts.out_dir is not None:
+                opts.out_dir.mkdir(parents=True, exist_ok=True)
+                server.traj.save(opts.out_dir / "trajectory.npz")
+                (opts.out_dir / "world.json").write_text(json.dumps(report, indent=2) + "\n")
+            status("finished")
+            return report
+        finally:
+            server.bus.close()
