@@ -31,3 +31,160 @@ def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[
         cwd=cwd,
         check=False,
     )
+
+
+def platoon_argv(*args: str) -> list[str]:
+    """``platoon ARGS`` with the ``platoon`` of the running interpreter."""
+    return [str(Path(sys.executable).with_name("platoon")), *args]
+
+
+def short_scenario(tmp_path: Path, name: str, duration: float, **replacements: str) -> Path:
+    """A copy of ``scenarios/<name>.toml`` with ``duration`` (and text replacements)."""
+    text = (SCENARIOS / f"{name}.toml").read_text()
+    lines = [
+        f"duration = {duration}" if ln.startswith("duration = ") else ln for ln in text.splitlines()
+    ]
+    text = "\n".join(lines) + "\n"
+    for old, new in replacements.items():
+        text = text.replace(old, new)
+    path = tmp_path / f"{name}-{duration:g}s.toml"
+    path.write_text(text)
+    return path
+
+
+class Child:
+    """A child process whose stdout and stderr lines are collected by threads.
+
+    :meth:`wait_line` waits for a line event, never by sleeping.
+    """
+
+    def __init__(self, argv: list[str], env: dict[str, str] | None = None) -> None:
+        import queue
+        import threading
+
+        self.argv = argv
+        self.proc = subprocess.Popen(
+            argv,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
+        self.lines: queue.SimpleQueue[tuple[str, str]] = queue.SimpleQueue()
+        self.out: list[str] = []
+        self.err: list[str] = []
+        for stream, name, sink in (
+            (self.proc.stdout, "out", self.out),
+            (self.proc.stderr, "err", self.err),
+        ):
+            threading.Thread(target=self._pump, args=(stream, name, sink), daemon=True).start()
+
+    def _pump(self, stream, name: str, sink: list[str]) -> None:
+        for line in stream:
+            sink.append(line.rstrip("\n"))
+            self.lines.put((name, line.rstrip("\n")))
+        self.lines.put((name, "\0eof"))
+
+    def wait_line(self, needle: str, timeout: float) -> str:
+        """Wait for a line containing ``needle`` on stdout or stderr."""
+        import queue
+        import time
+
+        deadline = time.monotonic() + timeout
+        eofs = 0
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise AssertionError(
+                    f"no line with {needle!r} within {timeout} s from {self.argv}: {self.err[-5:]}"
+                )
+            try:
+                _, line = self.lines.get(timeout=left)
+            except queue.Empty:
+                continue
+            if line == "\0eof":
+                eofs += 1
+                if eofs == 2:
+                    raise AssertionError(f"{self.argv} ended without {needle!r}: {self.err[-5:]}")
+                continue
+            if needle in line:
+                return line
+
+    def wait(self, timeout: float) -> int:
+        return self.proc.wait(timeout=timeout)
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(timeout=10)
+
+
+class BusProbe:
+    """A Zenoh client session of the test, connected to a world, that waits on events."""
+
+    def __init__(self, endpoint: str, run: str) -> None:
+        import zenoh
+
+        from protocol.bus import Inbox
+        from protocol.keys import RunKeys
+        from tools.zconfig import client_config
+
+        self.keys = RunKeys(run)
+        self.run = run
+        self.inbox = Inbox()
+        self.session = zenoh.open(client_config([endpoint]))
+        self.subs = [
+            self.session.declare_subscriber(self.keys.events, self.inbox.sink("event")),
+            self.session.declare_subscriber(f"{self.keys.root}/state/*", self.inbox.sink("state")),
+        ]
+        self.events: list[tuple[str, str | None, int]] = []
+
+    def close(self) -> None:
+        for s in self.subs:
+            s.undeclare()
+        self.session.close()
+
+    def __enter__(self) -> BusProbe:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def wait(self, predicate, timeout: float, what: str):
+        """Wait until ``predicate(tag, decoded)`` is true for some message; return it."""
+        import time
+
+        from protocol.wire import decode_event, decode_state
+
+        deadline = time.monotonic() + timeout
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise AssertionError(
+                    f"timed out after {timeout} s waiting for {what}; events: {self.events}"
+                )
+            got = self.inbox.get(left)
+            if got is None:
+                continue
+            tag, sample = got
+            payload = sample.payload.to_bytes()
+            if tag == "event":
+                msg = decode_event(payload, run=self.run)
+                self.events.append((msg.kind, msg.robot, msg.k))
+            else:
+                msg = decode_state(payload, run=self.run)
+            if predicate(tag, msg):
+                return msg
+
+    def wait_event(self, kind: str, robot: str | None = None, timeout: float = 60.0):
+        return self.wait(
+            lambda tag, m: (
+                tag == "event" and m.kind == kind and (robot is None or m.robot == robot)
+            ),
+            timeout,
+            f"event {kind} {robot or ''}",
+        )
+
+    def wait_tick(self, k: int, timeout: float = 60.0):
+        return self.wait(lambda tag, m: tag == "state" and m.k >= k, timeout, f"tick {k}")

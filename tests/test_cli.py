@@ -211,9 +211,3 @@ def test_design_errors_are_one_line(args: list[str], needle: str) -> None:
     res = run_cli("design", *args)
     assert res.returncode in (2, 3)
     assert needle in _one_line_error(res.stderr)
-
-
-def test_distributed_mode_not_yet_built_is_a_clear_error(tmp_path: Path) -> None:
-    res = run_cli("run", str(_short_case2(tmp_path, 0.5)))
-    assert res.returncode == 2
-    assert "--in-process" in _one_line_error(res.stderr)
