@@ -79,7 +79,12 @@ import numpy as np
 import scipy.linalg
 
 from protocol.constants import DEFAULT_LMI_MARGIN, LMI_CHECK_TOLERANCE
-from protocol.errors import DesignError, InfeasibleDesignError, PlatoonDimensionError
+from protocol.errors import (
+    DesignError,
+    DesignParameterError,
+    InfeasibleDesignError,
+    PlatoonDimensionError,
+)
 
 __all__ = [
     "A",
@@ -339,7 +344,7 @@ def _check_positive(name: str, value: Any, *, allow_zero: bool = False) -> float
     number = float(value) if ok else math.nan
     if not (math.isfinite(number) and (number >= 0.0 if allow_zero else number > 0.0)):
         bound = ">= 0" if allow_zero else "> 0"
-        raise DesignError(f"{name} must be a finite real number {bound}, got {value!r}")
+        raise DesignParameterError(f"{name} must be a finite real number {bound}, got {value!r}")
     return number
 
 
@@ -438,7 +443,7 @@ def _make_problem(
 ) -> _Problem:
     given = [name for name, v in (("eta", eta), ("mu1", mu1), ("mu2", mu2)) if v is not None]
     if given and len(given) != 3:
-        raise DesignError(
+        raise DesignParameterError(
             f"eta, mu1 and mu2 (Theorem 2) must be given together; got only {', '.join(given)}"
         )
     return _Problem(
@@ -1190,7 +1195,7 @@ _ALLOWED: Final[Mapping[str, frozenset[str]]] = MappingProxyType(
 )
 
 
-def design_from_spec(spec: Any, *, delta_e: float) -> GainResult:
+def design_from_spec(spec: Any, *, delta_e: float | None) -> GainResult:
     """Run the design that a scenario's design spec asks for.
 
     The spec is duck-typed (this module does not import the scenario module). It must have
@@ -1215,8 +1220,9 @@ def design_from_spec(spec: Any, *, delta_e: float) -> GainResult:
     ----------
     spec : object
         The scenario's design spec.
-    delta_e : float
-        ``Δ_e = max ‖δ‖²`` of the scenario's noise (``≥ 0``), for the noise bound.
+    delta_e : float or None
+        ``Δ_e = max ‖δ‖²`` of the scenario's noise (``≥ 0``), for the noise bound; None
+        computes no bound.
 
     Returns
     -------
@@ -1234,24 +1240,24 @@ def design_from_spec(spec: Any, *, delta_e: float) -> GainResult:
     try:
         method = spec.method
     except AttributeError as exc:
-        raise DesignError(f"design spec {spec!r} has no 'method' attribute") from exc
+        raise DesignParameterError(f"design spec {spec!r} has no 'method' attribute") from exc
     if method not in _REQUIRED:
-        raise DesignError(
+        raise DesignParameterError(
             f"unknown design method {method!r}; expected one of {', '.join(sorted(_REQUIRED))}"
         )
     values: dict[str, Any] = {name: getattr(spec, name, None) for name in _SPEC_FIELDS}
     missing = sorted(n for n in _REQUIRED[method] if values[n] is None)
     if missing:
-        raise DesignError(f"design method {method!r} needs {', '.join(missing)}")
+        raise DesignParameterError(f"design method {method!r} needs {', '.join(missing)}")
     unused = [n for n in _SPEC_FIELDS if values[n] is not None and n not in _ALLOWED[method]]
     if unused:
-        raise DesignError(
+        raise DesignParameterError(
             f"design method {method!r} does not use {', '.join(unused)}; remove them, or use "
             "'input-bound' (with b for the noise LMI), 'noise', or 'gain' to verify a K"
         )
     margin = getattr(spec, "margin", None)
     margin = DEFAULT_LMI_MARGIN if margin is None else margin
-    delta = _check_positive("delta_e", delta_e, allow_zero=True)
+    delta = None if delta_e is None else _check_positive("delta_e", delta_e, allow_zero=True)
     alpha, eta, mu1, mu2, b = (values[n] for n in ("alpha", "eta", "mu1", "mu2", "b"))
 
     if method == "decay":
@@ -1264,7 +1270,7 @@ def design_from_spec(spec: Any, *, delta_e: float) -> GainResult:
     if alpha is None:
         guarantees = [n for n in ("eta", "mu1", "mu2", "b") if values[n] is not None]
         if guarantees:
-            raise DesignError(
+            raise DesignParameterError(
                 f"design method 'gain' with {', '.join(guarantees)} needs alpha "
                 "(the LMIs to verify contain it)"
             )

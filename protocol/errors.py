@@ -9,6 +9,7 @@ from __future__ import annotations
 
 __all__ = [
     "DesignError",
+    "DesignParameterError",
     "InfeasibleDesignError",
     "PlatoonDimensionError",
     "PlatoonError",
@@ -34,6 +35,13 @@ class PlatoonDimensionError(PlatoonError, ValueError):
 
 class DesignError(PlatoonError, ValueError):
     """An LMI design could not be carried out (bad parameters, solver failure)."""
+
+
+class DesignParameterError(DesignError):
+    """A design parameter is missing, out of range or not for the chosen method.
+
+    This is bad input (exit status 2 at the CLI), not a failed design.
+    """
 
 
 class InfeasibleDesignError(DesignError):

@@ -31,14 +31,17 @@ __all__ = [
     "PREFIX",
     "RUN_ID_PATTERN",
     "SCENARIO_ANY_RUN",
+    "SEGMENT_PATTERN",
     "KeyLayoutError",
     "RunKeys",
     "check_run_id",
 ]
 
 PREFIX: Final[str] = "platoon"
-RUN_ID_PATTERN: Final[str] = r"^[A-Za-z0-9_-]{1,64}$"
-_SEGMENT = re.compile(RUN_ID_PATTERN)
+#: A run id or robot id: one key segment, safe in Zenoh key expressions and file names.
+SEGMENT_PATTERN: Final[str] = r"^[A-Za-z0-9_-]{1,64}$"
+RUN_ID_PATTERN: Final[str] = SEGMENT_PATTERN
+_SEGMENT = re.compile(SEGMENT_PATTERN)
 
 
 class KeyLayoutError(PlatoonError, ValueError):
@@ -47,7 +50,7 @@ class KeyLayoutError(PlatoonError, ValueError):
 
 def check_run_id(run: str) -> str:
     """Return ``run`` if it is a valid run id, else raise :class:`KeyLayoutError`."""
-    if not isinstance(run, str) or not _SEGMENT.match(run):
+    if not isinstance(run, str) or not _SEGMENT.fullmatch(run):
         raise KeyLayoutError(f"run id {run!r} must match {RUN_ID_PATTERN}")
     return run
 

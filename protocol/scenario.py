@@ -63,6 +63,7 @@ from protocol.constants import (
     SCENARIO_SCHEMA_VERSION,
 )
 from protocol.errors import ScenarioError
+from protocol.keys import SEGMENT_PATTERN
 
 __all__ = [
     "ROBOT_ID_PATTERN",
@@ -94,7 +95,7 @@ __all__ = [
 ]
 
 #: A robot id becomes a Zenoh key segment, so it is restricted to these characters.
-ROBOT_ID_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
+ROBOT_ID_PATTERN = SEGMENT_PATTERN
 
 # ---------------------------------------------------------------------------------------
 # Field types

@@ -15,7 +15,10 @@ key                     shape         meaning
                                       predecessor + ``d(t)``
 ``offset``              (T+1, N, 2)   ``d(t)`` for followers, NaN for the leader
 ``cmd``                 (T, N, 2)     applied ``(a, ω)`` over ``[t_k, t_{k+1})``, saturated
-``requested``           (T, N, 2)     ``(a, ω)`` as the agent sent it
+``requested``           (T, N, 2)     ``(a, ω)`` as the agent sent it (or the world's
+                                      fallback, see ``fallback``)
+``fallback``            (T, N)        0: the agent's command was applied; 1: the world
+                                      held the last one; 2: it braked (loss policy)
 ``u``                   (T, N, 2)     Cartesian ``u`` of the law
 ``u_fb``                (T, N, 2)     feedback part ``K ẽ``
 ``accel``               (T, N, 2)     the robot's actual Cartesian acceleration
@@ -32,7 +35,22 @@ import numpy as np
 
 __all__ = ["Trajectory"]
 
-_FIELDS = ("t", "state", "error", "target", "offset", "cmd", "requested", "u", "u_fb", "accel")
+_FIELDS = (
+    "t",
+    "state",
+    "error",
+    "target",
+    "offset",
+    "cmd",
+    "requested",
+    "u",
+    "u_fb",
+    "accel",
+    "fallback",
+)
+
+#: Values of ``Trajectory.fallback``.
+FALLBACK_NONE, FALLBACK_HOLD, FALLBACK_BRAKE = 0, 1, 2
 
 
 @dataclass
@@ -51,6 +69,7 @@ class Trajectory:
     u: np.ndarray
     u_fb: np.ndarray
     accel: np.ndarray
+    fallback: np.ndarray
 
     @classmethod
     def empty(
@@ -69,6 +88,7 @@ class Trajectory:
             offset=np.full((ticks + 1, n, 2), nan),
             cmd=np.full((ticks, n, 2), nan),
             requested=np.full((ticks, n, 2), nan),
+            fallback=np.zeros((ticks, n), dtype=np.int8),
             u=np.full((ticks, n, 2), nan),
             u_fb=np.full((ticks, n, 2), nan),
             accel=np.full((ticks, n, 2), nan),

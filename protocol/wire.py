@@ -226,7 +226,10 @@ def _unpack(payload: bytes, kind: str, run: str) -> dict[str, Any]:
         raise ProtocolError(f"not msgpack: {type(exc).__name__}: {exc}") from None
     if not isinstance(d, dict):
         raise ProtocolError(f"expected a map, got {type(d).__name__}")
-    if d.get("schema") != WIRE_SCHEMA:
+    if not all(isinstance(key, str) for key in d):
+        raise ProtocolError("map keys must be strings")
+    schema = d.get("schema")
+    if type(schema) is not int or schema != WIRE_SCHEMA:
         raise ProtocolError(f"schema {d.get('schema')!r}, expected {WIRE_SCHEMA}")
     if d.get("type") != kind:
         raise ProtocolError(f"type {d.get('type')!r} on a {kind!r} key")
@@ -315,8 +318,7 @@ def _matrix(d: dict[str, Any], name: str, rows: int, cols: int) -> tuple[tuple[f
     ):
         raise ProtocolError(f"{name} must be a {rows}x{cols} list of lists")
     return tuple(
-        tuple(_number(x, f"{name}[{i}][{j}]") for j, x in enumerate(r))
-        for i, r in enumerate(v)
+        tuple(_number(x, f"{name}[{i}][{j}]") for j, x in enumerate(r)) for i, r in enumerate(v)
     )
 
 

@@ -201,7 +201,8 @@ def test_verify_printed_gains(gain: str, status: int) -> None:
             ],
             "eta",
         ),
-        (["--method", "input-bound", "--alpha", "0.04"], "--eta"),
+        (["--method", "input-bound", "--alpha", "0.04"], "needs eta, mu1, mu2"),
+        (["--method", "decay", "--alpha", "0.04", "--eta", "1"], "does not use eta"),
         (["--verify-gain", "1,2,3", "--alpha", "0.04"], "--verify-gain"),
         (["--method", "decay", "--alpha", "-1"], "alpha"),
         ([], "--method"),
@@ -209,5 +210,13 @@ def test_verify_printed_gains(gain: str, status: int) -> None:
 )
 def test_design_errors_are_one_line(args: list[str], needle: str) -> None:
     res = run_cli("design", *args)
-    assert res.returncode in (2, 3)
+    # Infeasible parameters are a design result (3); every other case is bad input (2).
+    assert res.returncode == (3 if "0.001" in args else 2)
     assert needle in _one_line_error(res.stderr)
+
+
+def test_unstable_gain_verification_prints_and_fails() -> None:
+    res = run_cli("design", "--verify-gain", "1,1", "--alpha", "0.04")
+    assert res.returncode == 1
+    assert "Traceback" not in res.stderr
+    assert "certificate" in res.stdout

@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +35,9 @@ def _strip_timing(x: Any) -> Any:
 
 
 def _run(*args: str, timeout: float = RUN_TIMEOUT_S) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(platoon_argv(*args), capture_output=True, text=True, timeout=timeout, check=False)
+    return subprocess.run(
+        platoon_argv(*args), capture_output=True, text=True, timeout=timeout, check=False
+    )
 
 
 LOCKSTEP_CASES = [
@@ -52,7 +52,9 @@ LOCKSTEP_CASES = [
 
 
 @pytest.mark.parametrize(("name", "duration"), LOCKSTEP_CASES)
-def test_lockstep_is_bit_identical_to_in_process(tmp_path: Path, name: str, duration: float) -> None:
+def test_lockstep_is_bit_identical_to_in_process(
+    tmp_path: Path, name: str, duration: float
+) -> None:
     path = short_scenario(tmp_path, name, duration)
     out = tmp_path / "dist"
     res = _run("run", str(path), "--out", str(out), "--no-plots", "-q")
@@ -81,8 +83,17 @@ def test_lockstep_is_bit_identical_to_in_process(tmp_path: Path, name: str, dura
 def test_realtime_paces_at_100_hz_with_three_robots(tmp_path: Path) -> None:
     path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 5.0)
     out = tmp_path / "rt"
-    res = _run("run", str(path), "--out", str(out), "--clock", "realtime", "--no-plots", "-q",
-               "--allow-failed-checks")
+    res = _run(
+        "run",
+        str(path),
+        "--out",
+        str(out),
+        "--clock",
+        "realtime",
+        "--no-plots",
+        "-q",
+        "--allow-failed-checks",
+    )
     assert res.returncode == 0, res.stderr
     s = json.loads((out / "summary.json").read_text())
     assert s["clock"] == "realtime"
@@ -102,8 +113,11 @@ def test_agent_that_fails_to_start_is_named(tmp_path: Path) -> None:
     # The second robot (f1) gets an infeasible input-bound design.
     first = text.index(gain)
     second = text.index(gain, first + 1)
-    text = text[:second] + 'method = "input-bound", alpha = 0.04, eta = 0.001, mu1 = 4, mu2 = 0.3' + text[
-        second + len(gain):]
+    text = (
+        text[:second]
+        + 'method = "input-bound", alpha = 0.04, eta = 0.001, mu1 = 4, mu2 = 0.3'
+        + text[second + len(gain) :]
+    )
     text = text.replace('method = "gain", method = "input-bound"', 'method = "input-bound"')
     path.write_text(text)
     res = _run("run", str(path), "--out", str(tmp_path / "o"), "--no-plots", "-q")
@@ -115,8 +129,19 @@ def test_agent_that_fails_to_start_is_named(tmp_path: Path) -> None:
 
 def _start_world(tmp_path: Path, scenario: Path, run: str, *extra: str) -> tuple[Child, str]:
     endpoint = free_loopback_endpoint()
-    world = Child(platoon_argv("world", str(scenario), "--listen", endpoint, "--run", run,
-                               "--out", str(tmp_path / "world"), *extra))
+    world = Child(
+        platoon_argv(
+            "world",
+            str(scenario),
+            "--listen",
+            endpoint,
+            "--run",
+            run,
+            "--out",
+            str(tmp_path / "world"),
+            *extra,
+        )
+    )
     world.wait_line(": ready", 60)
     return world, endpoint
 
@@ -124,7 +149,10 @@ def _start_world(tmp_path: Path, scenario: Path, run: str, *extra: str) -> tuple
 def test_agents_fetch_the_scenario_from_the_world(tmp_path: Path) -> None:
     path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 2.0)
     world, endpoint = _start_world(tmp_path, path, "fetch")
-    agents = [Child(platoon_argv("agent", "--robot", r, "--connect", endpoint)) for r in ("leader", "f1", "f2")]
+    agents = [
+        Child(platoon_argv("agent", "--robot", r, "--connect", endpoint))
+        for r in ("leader", "f1", "f2")
+    ]
     try:
         assert world.wait(RUN_TIMEOUT_S) == 0, world.err
         for a in agents:
@@ -142,7 +170,9 @@ def test_sigkill_of_a_follower_then_restart_rejoins(tmp_path: Path) -> None:
     path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 15.0)
     world, endpoint = _start_world(tmp_path, path, "kill", "--clock", "realtime", "--hold", "0.2")
     run_args = ["--connect", endpoint, "--run", "kill", str(path)]
-    agents = {r: Child(platoon_argv("agent", "--robot", r, *run_args)) for r in ("leader", "f1", "f2")}
+    agents = {
+        r: Child(platoon_argv("agent", "--robot", r, *run_args)) for r in ("leader", "f1", "f2")
+    }
     restarted = None
     try:
         with BusProbe(endpoint, "kill") as probe:
@@ -154,15 +184,22 @@ def test_sigkill_of_a_follower_then_restart_rejoins(tmp_path: Path) -> None:
             restarted = Child(platoon_argv("agent", "--robot", "f2", *run_args))
             probe.wait_event("agent_joined", "f2", timeout=120)
             resumed = probe.wait(
-                lambda tag, m: tag == "event" and m.kind == "policy" and m.robot == "f2" and "resumed" in m.detail,
-                120, "f2 control resumed")
+                lambda tag, m: (
+                    tag == "event"
+                    and m.kind == "policy"
+                    and m.robot == "f2"
+                    and "resumed" in m.detail
+                ),
+                120,
+                "f2 control resumed",
+            )
             assert resumed.k < 1500
         assert world.wait(RUN_TIMEOUT_S) == 0, world.err
         for name in ("leader", "f1"):
             assert agents[name].wait(60) == 0
         assert restarted.wait(60) == 0
     finally:
-        for c in (world, *agents.values(), *( [restarted] if restarted else [])):
+        for c in (world, *agents.values(), *([restarted] if restarted else [])):
             c.kill()
     report = json.loads((tmp_path / "world" / "world.json").read_text())
     kinds = [(e["kind"], e["robot"]) for e in report["events"]]
@@ -176,7 +213,9 @@ def test_lockstep_kill_is_detected_and_run_completes(tmp_path: Path) -> None:
     path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 60.0)
     world, endpoint = _start_world(tmp_path, path, "lk")
     run_args = ["--connect", endpoint, "--run", "lk", str(path)]
-    agents = {r: Child(platoon_argv("agent", "--robot", r, *run_args)) for r in ("leader", "f1", "f2")}
+    agents = {
+        r: Child(platoon_argv("agent", "--robot", r, *run_args)) for r in ("leader", "f1", "f2")
+    }
     try:
         with BusProbe(endpoint, "lk") as probe:
             probe.wait_tick(200)
@@ -196,8 +235,12 @@ def test_lockstep_kill_is_detected_and_run_completes(tmp_path: Path) -> None:
 def test_two_runs_side_by_side(tmp_path: Path) -> None:
     path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 5.0)
     procs = [
-        subprocess.Popen(platoon_argv("run", str(path), "--out", str(tmp_path / f"r{i}"), "--no-plots", "-q"),
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        subprocess.Popen(
+            platoon_argv("run", str(path), "--out", str(tmp_path / f"r{i}"), "--no-plots", "-q"),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         for i in range(2)
     ]
     try:
@@ -211,14 +254,30 @@ def test_two_runs_side_by_side(tmp_path: Path) -> None:
                 p.wait()
     a, b = (json.loads((tmp_path / f"r{i}" / "summary.json").read_text()) for i in range(2))
     assert a["run_id"] != b["run_id"] and a["endpoint"] != b["endpoint"]
-    assert Trajectory.load(tmp_path / "r0" / "trajectory.npz").equal(Trajectory.load(tmp_path / "r1" / "trajectory.npz"))
+    assert Trajectory.load(tmp_path / "r0" / "trajectory.npz").equal(
+        Trajectory.load(tmp_path / "r1" / "trajectory.npz")
+    )
 
 
 def test_sigterm_to_the_launcher_stops_every_child(tmp_path: Path) -> None:
     path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 300.0)
     endpoint = free_loopback_endpoint()
-    launcher = Child(platoon_argv("run", str(path), "--out", str(tmp_path / "o"), "--no-plots", "-q",
-                                  "--listen", endpoint, "--run", "term", "--clock", "realtime"))
+    launcher = Child(
+        platoon_argv(
+            "run",
+            str(path),
+            "--out",
+            str(tmp_path / "o"),
+            "--no-plots",
+            "-q",
+            "--listen",
+            endpoint,
+            "--run",
+            "term",
+            "--clock",
+            "realtime",
+        )
+    )
     try:
         with BusProbe(endpoint_when_up(launcher, endpoint), "term") as probe:
             probe.wait_tick(50, timeout=120)
@@ -226,7 +285,7 @@ def test_sigterm_to_the_launcher_stops_every_child(tmp_path: Path) -> None:
             assert len(family) >= 4  # world and three agents
             launcher.proc.send_signal(signal.SIGTERM)
             assert launcher.wait(60) == 130
-        gone, alive = psutil.wait_procs(family, timeout=30)
+        _, alive = psutil.wait_procs(family, timeout=30)
         assert not alive, alive
         assert "interrupted" in "\n".join(launcher.err)
     finally:
@@ -237,9 +296,9 @@ def endpoint_when_up(launcher: Child, endpoint: str) -> str:
     """Wait until the launcher's world accepts connections (its log says ready)."""
     import time
 
-    from tools.zconfig import client_config
-
     import zenoh
+
+    from tools.zconfig import client_config
 
     deadline = time.monotonic() + 60
     while True:

@@ -30,7 +30,13 @@ from typing import Any, NoReturn
 
 import click
 
-from protocol.errors import DesignError, PlatoonError, ScenarioError, StepContractError
+from protocol.errors import (
+    DesignError,
+    DesignParameterError,
+    PlatoonError,
+    ScenarioError,
+    StepContractError,
+)
 from protocol.scenario import Scenario
 from tools.launcher import DIE_WITH_PARENT_ENV
 
@@ -56,6 +62,8 @@ def _exit_status(exc: PlatoonError) -> int:
     from agents.process import WorldLost
     from world.process import StartupTimeout, WorldFailure
 
+    if isinstance(exc, DesignParameterError):
+        return EXIT_BAD_INPUT
     if isinstance(exc, DesignError):
         return EXIT_DESIGN
     if isinstance(exc, StartupTimeout):

@@ -2,25 +2,17 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
 from typing import Any
 
-import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from agents.lmi import GainResult, design_decay, design_input_bound, design_noise, verify_gain
+from agents.lmi import GainResult, design_from_spec
 from protocol.constants import DEFAULT_LMI_MARGIN
-from protocol.errors import DesignError
+from protocol.errors import DesignParameterError
 
 __all__ = ["print_design", "run_design"]
-
-
-def _need(method: str, **params: float | None) -> None:
-    missing = [name for name, value in params.items() if value is None]
-    if missing:
-        raise DesignError(
-            f"--method {method} needs " + ", ".join(f"--{m.replace('_', '-')}" for m in missing)
-        )
 
 
 def run_design(
@@ -35,28 +27,33 @@ def run_design(
     delta_e: float | None,
     margin: float | None,
 ) -> GainResult:
-    """Dispatch to the design or verification the flags ask for."""
-    m = DEFAULT_LMI_MARGIN if margin is None else margin
-    if K is not None:
-        if method is not None:
-            raise DesignError("give either --method or --verify-gain, not both")
-        _need("gain verification", alpha=alpha)
-        box = (eta, mu1, mu2)
-        if any(v is not None for v in box) and any(v is None for v in box):
-            raise DesignError("--eta, --mu1 and --mu2 go together")
-        return verify_gain(
-            np.array(K), alpha=alpha, eta=eta, mu1=mu1, mu2=mu2, b=b, delta_e=delta_e, margin=m
+    """Run the design or verification the flags ask for.
+
+    The flags form a design spec exactly like a scenario's ``design`` table, so the CLI
+    and scenario files accept and reject the same parameter sets
+    (:func:`agents.lmi.design_from_spec`).
+    """
+    if K is not None and method is not None:
+        raise DesignParameterError("give either --method or --verify-gain, not both")
+    if K is None and method is None:
+        raise DesignParameterError("give --method decay|input-bound|noise, or --verify-gain KP,KV")
+    if K is not None and alpha is None:
+        raise DesignParameterError("--verify-gain needs --alpha (the LMIs to verify contain it)")
+    if delta_e is not None and b is None:
+        raise DesignParameterError(
+            "--delta-e needs --b (it feeds the noise bound of the noise LMI)"
         )
-    if method is None:
-        raise DesignError("give --method decay|input-bound|noise, or --verify-gain KP,KV")
-    if method == "decay":
-        _need(method, alpha=alpha)
-        return design_decay(alpha, margin=m)  # type: ignore[arg-type]
-    if method == "input-bound":
-        _need(method, alpha=alpha, eta=eta, mu1=mu1, mu2=mu2)
-        return design_input_bound(alpha, eta, mu1, mu2, margin=m)  # type: ignore[arg-type]
-    _need(method, alpha=alpha, b=b)
-    return design_noise(alpha, b, delta_e=delta_e, margin=m)  # type: ignore[arg-type]
+    spec = SimpleNamespace(
+        method="gain" if K is not None else method,
+        K=K,
+        alpha=alpha,
+        eta=eta,
+        mu1=mu1,
+        mu2=mu2,
+        b=b,
+        margin=DEFAULT_LMI_MARGIN if margin is None else margin,
+    )
+    return design_from_spec(spec, delta_e=delta_e)
 
 
 def print_design(data: dict[str, Any]) -> None:
@@ -67,7 +64,7 @@ def print_design(data: dict[str, Any]) -> None:
     for name in ("K", "P"):
         table = Table(title=name, show_header=False)
         for row in data[name]:
-            table.add_row(*(f"{x: .6g}" for x in row))
+            table.add_row(*("—" if x is None else f"{x: .6g}" for x in row))
         console.print(table)
     table = Table(title="certificate", show_header=False)
     for key, value in cert.items():

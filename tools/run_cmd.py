@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -45,13 +46,24 @@ def summarise_in_process(result: RunResult) -> dict[str, Any]:
     )
 
 
+def json_safe(x: Any) -> Any:
+    """``x`` with every non-finite float replaced by None, so the JSON is strict."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [json_safe(v) for v in x]
+    return x
+
+
 def write_outputs(
     scenario: Scenario, traj: Trajectory, summary: dict[str, Any], out_dir: Path, *, plots: bool
 ) -> list[Path]:
     """Write ``summary.json``, ``trajectory.npz`` and (optionally) ``plots/*.png``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     written = [out_dir / "summary.json", out_dir / "trajectory.npz"]
-    written[0].write_text(json.dumps(summary, indent=2, allow_nan=True) + "\n")
+    written[0].write_text(json.dumps(json_safe(summary), indent=2, allow_nan=False) + "\n")
     traj.save(written[1])
     if plots:
         from tools.plots import make_plots

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from agents.lmi import B as B_MATRIX
 from agents.lmi import robust_term_allowance
 from agents.offsets import make_offset
 from protocol.constants import STEADY_STATE_FRACTION
@@ -113,24 +114,19 @@ def checks_for_robot(
     list of Check
     """
     robot = scenario.robot(robot_id)
-    i = traj.column(robot_id)
     cert = design.certificate
-    err = traj.error[:, i, :]
     checks: list[Check] = []
     certified = bool(cert.get("certified", False))
     alpha = cert.get("alpha")
-    phi_zero = robot.is_leader or robot.offset.kind == "constant" or robot.feedforward
-    assumption2 = True
     if not robot.is_leader:
         j = traj.column(robot.follows)
         peak = _max(_norms(traj.accel[:, j, :]))
-        assumption2 = peak <= robot.sigma
         checks.append(
             Check(
                 "assumption2",
                 robot_id,
                 "assumption",
-                assumption2,
+                peak <= robot.sigma,
                 peak,
                 robot.sigma,
                 f"max ||s|| of predecessor {robot.follows} over the run vs sigma",
@@ -150,32 +146,10 @@ def checks_for_robot(
             )
         )
 
-    # Theorem 2 / 5: ||K e(t)|| < eta for all t >= 0 when e(0) lies in the mu-box. Its
-    # hypotheses must hold from t = 0.
+    # Theorem 2 / 5: ||K e(t)|| < eta while e stays in the invariant ellipsoid E.
     eta = cert.get("eta")
     if eta is not None:
-        fb = _norms(err[:-1] @ design.K.T)
-        value = _max(fb)
-        missing = []
-        if not certified:
-            missing.append("the gain is not certified")
-        if not _e0_in_box(err[0], cert["mu1"], cert["mu2"]):
-            missing.append("e(0) is outside the certified box")
-        if not phi_zero:
-            missing.append("the offset varies without feed-forward (phi != 0)")
-        if not assumption2:
-            missing.append("Assumption 2 did not hold")
-        checks.append(
-            Check(
-                "feedback_bound",
-                robot_id,
-                "guarantee",
-                None if missing else value < eta,
-                value,
-                float(eta),
-                "; ".join(missing) or "max ||K e|| on the true error; e(0) in the certified box",
-            )
-        )
+        checks.append(_feedback_check(scenario, traj, robot_id, design, float(eta), certified))
 
     if alpha is None:
         return checks
@@ -236,16 +210,23 @@ def _noise_free(scenario: Scenario) -> bool:
 def hypotheses_hold_from(scenario: Scenario, traj: Trajectory, robot_id: str) -> int:
     """First tick from which the error-dynamics theorems' hypotheses hold to the end.
 
-    They hold at tick ``k`` when the (a, ω) map is exact (``|v| ≥ v_min``), no input of
-    the robot saturates, and, for a follower, its predecessor's acceleration is within
-    ``σ`` (Assumption 2) and the offset term ``φ = −ḋ`` is negligible (below
-    :data:`PHI_TOLERANCE`, unless feed-forward removes it). Returns ``traj.ticks`` when
-    they never do.
+       They hold at tick ``k`` when the (a, ω) map is exact (``|v| ≥ v_min``), no input of
+       the robot saturates, its speed is below the limit, the world applied the law's own
+       command (not its loss policy), and, for a follower,
+    its predecessor's acceleration is within
+       ``σ`` (Assumption 2) and the offset term ``φ = −ḋ`` is negligible (below
+       :data:`PHI_TOLERANCE`, unless feed-forward removes it). Returns ``traj.ticks`` when
+       they never do.
     """
     robot = scenario.robot(robot_id)
     i = traj.column(robot_id)
     bad = np.abs(traj.state[:-1, i, 3]) < robot.v_min
+    # Input saturation, the speed limit, and ticks where the world applied its loss
+    # policy instead of the law all leave the linear error dynamics.
     bad |= np.any(traj.cmd[:, i, :] != traj.requested[:, i, :], axis=1)
+    bad |= np.abs(traj.state[1:, i, 3]) >= scenario.limits.speed
+    bad |= traj.fallback[:, i] != 0
+
     if not robot.is_leader:
         j = traj.column(robot.follows)
         bad |= _norms(traj.accel[:, j, :]) > robot.sigma
@@ -255,6 +236,88 @@ def hypotheses_hold_from(scenario: Scenario, traj: Trajectory, robot_id: str) ->
             bad |= phi > PHI_TOLERANCE
     idx = np.flatnonzero(bad)
     return int(idx[-1]) + 1 if idx.size else 0
+
+
+def _feedback_check(
+    scenario: Scenario,
+    traj: Trajectory,
+    robot_id: str,
+    design: DesignInfo,
+    eta: float,
+    certified: bool,
+) -> Check:
+    r"""Theorem 2/5 on the run: ``‖K e(t)‖ < η`` for every ``t ≥ t0``.
+
+    The LMI ``[[η²R, Sᵀ], [S, I]] ≻ 0`` gives ``KᵀK ≺ η² P``, so ``‖Ke‖ < η`` on the
+    ellipsoid ``E = {eᵀPe ≤ 1}``; the theorem makes ``E`` invariant. With measurement
+    noise and (for a follower) the robust term, ``V = eᵀPe`` obeys
+    ``V̇ ≤ −αV + 2β√V + γ`` with ``β = ‖P^{1/2}BK‖₂·√Δ_e`` and ``γ`` from
+    :func:`agents.lmi.robust_term_allowance`, so ``V`` never exceeds
+    ``max(V(t0), x*²)``, ``x* = (β + √(β² + αγ))/α``. The guarantee therefore applies when
+    the hypotheses hold from ``t0`` (:func:`hypotheses_hold_from`), ``V(t0) ≤ 1`` and
+    ``x* ≤ 1``. (The paper's box ``|e_p| ≤ μ₁, |e_v| ≤ μ₂`` at ``t = 0`` is a sufficient
+    condition for ``V(0) ≤ 1``; robots that start at rest only satisfy the hypotheses
+    once they move, hence ``t0``.)
+    """
+    name = "feedback_bound"
+    if not certified:
+        return Check(name, robot_id, "guarantee", None, None, eta, "the gain is not certified")
+    robot = scenario.robot(robot_id)
+    i = traj.column(robot_id)
+    err = traj.error[:, i, :]
+    t0 = hypotheses_hold_from(scenario, traj, robot_id)
+    dt = scenario.sim.dt
+    if t0 > steady_state_start(traj.ticks):
+        return Check(
+            name,
+            robot_id,
+            "guarantee",
+            None,
+            None,
+            eta,
+            f"the hypotheses held only from t = {t0 * dt:.2f} s, after the last 10 % began",
+        )
+    P = design.P
+    alpha = float(design.certificate["alpha"])
+    delta_e = scenario.sensors.delta_e()
+    P_half = np.linalg.cholesky(P).T
+    beta = float(np.linalg.norm(P_half @ B_MATRIX @ design.K, 2)) * math.sqrt(delta_e)
+    gamma = 0.0 if robot.is_leader else robust_term_allowance(P, robot.sigma, robot.rho, delta_e)
+    x_star = (beta + math.sqrt(beta * beta + alpha * gamma)) / alpha
+    level = float(err[t0] @ P @ err[t0])
+    in_box = _e0_in_box(err[0], design.certificate["mu1"], design.certificate["mu2"])
+    box = "e(0) in the certified box" if in_box else "e(0) outside the certified box"
+    if level > 1.0:
+        return Check(
+            name,
+            robot_id,
+            "guarantee",
+            None,
+            None,
+            eta,
+            f"e(t0)'P e(t0) = {level:.3g} > 1 at t0 = {t0 * dt:.2f} s ({box})",
+        )
+    if x_star > 1.0:
+        return Check(
+            name,
+            robot_id,
+            "guarantee",
+            None,
+            None,
+            eta,
+            f"noise and robust term too large for E to stay invariant (x* = {x_star:.3g})",
+        )
+    value = _max(_norms(err[t0:-1] @ design.K.T))
+    return Check(
+        name,
+        robot_id,
+        "guarantee",
+        value < eta,
+        value,
+        eta,
+        f"max ||K e|| on the true error from t0 = {t0 * dt:.2f} s; e(t0)'P e(t0) = {level:.3g}, "
+        f"x* = {x_star:.3g}; {box}",
+    )
 
 
 def _envelope_check(

@@ -46,7 +46,7 @@ from protocol.errors import PlatoonError
 from protocol.keys import RunKeys
 from protocol.messages import Command
 from protocol.scenario import Scenario
-from protocol.trajectory import Trajectory
+from protocol.trajectory import FALLBACK_BRAKE, FALLBACK_HOLD, Trajectory
 from protocol.wire import (
     EventMsg,
     GainsMsg,
@@ -359,6 +359,8 @@ class _WorldServer:
         if self.mode.get(robot) != mode:
             self.mode[robot] = mode
             self.event("policy", robot, f"{mode} from tick {k}")
+        col = self.world.index[robot]
+        self.traj.fallback[k, col] = FALLBACK_HOLD if mode == "hold" else FALLBACK_BRAKE
         return Command(k=k, robot=robot, a=a, omega=w, u=u, u_fb=u_fb)
 
     def apply(self, commands: dict[str, Command]) -> None:
