@@ -397,7 +397,10 @@ def test_random_bytes_are_rejected(kind: str) -> None:
     rng = random.Random(f"garbage-{kind}")
     for _ in range(300):
         payload = rng.randbytes(rng.randrange(0, 200))
-        with pytest.raises(ProtocolError, match=r"^(not msgpack: |expected a map|schema )"):
+        with pytest.raises(
+            ProtocolError,
+            match=r"^(not msgpack: |expected a map|map keys must be strings$|schema )",
+        ):
             decode(kind, payload)
 
 
@@ -736,8 +739,8 @@ def test_non_string_keys_in_nested_maps_are_rejected() -> None:
 
 
 @pytest.mark.parametrize("kind", TYPES)
-def test_binary_keys_are_unknown_fields(kind: str) -> None:
-    # msgpack "bin" keys pass strict_map_key, but never name a field: b"k" is not "k"
+def test_binary_top_level_keys_are_rejected(kind: str) -> None:
+    # msgpack "bin" keys pass strict_map_key; the decoder refuses them in the message map
     d: dict[Any, Any] = raw(kind)
     d[b"k"] = d.pop("k")
     with pytest.raises(ProtocolError, match=r"^map keys must be strings$"):
@@ -754,9 +757,10 @@ def test_mixed_binary_and_string_unknown_keys_are_a_protocol_error() -> None:
 
 def test_certificate_contents_are_not_validated() -> None:
     # Documented in docs/protocol.md: the certificate map is passed through as-is.
-    cert = {"x": math.nan, "b": b"\x00", "nested": {"deep": [math.inf]}}
+    cert = {"x": math.nan, "b": b"\x00", "nested": {"deep": [math.inf]}, b"bin-key": 1}
     back = decode_gains(with_value("gains", ("certificate",), cert), run=RUN)
     assert back.certificate["b"] == b"\x00"
+    assert back.certificate[b"bin-key"] == 1
     assert math.isnan(back.certificate["x"])
 
 
@@ -867,7 +871,7 @@ def test_trailing_newline_run_id_is_rejected() -> None:
 def test_run_id_property() -> None:
     rng = random.Random("run-ids")
     ok = "abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_-"
-    bad = "/*$?#@ .:,;é\t\x00"
+    bad = "/*$?#@ .:,;é\t\n\x00"
     for _ in range(300):
         run = "".join(rng.choice(ok) for _ in range(rng.randint(1, 64)))
         assert check_run_id(run) == run
