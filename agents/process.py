@@ -16,6 +16,7 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import zenoh
 
@@ -27,6 +28,7 @@ from protocol.scenario import Scenario, parse_scenario
 from protocol.wire import (
     CmdMsg,
     GainsMsg,
+    MeasMsg,
     ProtocolError,
     decode_event,
     decode_meas,
@@ -90,9 +92,11 @@ def fetch_scenario(
                 msg = decode_scenario(sample.payload.to_bytes(), run=key_run)
             except ProtocolError as exc:
                 raise AgentFailure(f"the world at {key} sent a bad scenario: {exc}") from None
-            found[key_run] = parse_scenario(
-                msg.text, f"{msg.source} (from the world of run {key_run})"
-            )
+            scn = parse_scenario(msg.text, f"{msg.source} (from the world of run {key_run})")
+            if msg.seed is not None or msg.noise_free:
+                scn = scn.with_overrides(seed=msg.seed, noise_free=msg.noise_free)
+            found[key_run] = scn
+
         if len(found) == 1:
             ((run_id, scenario),) = found.items()
             return run_id, scenario
@@ -122,6 +126,7 @@ class _Agent:
         self.inbox = Inbox()
         self.seq_cmd = 0
         self.rejected = 0
+        self.world_seen = False
         key = self.keys.gains(self.robot)
         d = controller.design
         self.gains_payload = encode(
@@ -154,42 +159,85 @@ class _Agent:
         for entity in (self.token, self.meas_sub, self.event_sub, self.world_sub, self.gains_q):
             entity.undeclare()
 
-    def loop(self) -> int:
-        """Serve until the run stops; return the number of commands sent."""
-        world_seen = False
+    def _newest_measurement(
+        self, first: zenoh.Sample
+    ) -> tuple[MeasMsg | None, list[tuple[str, Any]]]:
+        """The newest valid measurement among ``first`` and those already queued.
+
+        In lockstep at most one measurement is ever queued, so this answers every one.
+        An agent that fell behind (it was frozen, or the machine is overloaded) answers
+        only its newest measurement: replies to older ticks would be stale on arrival.
+        The other items taken from the inbox meanwhile are returned in order.
+        """
+        newest: MeasMsg | None = None
+        others: list[tuple[str, Any]] = []
+        sample: Any = first
+        while sample is not None:
+            try:
+                msg = decode_meas(sample.payload.to_bytes(), run=self.run, robot=self.robot)
+            except ProtocolError as exc:
+                self.rejected += 1
+                log.warning("rejected a measurement: %s", exc)
+            else:
+                if newest is None or msg.k > newest.k:
+                    newest = msg
+            sample = None
+            while (got := self.inbox.get(0.0)) is not None:
+                if got[0] == "meas":
+                    sample = got[1]
+                    break
+                others.append(got)
+        return newest, others
+
+    def _handle(self, tag: str, item: Any) -> bool:
+        """Handle one non-measurement item; True when the run has stopped."""
+        if tag == "event":
+            try:
+                ev = decode_event(item.payload.to_bytes(), run=self.run)
+            except ProtocolError:
+                self.rejected += 1
+                return False
+            return ev.kind == "stop"
+        if tag == "world":
+            if item.kind == zenoh.SampleKind.PUT:
+                self.world_seen = True
+            elif self.world_seen:
+                raise WorldLost(
+                    f"the world of run {self.run} disappeared before the end of the run"
+                )
+        elif tag == "gains_query":
+            with item:
+                item.reply(self.keys.gains(self.robot), self.gains_payload)
+        return False
+
+    def loop(self, world_timeout_s: float) -> int:
+        """Serve until the run stops; return the number of commands sent.
+
+        Raises :class:`WorldLost` if the world's token disappears before its ``stop``
+        event, or is not seen at all within ``world_timeout_s`` (it vanished while this
+        agent was solving its gains).
+        """
+        give_up = time.monotonic() + world_timeout_s
         while True:
-            got = self.inbox.get(None)
+            wait = None if self.world_seen else max(0.0, give_up - time.monotonic())
+            got = self.inbox.get(wait)
             if got is None:
+                if not self.world_seen and time.monotonic() >= give_up:
+                    raise WorldLost(f"the world of run {self.run} is gone (no liveliness token)")
                 continue
             tag, item = got
+            others: list[tuple[str, Any]] = []
             if tag == "meas":
-                try:
-                    msg = decode_meas(item.payload.to_bytes(), run=self.run, robot=self.robot)
-                except ProtocolError as exc:
-                    self.rejected += 1
-                    log.warning("rejected a measurement: %s", exc)
-                    continue
-                cmd = self.law.step(msg.meas)
-                self.cmd_pub.put(encode(CmdMsg(run=self.run, seq=self.seq_cmd, cmd=cmd)))
-                self.seq_cmd += 1
-            elif tag == "event":
-                try:
-                    ev = decode_event(item.payload.to_bytes(), run=self.run)
-                except ProtocolError:
-                    self.rejected += 1
-                    continue
-                if ev.kind == "stop":
+                msg, others = self._newest_measurement(item)
+                if msg is not None:
+                    cmd = self.law.step(msg.meas)
+                    self.cmd_pub.put(encode(CmdMsg(run=self.run, seq=self.seq_cmd, cmd=cmd)))
+                    self.seq_cmd += 1
+            else:
+                others = [(tag, item)]
+            for other in others:
+                if self._handle(*other):
                     return self.seq_cmd
-            elif tag == "world":
-                if item.kind == zenoh.SampleKind.PUT:
-                    world_seen = True
-                elif world_seen:
-                    raise WorldLost(
-                        f"the world of run {self.run} disappeared before the end of the run"
-                    )
-            elif tag == "gains_query":
-                with item:
-                    item.reply(self.keys.gains(self.robot), self.gains_payload)
 
 
 def serve(
@@ -246,6 +294,7 @@ def serve(
         agent = _Agent(session, run, scenario, controller, time.perf_counter() - t0)
         try:
             status("ready")
-            return agent.loop()
+            return agent.loop(opts.fetch_timeout_s)
+
         finally:
             agent.close()

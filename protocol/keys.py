@@ -120,6 +120,11 @@ class RunKeys:
         return f"{self.root}/alive/agent/{robot}"
 
     @property
+    def alive_recorder(self) -> str:
+        """The recorder's liveliness token."""
+        return f"{self.root}/alive/recorder"
+
+    @property
     def alive_agents(self) -> str:
         """Every agent's liveliness token."""
         return f"{self.root}/alive/agent/*"

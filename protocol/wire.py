@@ -295,7 +295,32 @@ def _str(d: dict[str, Any], name: str, *, limit: int = 256) -> str:
     return v
 
 
+#: Deepest nesting accepted in free-form maps (the gains certificate).
+_MAX_DEPTH = 8
+
+
+def _json_value(v: Any, label: str, depth: int) -> Any:
+    """``v`` if it is JSON data (str-keyed maps, lists, str, finite numbers, bool, nil)."""
+    if depth > _MAX_DEPTH:
+        raise ProtocolError(f"{label} is nested deeper than {_MAX_DEPTH}")
+    if v is None or isinstance(v, (bool, str)):
+        return v
+    if isinstance(v, int):
+        return v
+    if isinstance(v, float):
+        return _number(v, label)
+
+    if isinstance(v, list):
+        return [_json_value(x, f"{label}[{i}]", depth + 1) for i, x in enumerate(v)]
+    if isinstance(v, dict):
+        if not all(isinstance(key, str) for key in v):
+            raise ProtocolError(f"{label} map keys must be strings")
+        return {key: _json_value(x, f"{label}.{key}", depth + 1) for key, x in v.items()}
+    raise ProtocolError(f"{label} holds a {type(v).__name__}, which is not JSON data")
+
+
 def _bool(d: dict[str, Any], name: str) -> bool:
+
     v = d[name]
     if not isinstance(v, bool):
         raise ProtocolError(f"{name} must be a boolean, got {type(v).__name__}")
@@ -383,7 +408,7 @@ def decode_gains(payload: bytes, *, run: str, robot: str | None = None) -> Gains
     """Decode and validate a ``gains`` payload (K must be 2x4 and P 4x4, both finite)."""
     d = _unpack(payload, "gains", run)
     _fields(d, _GAINS)
-    cert = d["certificate"]
+    cert = _json_value(d["certificate"], "certificate", 0)
     if not isinstance(cert, dict):
         raise ProtocolError("certificate must be a map")
     return GainsMsg(

@@ -308,3 +308,44 @@ def endpoint_when_up(launcher: Child, endpoint: str) -> str:
         except zenoh.ZError:
             if time.monotonic() > deadline or launcher.proc.poll() is not None:
                 raise
+
+
+def test_overrides_reach_the_agents_and_match_in_process(tmp_path: Path) -> None:
+    path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 5.0)
+    out = tmp_path / "o"
+    res = _run(
+        "run", str(path), "--out", str(out), "--no-plots", "-q", "--seed", "11", "--noise-free"
+    )
+    assert res.returncode == 0, res.stderr
+    ref = run_in_process(load_scenario(path).with_overrides(seed=11, noise_free=True)).trajectory
+    assert Trajectory.load(out / "trajectory.npz").equal(ref)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["seed"] == 11 and summary["noise_free"] is True
+    assert all(code == 0 for code in summary["exit_codes"].values()), summary["exit_codes"]
+
+
+def test_frozen_agent_misses_its_deadline_then_resumes(tmp_path: Path) -> None:
+    path = short_scenario(tmp_path, "paper-4.1-single-printed", 300.0)
+    world, endpoint = _start_world(tmp_path, path, "frz", "--deadline", "1")
+    agent = Child(
+        platoon_argv("agent", "--robot", "leader", "--connect", endpoint, "--run", "frz", str(path))
+    )
+    try:
+        with BusProbe(endpoint, "frz") as probe:
+            probe.wait_tick(100)
+            agent.proc.send_signal(signal.SIGSTOP)
+            miss = probe.wait_event("deadline_miss", "leader")
+            agent.proc.send_signal(signal.SIGCONT)
+            back = probe.wait_event("agent_responsive", "leader")
+            assert back.k > miss.k
+        assert world.wait(RUN_TIMEOUT_S) == 0, world.err
+        assert agent.wait(60) == 0, agent.err
+    finally:
+        agent.proc.send_signal(signal.SIGCONT)
+        world.kill()
+        agent.kill()
+    report = json.loads((tmp_path / "world" / "world.json").read_text())
+    assert report["bus"]["deadline_misses"]["leader"] >= 1
+    assert report["bus"]["stale_commands"]["leader"] >= 1
+    kinds = [e["kind"] for e in report["events"]]
+    assert kinds.count("deadline_miss") >= 1 and "agent_responsive" in kinds

@@ -755,13 +755,27 @@ def test_mixed_binary_and_string_unknown_keys_are_a_protocol_error() -> None:
         decode_cmd(pack(d), run=RUN)
 
 
-def test_certificate_contents_are_not_validated() -> None:
-    # Documented in docs/protocol.md: the certificate map is passed through as-is.
-    cert = {"x": math.nan, "b": b"\x00", "nested": {"deep": [math.inf]}, b"bin-key": 1}
+@pytest.mark.parametrize(
+    ("cert", "reason"),
+    [
+        ({"x": math.nan}, r"^certificate\.x must be finite"),
+        ({"nested": {"deep": [math.inf]}}, r"^certificate\.nested\.deep\[0\] must be finite"),
+        ({"b": b"\x00"}, r"^certificate\.b holds a bytes"),
+        ({b"bin-key": 1}, r"^certificate map keys must be strings"),
+        ([1, 2], r"^certificate must be a map"),
+        ({"a": {"a": {"a": {"a": {"a": {"a": {"a": {"a": {"a": 1}}}}}}}}}, r"nested deeper"),
+    ],
+)
+def test_certificate_must_be_json_data(cert: Any, reason: str) -> None:
+    # The world writes certificates into world.json: they must be strict JSON data.
+    with pytest.raises(ProtocolError, match=reason):
+        decode_gains(with_value("gains", ("certificate",), cert), run=RUN)
+
+
+def test_certificate_json_data_round_trips() -> None:
+    cert = {"certified": True, "n": 3, "x": 1.5, "s": "ok", "none": None, "l": [[1.0, -2.0]]}
     back = decode_gains(with_value("gains", ("certificate",), cert), run=RUN)
-    assert back.certificate["b"] == b"\x00"
-    assert back.certificate[b"bin-key"] == 1
-    assert math.isnan(back.certificate["x"])
+    assert back.certificate == cert
 
 
 def test_first_invalid_field_in_decode_order_is_reported() -> None:

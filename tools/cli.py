@@ -201,6 +201,9 @@ def _override_options(f: Any) -> Any:
     metavar="ENDPOINT",
     help="Where the world listens [default: a free port on 127.0.0.1].",
 )
+@click.option(
+    "--no-record", is_flag=True, help="Distributed: do not record the bus to DIR/session.mcap."
+)
 @click.option("--no-plots", is_flag=True, help="Skip the PNG figures.")
 @click.option(
     "--allow-failed-checks", is_flag=True, help="Exit 0 even when a guarantee check fails."
@@ -219,6 +222,7 @@ def run(
     hold_s: float,
     run_id: str | None,
     listen: str | None,
+    no_record: bool,
     no_plots: bool,
     allow_failed_checks: bool,
     quiet: bool,
@@ -253,6 +257,7 @@ def run(
                 startup_timeout_s=startup_timeout_s,
                 policy=policy,
                 hold_s=hold_s,
+                record=not no_record,
             )
             passed = run_scenario(
                 scenario,
@@ -301,6 +306,7 @@ def run(
 )
 @_override_options
 @_runtime_options
+@click.option("--expect-recorder", is_flag=True, help="Wait for `platoon record` before tick 0.")
 @click.option("--verbose", "-v", is_flag=True, help="Log every event to stderr.")
 def world(
     scenario: Path,
@@ -315,6 +321,7 @@ def world(
     startup_timeout_s: float,
     policy: str,
     hold_s: float,
+    expect_recorder: bool,
     verbose: bool,
 ) -> None:
     """Serve SCENARIO's world on the bus: integrate every robot, publish measurements."""
@@ -340,6 +347,7 @@ def world(
             out_dir=out_dir,
             seed=seed,
             noise_free=noise_free,
+            expect_recorder=expect_recorder,
         )
         serve(conf, scen, opts, status=lambda word: click.echo(f"platoon-world {run_id}: {word}"))
     except PlatoonError as exc:
@@ -403,6 +411,80 @@ def agent(
         _fail(f"agent {robot}: bus: {_zenoh_message(exc)}", EXIT_BUS)
     except KeyboardInterrupt:
         _fail(f"agent {robot}: interrupted", EXIT_INTERRUPTED)
+
+
+@cli.command()
+@click.option("--run", "run_id", required=True, help="Run id to record.")
+@click.option(
+    "-o",
+    "--output",
+    "output",
+    required=True,
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="The MCAP file to write.",
+)
+@click.option(
+    "--connect",
+    "connect",
+    multiple=True,
+    metavar="ENDPOINT",
+    help="The world's endpoint (repeatable) [default: tcp/127.0.0.1:7447].",
+)
+@click.option(
+    "--stats",
+    "stats_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Also write the per-key counts and gaps to this JSON file.",
+)
+@click.option(
+    "--fetch-timeout",
+    "fetch_timeout_s",
+    type=click.FloatRange(min=0.0, min_open=True),
+    default=30.0,
+    show_default=True,
+    help="Wall seconds to wait for the world's scenario.",
+)
+@click.option("--verbose", "-v", is_flag=True, help="Log to stderr.")
+def record(
+    run_id: str,
+    output: Path,
+    connect: tuple[str, ...],
+    stats_path: Path | None,
+    fetch_timeout_s: float,
+    verbose: bool,
+) -> None:
+    """Record run --run's bus traffic to an MCAP file until the world leaves (or Ctrl-C)."""
+    import zenoh
+
+    from protocol.keys import check_run_id
+    from tools.recorder import record as run_recorder
+    from tools.zconfig import DEFAULT_ENDPOINT, client_config
+
+    die_with_parent()
+    _setup_logging(verbose)
+    try:
+        check_run_id(run_id)
+        conf = client_config(list(connect) or [DEFAULT_ENDPOINT])
+        stats = run_recorder(
+            conf,
+            run_id,
+            output,
+            stats_path=stats_path,
+            fetch_timeout_s=fetch_timeout_s,
+            status=lambda word: click.echo(f"platoon-record {run_id}: {word}"),
+        )
+    except PlatoonError as exc:
+        _fail(f"record: {exc}", _exit_status(exc))
+    except zenoh.ZError as exc:
+        _fail(f"record: bus: {_zenoh_message(exc)}", EXIT_BUS)
+    except OSError as exc:
+        _fail(f"record: {output}: {exc.strerror or exc}", EXIT_RUNTIME)
+    click.echo(
+        f"platoon-record {run_id}: {stats['total_messages']} messages on "
+        f"{len(stats['messages'])} keys, {stats['total_gaps']} lost (sequence gaps) -> {output}"
+
+    )
 
 
 def _parse_gain(text: str) -> list[list[float]]:
@@ -506,3 +588,6 @@ def main() -> None:
         _fail(str(exc), EXIT_BAD_INPUT)
     except KeyboardInterrupt:
         _fail("interrupted", 130)
+
+
+# Commands defined in their own modules register here, one line each.

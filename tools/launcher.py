@@ -70,6 +70,7 @@ class LaunchOptions:
     startup_timeout_s: float = 60.0
     policy: str = "hold-brake"
     hold_s: float = 0.5
+    record: bool = True
 
 
 @dataclass
@@ -211,10 +212,29 @@ class _Launcher:
             repr(o.hold_s),
             *self._overrides(),
         ]
+        if o.record:
+            world_argv.append("--expect-recorder")
         world = self.spawn("world", world_argv)
         self.wait_for(
             lambda: world.ready_at is not None, WORLD_READY_TIMEOUT_S, "the world to listen"
         )
+        if o.record:
+            self.spawn(
+                "recorder",
+                [
+                    _platoon(),
+                    "record",
+                    "--run",
+                    self.run_id,
+                    "-o",
+                    str(o.out_dir / "session.mcap"),
+                    "--connect",
+                    self.endpoint,
+                    "--stats",
+                    str(o.out_dir / "recorder.json"),
+                ],
+            )
+
         for robot in self.scenario.robots:
             self.spawn(
                 f"agent-{robot.id}",
@@ -328,6 +348,19 @@ def _summary(launcher: _Launcher) -> dict[str, Any]:
     )
     bus = dict(report["bus"])
     bus["events"] = len(report["events"])
+    recorder_stats = out / "recorder.json"
+    if launcher.opts.record:
+        if not recorder_stats.exists():
+            raise LaunchError("the recorder wrote no statistics: see logs/recorder.log", 4)
+        rec = json.loads(recorder_stats.read_text())
+        bus["recorded"] = {
+            "file": str(out / "session.mcap"),
+            "messages": rec["total_messages"],
+            "per_key": rec["messages"],
+            "gaps": rec["gaps"],
+            "total_gaps": rec["total_gaps"],
+        }
+
     extra = {
         "run_id": launcher.run_id,
         "endpoint": launcher.endpoint,

@@ -65,6 +65,8 @@ __all__ = ["POLICIES", "WorldFailure", "WorldOptions", "serve"]
 log = logging.getLogger("platoon.world")
 
 POLICIES = ("hold-brake", "abort")
+#: Wall seconds the world waits, after ``stop``, for the agents to leave.
+LEAVE_TIMEOUT_S = 5.0
 CLOCKS = ("lockstep", "realtime")
 
 
@@ -98,6 +100,8 @@ class WorldOptions:
         Where to write ``trajectory.npz`` and ``world.json``.
     seed, noise_free
         The overrides already applied to the scenario, served to agents with it.
+    expect_recorder : bool
+        Also wait for the recorder's token before tick 0, so the log misses nothing.
     """
 
     run: str
@@ -109,6 +113,7 @@ class WorldOptions:
     out_dir: Path | None = None
     seed: int | None = None
     noise_free: bool = False
+    expect_recorder: bool = False
 
 
 @dataclass
@@ -142,6 +147,9 @@ class _WorldBus:
             keys.alive_agents, inbox.sink("alive"), history=True
         )
         self.scenario_q = session.declare_queryable(keys.scenario, inbox.sink("scenario_query"))
+        self.recorder_sub = session.liveliness().declare_subscriber(
+            keys.alive_recorder, inbox.sink("recorder"), history=True
+        )
         self.token = session.liveliness().declare_token(keys.alive_world)
 
     def next_seq(self, key: str) -> int:
@@ -150,7 +158,14 @@ class _WorldBus:
         return n
 
     def close(self) -> None:
-        for entity in (self.token, self.cmd_sub, self.gains_sub, self.alive_sub, self.scenario_q):
+        for entity in (
+            self.token,
+            self.cmd_sub,
+            self.gains_sub,
+            self.alive_sub,
+            self.recorder_sub,
+            self.scenario_q,
+        ):
             entity.undeclare()
 
 
@@ -181,6 +196,12 @@ class _WorldServer:
         self.failed: str | None = None
         self.fresh: dict[str, Command] = {}
         self.jitter: list[float] = []
+        self.sent: set[str] = set()
+        self.recorder_present = False
+
+        # Hold time in whole ticks, so the comparison is exact.
+        self.hold_ticks = round(opts.hold_s / self.dt)
+
         self.bus = _WorldBus(session, self.keys, self.robots, self.inbox)
         self.traj = Trajectory.empty(
             self.robots, tuple(r.follows or "" for r in scenario.robots), self.world.ticks, self.dt
@@ -218,6 +239,10 @@ class _WorldServer:
             self._on_gains(tag, item)
         elif tag == "scenario_query":
             self._on_scenario_query(item)
+        elif tag == "recorder":
+            self.recorder_present = item.kind == zenoh.SampleKind.PUT
+            if self.started and not self.recorder_present:
+                self.event("recorder_lost", None, "the recorder's liveliness token disappeared")
 
     def _on_cmd(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -239,6 +264,10 @@ class _WorldServer:
                 self.event("agent_responsive", robot, f"answered tick {k} again")
         elif msg.k < k:
             self.stats.stale[robot] += 1
+            if robot not in self.responsive and robot in self.alive:
+                # It is catching up: wait for it again from the next tick.
+                self.responsive.add(robot)
+                self.event("agent_responsive", robot, f"answered stale tick {msg.k} at tick {k}")
         else:
             self.reject(key, f"future tick {msg.k} (current {k})")
 
@@ -315,7 +344,12 @@ class _WorldServer:
         t0 = time.monotonic()
         deadline = t0 + self.opts.startup_timeout_s
         expected = set(self.robots)
-        while not (expected <= self.alive and expected <= set(self.gains)):
+
+        def ready() -> bool:
+            agents = expected <= self.alive and expected <= set(self.gains)
+            return agents and (self.recorder_present or not self.opts.expect_recorder)
+
+        while not ready():
             left = deadline - time.monotonic()
             if left <= 0.0:
                 missing = sorted(expected - self.alive)
@@ -325,6 +359,9 @@ class _WorldServer:
                     parts.append("no agent for " + ", ".join(missing))
                 if no_gains:
                     parts.append("no gains from " + ", ".join(no_gains))
+                if self.opts.expect_recorder and not self.recorder_present:
+                    parts.append("no recorder")
+
                 raise StartupTimeout(
                     f"start-up timed out after {self.opts.startup_timeout_s:g} s: "
                     + "; ".join(parts)
@@ -333,8 +370,10 @@ class _WorldServer:
         return time.monotonic() - t0
 
     def publish_meas(self) -> None:
+        self.sent = set()
         for m in self.world.measure():
             if m.robot in self.alive:
+                self.sent.add(m.robot)
                 key = self.keys.meas(m.robot)
                 payload = encode(MeasMsg(run=self.opts.run, seq=self.bus.next_seq(key), meas=m))
                 self.bus.meas_pub[m.robot].put(payload)
@@ -346,7 +385,7 @@ class _WorldServer:
         if self.opts.policy == "abort":
             raise WorldFailure(f"robot {robot} has no command for tick {k} and the policy is abort")
         last = self.last_real.get(robot)
-        if last is not None and (k - last[0]) * self.dt <= self.opts.hold_s:
+        if last is not None and k - last[0] <= self.hold_ticks:
             mode = "hold"
             self.stats.held_ticks[robot] += 1
             a, w, u, u_fb = last[1].a, last[1].omega, last[1].u, last[1].u_fb
@@ -416,12 +455,23 @@ class _WorldServer:
             self.bus.state_pub[robot].put(encode(msg))
             self.stats.published[key] += 1
 
+    def drain_pending(self) -> None:
+        """Handle everything already in the inbox without waiting.
+
+        Called at every tick, so tokens, queries and late commands are seen even on ticks
+        where no agent is awaited.
+        """
+        while self.drain(0.0):
+            pass
+
     def tick_lockstep(self) -> None:
         self.fresh = {}
+        self.drain_pending()
         self.publish_meas()
         deadline = time.monotonic() + self.opts.deadline_s
         while True:
-            awaiting = (self.alive & self.responsive) - set(self.fresh)
+            # Only robots that were sent this tick's measurement can answer it.
+            awaiting = (self.alive & self.responsive & self.sent) - set(self.fresh)
             if not awaiting:
                 break
             left = deadline - time.monotonic()
@@ -467,6 +517,30 @@ class _WorldServer:
             self.fresh = {}
             if self.world.status is Status.RUNNING:
                 self.publish_meas()
+
+    def wait_for_agents_to_leave(self) -> None:
+        """After ``stop``, let the agents leave before the world's token disappears.
+
+        Otherwise an agent could see the token vanish before the ``stop`` event (they
+        travel on different keys) and report the world as lost.
+        """
+        deadline = time.monotonic() + LEAVE_TIMEOUT_S
+        while self.alive:
+            left = deadline - time.monotonic()
+            if left <= 0.0:
+                log.warning("agents still present after stop: %s", ", ".join(sorted(self.alive)))
+                return
+            self.drain(left)
+
+    def write(self, report: dict[str, Any]) -> None:
+        """Write ``trajectory.npz`` and ``world.json`` to the output directory, if any."""
+        if self.opts.out_dir is None:
+            return
+        self.opts.out_dir.mkdir(parents=True, exist_ok=True)
+        self.traj.save(self.opts.out_dir / "trajectory.npz")
+        (self.opts.out_dir / "world.json").write_text(
+            json.dumps(report, indent=2, allow_nan=False) + "\n"
+        )
 
     def report(self, wall: float, startup_wait: float) -> dict[str, Any]:
         s = self.stats
@@ -549,6 +623,8 @@ def serve(
         raise WorldFailure(f"policy must be one of {POLICIES}, got {opts.policy!r}")
     with zenoh.open(conf) as session:
         server = _WorldServer(session, scenario, opts, status)
+        t0 = time.perf_counter()
+        startup_wait = 0.0
         try:
             status("ready")
             startup_wait = server.wait_for_agents()
@@ -556,25 +632,25 @@ def serve(
             server.event("start", None, f"{len(server.robots)} agents present; clock {opts.clock}")
             status("running")
             t0 = time.perf_counter()
-            try:
-                if opts.clock == "lockstep":
-                    server.run_lockstep()
-                else:
-                    server.run_realtime()
-            except WorldFailure as exc:
-                server.failed = str(exc)
-                server.event("stop", None, f"failed: {exc}")
-                raise
+            if opts.clock == "lockstep":
+                server.run_lockstep()
+            else:
+                server.run_realtime()
             wall = time.perf_counter() - t0
             server.traj.state[server.world.k] = server.world.plant._state
             server.publish_states(server.world.k)
             server.event("stop", None, f"finished after {server.world.k} ticks")
+            server.wait_for_agents_to_leave()
             report = server.report(wall, startup_wait)
-            if opts.out_dir is not None:
-                opts.out_dir.mkdir(parents=True, exist_ok=True)
-                server.traj.save(opts.out_dir / "trajectory.npz")
-                (opts.out_dir / "world.json").write_text(json.dumps(report, indent=2) + "\n")
+            server.write(report)
             status("finished")
             return report
+        except WorldFailure as exc:
+            # Agents leave on "stop" rather than waiting for the world's token to vanish;
+            # the partial record is kept for diagnosis.
+            server.failed = str(exc)
+            server.event("stop", None, f"failed: {exc}")
+            server.write(server.report(time.perf_counter() - t0, startup_wait))
+            raise
         finally:
             server.bus.close()

@@ -1,0 +1,262 @@
+"""``platoon record``: write every message of a run's bus traffic to an MCAP file.
+
+The recorder is a client session subscribed to ``platoon/<run>/**`` and to the run's
+liveliness tokens. It declares its own token, ``platoon/<run>/alive/recorder``, only
+after its subscriptions are in place; a world started with ``--expect-recorder`` waits for
+that token before tick 0, so the log starts at the run's first message.
+
+Loss accounting: each publisher numbers its messages per key from 0 (protocol/wire.py).
+The recorder counts every gap in those numbers, per key; a number going back to 0 is a
+restarted publisher (a new epoch), not a gap. The counts go into the ``platoon.recorder``
+metadata and the ``--stats`` file.
+
+Crash safety: the writer finishes its chunk and flushes the file at least every
+:data:`tools.logfile.FLUSH_INTERVAL_S`, so a SIGKILL loses at most that much; a clean stop
+(end of run, SIGINT, SIGTERM) writes the summary and index.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from types import FrameType
+from typing import IO, Any
+
+import msgpack
+import zenoh
+from mcap.writer import CompressionType, Writer
+
+from agents.process import fetch_scenario
+from protocol.bus import Inbox
+from protocol.keys import RunKeys
+from protocol.scenario import Scenario
+from tools.logfile import (
+    ATTACHMENT_SCENARIO,
+    FLUSH_INTERVAL_S,
+    MESSAGE_ENCODING,
+    METADATA_RECORDER,
+    METADATA_RUN,
+    PROFILE,
+    dt_ns,
+    liveliness_payload,
+)
+
+__all__ = ["RecorderStats", "record"]
+
+log = logging.getLogger("platoon.record")
+
+#: Wall seconds to keep recording after the world's token disappears.
+TAIL_S = 0.5
+_PACKAGES = ("platoon", "eclipse-zenoh", "numpy", "cvxpy", "clarabel", "msgpack", "mcap")
+
+
+@dataclass
+class RecorderStats:
+    """What the recorder saw, per key."""
+
+    messages: Counter[str] = field(default_factory=Counter)
+    gaps: Counter[str] = field(default_factory=Counter)
+    epochs: Counter[str] = field(default_factory=Counter)
+    undecodable: Counter[str] = field(default_factory=Counter)
+    liveliness: list[dict[str, Any]] = field(default_factory=list)
+    last_seq: dict[str, int] = field(default_factory=dict)
+
+    def sequence(self, key: str, seq: int) -> None:
+        last = self.last_seq.get(key)
+        if last is None or seq <= last:
+            # First message, or the publisher restarted (a new epoch): no gap to count.
+            self.epochs[key] += 1
+        elif seq > last + 1:
+            self.gaps[key] += seq - last - 1
+        self.last_seq[key] = seq
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "messages": dict(sorted(self.messages.items())),
+            "total_messages": sum(self.messages.values()),
+            "gaps": dict(sorted(self.gaps.items())),
+            "total_gaps": sum(self.gaps.values()),
+            "publisher_epochs": dict(sorted(self.epochs.items())),
+            "undecodable": dict(sorted(self.undecodable.items())),
+            "liveliness": self.liveliness,
+        }
+
+
+def _versions() -> dict[str, str]:
+    out = {}
+    for name in _PACKAGES:
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = "unknown"
+    return out
+
+
+class _Recorder:
+    def __init__(self, stream: IO[bytes], run: str, scenario: Scenario) -> None:
+        self.run = run
+        self.keys = RunKeys(run)
+        self.dt_ns = dt_ns(scenario.sim.dt)
+        self.writer = Writer(stream, chunk_size=1 << 20, compression=CompressionType.ZSTD)
+        self.writer.start(profile=PROFILE, library=f"platoon {_versions()['platoon']}")
+        self.channels: dict[str, int] = {}
+        self.stats = RecorderStats()
+        self.last_log_time = 0
+        self.sequence = 0
+        run_meta = {
+            "run": run,
+            "scenario": scenario.name,
+            "seed": scenario.sim.seed,
+            "dt": scenario.sim.dt,
+            "robots": [r.id for r in scenario.robots],
+            "versions": _versions(),
+            "started_wall_ns": time.time_ns(),
+        }
+        self.writer.add_metadata(METADATA_RUN, {k: json.dumps(v) for k, v in run_meta.items()})
+        self.writer.add_attachment(
+            log_time=0,
+            create_time=time.time_ns(),
+            name=ATTACHMENT_SCENARIO,
+            media_type="application/toml",
+            data=scenario.text.encode("utf-8"),
+        )
+
+    def channel(self, topic: str) -> int:
+        cid = self.channels.get(topic)
+        if cid is None:
+            cid = self.writer.register_channel(
+                topic=topic, message_encoding=MESSAGE_ENCODING, schema_id=0
+            )
+            self.channels[topic] = cid
+        return cid
+
+    def write(self, topic: str, data: bytes) -> None:
+        received = time.time_ns()
+        log_time = self.last_log_time
+        try:
+            d = msgpack.unpackb(data, raw=False)
+        except (ValueError, TypeError, msgpack.exceptions.UnpackException):
+            d = None
+        if isinstance(d, dict) and isinstance(d.get("k"), int) and not isinstance(d.get("k"), bool):
+            k = d["k"]
+            if 0 <= k < (1 << 62) // max(self.dt_ns, 1):
+                log_time = k * self.dt_ns
+            seq = d.get("seq")
+            if isinstance(seq, int) and not isinstance(seq, bool):
+                self.stats.sequence(topic, seq)
+        else:
+            self.stats.undecodable[topic] += 1
+        self.last_log_time = max(self.last_log_time, log_time)
+        self.writer.add_message(
+            channel_id=self.channel(topic),
+            log_time=log_time,
+            publish_time=received,
+            sequence=self.sequence,
+            data=data,
+        )
+        self.sequence += 1
+        self.stats.messages[topic] += 1
+
+    def finish(self) -> None:
+        self.writer.add_metadata(
+            METADATA_RECORDER, {k: json.dumps(v) for k, v in self.stats.to_dict().items()}
+        )
+        self.writer.finish()
+
+
+class _StopFlag:
+    """Set by SIGINT/SIGTERM; the loop checks it at least every flush interval."""
+
+    requested = False
+
+    @classmethod
+    def handler(cls, signum: int, frame: FrameType | None) -> None:
+        cls.requested = True
+
+
+def record(
+    conf: zenoh.Config,
+    run: str,
+    out: Path,
+    *,
+    stats_path: Path | None = None,
+    fetch_timeout_s: float = 30.0,
+    status: Any = lambda line: None,
+) -> dict[str, Any]:
+    """Record run ``run`` to ``out`` until the world leaves, or SIGINT/SIGTERM.
+
+    Returns
+    -------
+    dict
+        The recorder statistics (also written to ``stats_path`` and the file's metadata).
+    """
+    keys = RunKeys(run)
+    _StopFlag.requested = False
+    previous = {s: signal.signal(s, _StopFlag.handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with zenoh.open(conf) as session:
+            inbox = Inbox()
+            data_sub = session.declare_subscriber(keys.everything, inbox.sink("data"))
+            alive_sub = session.liveliness().declare_subscriber(
+                f"{keys.root}/alive/**", inbox.sink("alive"), history=True
+            )
+            _, scenario = fetch_scenario(session, run, fetch_timeout_s)
+            out.parent.mkdir(parents=True, exist_ok=True)
+            with out.open("wb") as stream:
+                rec = _Recorder(stream, run, scenario)
+                token = session.liveliness().declare_token(keys.alive_recorder)
+                status("ready")
+                try:
+                    _loop(rec, inbox, keys)
+                finally:
+                    for entity in (token, data_sub, alive_sub):
+                        entity.undeclare()
+                    # Everything already received is written before the summary.
+                    while (got := inbox.get(0.0)) is not None:
+                        _take(rec, keys, *got)
+                    rec.finish()
+            stats = rec.stats.to_dict()
+            if stats_path is not None:
+                stats_path.write_text(json.dumps(stats, indent=2) + "\n")
+            status("finished")
+            return stats
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+
+def _take(rec: _Recorder, keys: RunKeys, tag: str, sample: zenoh.Sample) -> bool:
+    """Write one sample; True if it was the world's token disappearing."""
+    topic = str(sample.key_expr)
+    if tag == "data":
+        rec.write(topic, sample.payload.to_bytes())
+        return False
+    alive = sample.kind == zenoh.SampleKind.PUT
+    rec.stats.liveliness.append({"key": topic, "alive": alive, "log_time": rec.last_log_time})
+    rec.write(topic, liveliness_payload(rec.run, topic, alive))
+    return topic == keys.alive_world and not alive
+
+
+def _loop(rec: _Recorder, inbox: Inbox, keys: RunKeys) -> None:
+    next_flush = time.monotonic() + FLUSH_INTERVAL_S
+    world_gone_at: float | None = None
+    while not _StopFlag.requested:
+        now = time.monotonic()
+        if world_gone_at is not None and now >= world_gone_at + TAIL_S:
+            return
+        wait = next_flush - now
+        if world_gone_at is not None:
+            wait = min(wait, world_gone_at + TAIL_S - now)
+        got = inbox.get(max(0.0, wait))
+        if got is not None and _take(rec, keys, *got):
+            world_gone_at = time.monotonic()
+        if time.monotonic() >= next_flush:
+            rec.writer.flush()
+            next_flush = time.monotonic() + FLUSH_INTERVAL_S
+    log.info("stopping on a signal")
