@@ -483,8 +483,89 @@ def record(
     click.echo(
         f"platoon-record {run_id}: {stats['total_messages']} messages on "
         f"{len(stats['messages'])} keys, {stats['total_gaps']} lost (sequence gaps) -> {output}"
-
     )
+
+
+@cli.command()
+@click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of tables.")
+def info(file: Path, as_json: bool) -> None:
+    """Describe a session log: run, scenario, channels (count, rate, gaps), events."""
+    from tools.info_cmd import describe, print_info
+
+    try:
+        data = describe(file)
+    except PlatoonError as exc:
+        _fail(str(exc), _exit_status(exc))
+    if as_json:
+        click.echo(json.dumps(data))
+    else:
+        print_info(data)
+
+
+@cli.command()
+@click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
+@click.option(
+    "-o",
+    "--out",
+    "out_dir",
+    required=True,
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Directory for the PNG figures.",
+)
+def plot(file: Path, out_dir: Path) -> None:
+    """Draw the run's figures (as `platoon run` does) from a session log alone."""
+    from tools.logfile import open_log
+    from tools.logrun import load_run
+    from tools.plots import make_plots
+
+    try:
+        rec = load_run(open_log(file))
+        traj = rec.trajectory()
+        eta = {r: g.certificate.get("eta") for r, g in rec.gains.items()}
+        sigma = {r.id: r.sigma for r in rec.scenario.robots if not r.is_leader}
+        written = make_plots(traj, out_dir, title=rec.scenario.name, eta=eta, sigma=sigma)
+    except PlatoonError as exc:
+        _fail(str(exc), _exit_status(exc))
+    note = "" if rec.log.complete else " (from a salvaged file)"
+    click.echo(f"wrote {len(written)} figures to {out_dir}{note}")
+
+
+@cli.command()
+@click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Where the new run goes [default: <FILE's folder>/rerun].",
+)
+def rerun(file: Path, out_dir: Path | None) -> None:
+    """Run a log's scenario and seed again (lockstep) and compare the new log with it."""
+    from tools.launcher import LaunchError
+    from tools.rerun import rerun as do_rerun
+
+    target = out_dir if out_dir is not None else file.parent / "rerun"
+    try:
+        result = do_rerun(file, target)
+    except LaunchError as exc:
+        _fail(str(exc), exc.status if exc.status > 0 else EXIT_RUNTIME)
+    except PlatoonError as exc:
+        _fail(str(exc), _exit_status(exc))
+    except KeyboardInterrupt:
+        _fail("interrupted; every child process was stopped", EXIT_INTERRUPTED)
+    n = sum(result.compared.values())
+    if result.identical:
+        click.echo(
+            f"identical: {n} messages compared on {len(result.compared)} keys; "
+            f"new log {result.new_log}"
+
+        )
+        return
+    for line in result.differences[:20]:
+        click.echo(f"differs: {line}")
+    click.echo(f"DIFFERENT: {len(result.differences)} differences; new log {result.new_log}")
+    sys.exit(EXIT_CHECKS_FAILED)
 
 
 def _parse_gain(text: str) -> list[list[float]]:

@@ -5,12 +5,12 @@ from __future__ import annotations
 from types import SimpleNamespace
 from typing import Any
 
-from rich.console import Console
 from rich.table import Table
 
 from agents.lmi import GainResult, design_from_spec
 from protocol.constants import DEFAULT_LMI_MARGIN
 from protocol.errors import DesignParameterError
+from tools.console import wide_console
 
 __all__ = ["print_design", "run_design"]
 
@@ -58,7 +58,7 @@ def run_design(
 
 def print_design(data: dict[str, Any]) -> None:
     """Print K, P and the certificate of a design as tables."""
-    console = Console()
+    console = wide_console()
     cert = data["certificate"]
     console.print(f"[bold]method[/]: {data['method']}   [bold]certified[/]: {cert['certified']}")
     for name in ("K", "P"):

@@ -113,6 +113,9 @@ class _Recorder:
             "run": run,
             "scenario": scenario.name,
             "seed": scenario.sim.seed,
+            # Overrides the world ran with are in effect here: the attachment is the file
+            # as written, so a reader re-applies seed and noise_free (tools/logrun.py).
+            "noise_free": scenario.sensors.is_noise_free,
             "dt": scenario.sim.dt,
             "robots": [r.id for r in scenario.robots],
             "versions": _versions(),

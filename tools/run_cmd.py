@@ -15,6 +15,7 @@ from rich.table import Table
 
 from protocol.scenario import Scenario, load_scenario
 from protocol.trajectory import Trajectory
+from tools.console import wide_console
 from tools.launcher import LaunchOptions
 from tools.launcher import launch as launch_run
 from tools.reference import RunResult, run_in_process
@@ -181,7 +182,7 @@ def run_scenario(
 
 
 def _report(summary: dict[str, Any], out: Path, quiet: bool) -> bool:
-    out_console = Console()
+    out_console = wide_console()
     if not quiet:
         print_summary(summary, out_console)
     n_pass = sum(1 for c in summary["checks"] if c["kind"] == "guarantee" and c["passed"] is True)
