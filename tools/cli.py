@@ -559,7 +559,6 @@ def rerun(file: Path, out_dir: Path | None) -> None:
         click.echo(
             f"identical: {n} messages compared on {len(result.compared)} keys; "
             f"new log {result.new_log}"
-
         )
         return
     for line in result.differences[:20]:
@@ -672,3 +671,5 @@ def main() -> None:
 
 
 # Commands defined in their own modules register here, one line each.
+cli.add_command(__import__("tools.replay_bus", fromlist=["command"]).command)
+cli.add_command(__import__("tools.export", fromlist=["command"]).command)

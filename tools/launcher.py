@@ -235,6 +235,7 @@ class _Launcher:
                 ],
             )
 
+
         for robot in self.scenario.robots:
             self.spawn(
                 f"agent-{robot.id}",

@@ -99,8 +99,10 @@ def _versions() -> dict[str, str]:
 
 
 class _Recorder:
-    def __init__(self, stream: IO[bytes], run: str, scenario: Scenario) -> None:
+    def __init__(self, stream: IO[bytes], run: str, scenario: Scenario, inbox: Inbox) -> None:
         self.run = run
+        self.inbox = inbox
+
         self.keys = RunKeys(run)
         self.dt_ns = dt_ns(scenario.sim.dt)
         self.writer = Writer(stream, chunk_size=1 << 20, compression=CompressionType.ZSTD)
@@ -212,11 +214,11 @@ def record(
             _, scenario = fetch_scenario(session, run, fetch_timeout_s)
             out.parent.mkdir(parents=True, exist_ok=True)
             with out.open("wb") as stream:
-                rec = _Recorder(stream, run, scenario)
+                rec = _Recorder(stream, run, scenario, inbox)
                 token = session.liveliness().declare_token(keys.alive_recorder)
                 status("ready")
                 try:
-                    _loop(rec, inbox, keys)
+                    _loop(rec, inbox, keys, session)
                 finally:
                     for entity in (token, data_sub, alive_sub):
                         entity.undeclare()
@@ -234,19 +236,33 @@ def record(
             signal.signal(s, handler)
 
 
-def _take(rec: _Recorder, keys: RunKeys, tag: str, sample: zenoh.Sample) -> bool:
+def _take(
+    rec: _Recorder, keys: RunKeys, tag: str, item: Any, session: zenoh.Session | None = None
+) -> bool:
     """Write one sample; True if it was the world's token disappearing."""
-    topic = str(sample.key_expr)
-    if tag == "data":
-        rec.write(topic, sample.payload.to_bytes())
+    if tag == "gains_reply":
+        sample = item.ok
+        if sample is not None and str(sample.key_expr) not in rec.channels:
+            rec.write(str(sample.key_expr), sample.payload.to_bytes())
         return False
-    alive = sample.kind == zenoh.SampleKind.PUT
+    topic = str(item.key_expr)
+    if tag == "data":
+        rec.write(topic, item.payload.to_bytes())
+        return False
+    alive = item.kind == zenoh.SampleKind.PUT
     rec.stats.liveliness.append({"key": topic, "alive": alive, "log_time": rec.last_log_time})
     rec.write(topic, liveliness_payload(rec.run, topic, alive))
+    agents = keys.alive_agents.removesuffix("*")
+    if alive and session is not None and topic.startswith(agents):
+        # An agent publishes its gains once, perhaps before this recorder subscribed:
+        # ask its queryable, so the log always has them.
+        robot = topic.removeprefix(agents)
+        if keys.gains(robot) not in rec.channels:
+            session.get(keys.gains(robot), rec.inbox.sink("gains_reply"), timeout=10.0)
     return topic == keys.alive_world and not alive
 
 
-def _loop(rec: _Recorder, inbox: Inbox, keys: RunKeys) -> None:
+def _loop(rec: _Recorder, inbox: Inbox, keys: RunKeys, session: zenoh.Session) -> None:
     next_flush = time.monotonic() + FLUSH_INTERVAL_S
     world_gone_at: float | None = None
     while not _StopFlag.requested:
@@ -257,7 +273,7 @@ def _loop(rec: _Recorder, inbox: Inbox, keys: RunKeys) -> None:
         if world_gone_at is not None:
             wait = min(wait, world_gone_at + TAIL_S - now)
         got = inbox.get(max(0.0, wait))
-        if got is not None and _take(rec, keys, *got):
+        if got is not None and _take(rec, keys, *got, session=session):
             world_gone_at = time.monotonic()
         if time.monotonic() >= next_flush:
             rec.writer.flush()
