@@ -18,6 +18,7 @@ status (docs/cli.md), never a traceback:
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import json
 import logging
@@ -25,6 +26,7 @@ import os
 import re
 import signal
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -95,6 +97,28 @@ def die_with_parent() -> None:
     libc.prctl(pr_set_pdeathsig, signal.SIGTERM)
     if str(os.getppid()) != parent:  # the launcher died before prctl took effect
         os.kill(os.getpid(), signal.SIGTERM)
+
+
+@contextlib.contextmanager
+def bus_process_errors(prefix: str) -> Iterator[None]:
+    """Turn the errors of a bus process (world, agent, recorder) into one line and a status.
+
+    PlatoonError → its documented status; a Zenoh error (port in use, endpoint unreachable)
+    → 6; an OS error (e.g. a full disk) → 4; Ctrl-C → 130.
+    """
+    import zenoh
+
+    try:
+        yield
+    except PlatoonError as exc:
+        _fail(f"{prefix}{exc}", _exit_status(exc))
+    except zenoh.ZError as exc:
+        _fail(f"{prefix}bus: {_zenoh_message(exc)}", EXIT_BUS)
+    except OSError as exc:
+        where = f"{exc.filename}: " if exc.filename else ""
+        _fail(f"{prefix}{where}{exc.strerror or exc}", EXIT_RUNTIME)
+    except KeyboardInterrupt:
+        _fail(f"{prefix}interrupted", EXIT_INTERRUPTED)
 
 
 def _setup_logging(verbose: bool) -> None:
@@ -325,7 +349,6 @@ def world(
     verbose: bool,
 ) -> None:
     """Serve SCENARIO's world on the bus: integrate every robot, publish measurements."""
-    import zenoh
 
     from protocol.keys import check_run_id
     from tools.zconfig import DEFAULT_ENDPOINT, hub_config
@@ -333,7 +356,7 @@ def world(
 
     die_with_parent()
     _setup_logging(verbose)
-    try:
+    with bus_process_errors(""):
         check_run_id(run_id)
         scen = _scenario_with_overrides(scenario, seed, noise_free)
         conf = hub_config(list(listen) or [DEFAULT_ENDPOINT], mode=mode)
@@ -350,12 +373,6 @@ def world(
             expect_recorder=expect_recorder,
         )
         serve(conf, scen, opts, status=lambda word: click.echo(f"platoon-world {run_id}: {word}"))
-    except PlatoonError as exc:
-        _fail(str(exc), _exit_status(exc))
-    except zenoh.ZError as exc:
-        _fail(f"bus: {_zenoh_message(exc)}", EXIT_BUS)
-    except KeyboardInterrupt:
-        _fail("interrupted", EXIT_INTERRUPTED)
 
 
 @cli.command()
@@ -393,24 +410,17 @@ def agent(
 
     Without SCENARIO the agent fetches the scenario from the world.
     """
-    import zenoh
 
     from agents.process import AgentOptions, serve
     from tools.zconfig import DEFAULT_ENDPOINT, client_config
 
     die_with_parent()
     _setup_logging(verbose)
-    try:
+    with bus_process_errors(f"agent {robot}: "):
         scen = None if scenario is None else _scenario_with_overrides(scenario, seed, noise_free)
         conf = client_config(list(connect) or [DEFAULT_ENDPOINT])
         opts = AgentOptions(robot=robot, run=run_id, fetch_timeout_s=fetch_timeout_s)
         serve(conf, opts, scen, status=lambda word: click.echo(f"platoon-agent {robot}: {word}"))
-    except PlatoonError as exc:
-        _fail(f"agent {robot}: {exc}", _exit_status(exc))
-    except zenoh.ZError as exc:
-        _fail(f"agent {robot}: bus: {_zenoh_message(exc)}", EXIT_BUS)
-    except KeyboardInterrupt:
-        _fail(f"agent {robot}: interrupted", EXIT_INTERRUPTED)
 
 
 @cli.command()
@@ -455,7 +465,6 @@ def record(
     verbose: bool,
 ) -> None:
     """Record run --run's bus traffic to an MCAP file until the world leaves (or Ctrl-C)."""
-    import zenoh
 
     from protocol.keys import check_run_id
     from tools.recorder import record as run_recorder
@@ -463,7 +472,7 @@ def record(
 
     die_with_parent()
     _setup_logging(verbose)
-    try:
+    with bus_process_errors("record: "):
         check_run_id(run_id)
         conf = client_config(list(connect) or [DEFAULT_ENDPOINT])
         stats = run_recorder(
@@ -474,12 +483,6 @@ def record(
             fetch_timeout_s=fetch_timeout_s,
             status=lambda word: click.echo(f"platoon-record {run_id}: {word}"),
         )
-    except PlatoonError as exc:
-        _fail(f"record: {exc}", _exit_status(exc))
-    except zenoh.ZError as exc:
-        _fail(f"record: bus: {_zenoh_message(exc)}", EXIT_BUS)
-    except OSError as exc:
-        _fail(f"record: {output}: {exc.strerror or exc}", EXIT_RUNTIME)
     click.echo(
         f"platoon-record {run_id}: {stats['total_messages']} messages on "
         f"{len(stats['messages'])} keys, {stats['total_gaps']} lost (sequence gaps) -> {output}"
