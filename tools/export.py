@@ -43,6 +43,7 @@ __all__ = [
     "MESSAGE_FIELDS",
     "ExportError",
     "ExportResult",
+    "Source",
     "command",
     "csv_columns",
     "export_csv",
@@ -206,7 +207,7 @@ def _csv_row(kind: str, msg: LoggedMessage, d: dict[str, Any], dt: float) -> lis
     for f in MESSAGE_FIELDS[kind]:
         v = d[f.name]
         if f.kind == "vec":
-            row += [_cell(None if v is None else x) for x in (v or [None] * len(f.parts))]
+            row += [""] * len(f.parts) if v is None else v
         elif f.kind == "matrix":
             row += [x for r in v for x in r]
         elif f.kind == "json-map":
@@ -409,8 +410,8 @@ def _decode(route: _Route | None, msg: LoggedMessage, run: str) -> dict[str, Any
 
 
 @dataclass
-class _Source:
-    """A log opened for export."""
+class Source:
+    """A log opened for export (:meth:`open`): its messages, run id, dt and robots."""
 
     log: LogFile
     run: str
@@ -418,7 +419,7 @@ class _Source:
     robots: list[str]
 
     @classmethod
-    def open(cls, path: Path) -> _Source:
+    def open(cls, path: Path) -> Source:
         try:
             log = open_log(path)
         except LogError:
@@ -446,10 +447,12 @@ class _Source:
             if msg.topic not in routes:
                 routes[msg.topic] = _route(msg.topic, self.run)
             route = routes[msg.topic]
+            decoded: dict[str, Any] | str
             try:
-                yield msg, route, _decode(route, msg, self.run)
+                decoded = _decode(route, msg, self.run)
             except _Undecodable as exc:
-                yield msg, route, str(exc.args[0])
+                decoded = str(exc.args[0])
+            yield msg, route, decoded
 
 
 @dataclass
@@ -486,6 +489,11 @@ def _check_output(src: Path, out: Path, fmt: str, force: bool) -> None:
             raise ExportError(f"{out}: the output would overwrite the input")
     except OSError:
         pass
+    above = out.parent
+    while not above.exists() and above != above.parent:
+        above = above.parent
+    if not above.is_dir():
+        raise ExportError(f"{out}: {above} is not a directory")
     if fmt == "csv":
         if out.exists() and not out.is_dir():
             raise ExportError(f"{out}: exists and is not a directory")
@@ -501,7 +509,7 @@ def _check_output(src: Path, out: Path, fmt: str, force: bool) -> None:
 # --------------------------------------------------------------------------- CSV
 
 
-def export_csv(src: _Source, out: Path, *, force: bool = False) -> ExportResult:
+def export_csv(src: Source, out: Path, *, force: bool = False) -> ExportResult:
     """Write one CSV file per channel, and ``undecodable.csv``, into directory ``out``."""
     _check_output(src.log.path, out, "csv", force)
     out.mkdir(parents=True, exist_ok=True)
@@ -672,7 +680,7 @@ def _json_bytes(d: Any) -> bytes:
     return json.dumps(d, ensure_ascii=False, allow_nan=False, separators=(",", ":")).encode()
 
 
-def export_json(src: _Source, out: Path, *, force: bool = False) -> ExportResult:
+def export_json(src: Source, out: Path, *, force: bool = False) -> ExportResult:
     """Write the log as a JSON MCAP file ``out``, with the poses for Foxglove."""
     from foxglove_schemas_protobuf.PosesInFrame_pb2 import PosesInFrame
     from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
@@ -785,7 +793,7 @@ def export_json(src: _Source, out: Path, *, force: bool = False) -> ExportResult
 # --------------------------------------------------------------------------- command
 
 
-def _summary(src: _Source, fmt: str, r: ExportResult) -> str:
+def _summary(src: Source, fmt: str, r: ExportResult) -> str:
     exported = r.messages - r.undecodable
     head = f"platoon-export {src.run}: "
     if fmt == "csv":
@@ -825,12 +833,12 @@ def _summary(src: _Source, fmt: str, r: ExportResult) -> str:
 )
 def command(file: Path, fmt: str, output: Path | None, force: bool) -> None:
     """Export a session log (platoon record's MCAP file) as CSV files or as JSON MCAP."""
-    from tools.cli import EXIT_BAD_INPUT, EXIT_RUNTIME, _fail
+    from tools.cli import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_RUNTIME, _fail
 
     out = output if output is not None else default_output(file, fmt)
     try:
         _check_output(file, out, fmt, force)  # before reading a large log
-        src = _Source.open(file)
+        src = Source.open(file)
         if not src.log.complete:
             click.echo(
                 f"platoon: note: {file} was not finished by its recorder; salvaged "
@@ -844,4 +852,6 @@ def command(file: Path, fmt: str, output: Path | None, force: bool) -> None:
         _fail(f"export: {exc}", EXIT_BAD_INPUT)
     except OSError as exc:
         _fail(f"export: {exc.filename or out}: {exc.strerror or exc}", EXIT_RUNTIME)
+    except KeyboardInterrupt:
+        _fail("export: interrupted", EXIT_INTERRUPTED)
     click.echo(_summary(src, fmt, result))

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import fnmatch
 import heapq
+import logging
 import os
 import queue
 import secrets
@@ -52,6 +53,8 @@ from types import FrameType
 from typing import Any
 
 import click
+
+log = logging.getLogger("platoon.replay")
 
 __all__ = ["Plan", "ReplayResult", "command", "plan_replay", "rewrite_run"]
 
@@ -517,9 +520,21 @@ def _summary(run: str, plan: Plan, result: ReplayResult, rate: float) -> str:
 )
 @click.option("--loop", is_flag=True, help="Start again after the last message, until stopped.")
 @click.option(
-    "--start", "start_s", type=float, default=None, metavar="S", help="First sim second to replay (t >= S)."
+    "--start",
+    "start_s",
+    type=float,
+    default=None,
+    metavar="S",
+    help="First sim second to replay (t >= S).",
 )
-@click.option("--end", "end_s", type=float, default=None, metavar="E", help="Last sim second to replay (t <= E).")
+@click.option(
+    "--end",
+    "end_s",
+    type=float,
+    default=None,
+    metavar="E",
+    help="Last sim second to replay (t <= E).",
+)
 @click.option(
     "--keys",
     "include",
@@ -622,12 +637,62 @@ def command(
 
     _cli.die_with_parent()
     _cli._setup_logging(verbose)
+    # From here on SIGINT/SIGTERM only set a flag (checked between the steps below and
+    # between messages), so every exit goes through the finally clauses.
+    ctl = _Control(interactive=sys.stdin is not None and sys.stdin.isatty())
+    ctl.install()
     try:
-        from protocol.errors import PlatoonError
-        from protocol.keys import check_run_id
-        from tools.logfile import open_log
-        from tools.zconfig import DEFAULT_ENDPOINT, client_config, hub_config
+        _command(
+            _cli,
+            ctl,
+            file,
+            rate,
+            loop,
+            start_s,
+            end_s,
+            include,
+            exclude,
+            run_id,
+            connect,
+            listen,
+            wait_subscribers,
+            wait_timeout_s,
+        )
+    finally:
+        ctl.restore()
 
+
+def _command(
+    _cli: Any,
+    ctl: _Control,
+    file: Path,
+    rate: float,
+    loop: bool,
+    start_s: float | None,
+    end_s: float | None,
+    include: tuple[str, ...],
+    exclude: tuple[str, ...],
+    run_id: str | None,
+    connect: tuple[str, ...],
+    listen: tuple[str, ...],
+    wait_subscribers: int,
+    wait_timeout_s: float,
+) -> None:
+    import zenoh
+
+    from protocol.errors import PlatoonError
+    from protocol.keys import check_run_id
+    from tools.logfile import open_log
+    from tools.zconfig import DEFAULT_ENDPOINT, client_config, hub_config
+
+    def bad(message: str) -> None:
+        _cli._fail(f"replay: {message}", _cli.EXIT_BAD_INPUT)
+
+    def check_stop() -> None:
+        if ctl.stop:
+            _cli._fail("replay: interrupted before the first message", _cli.EXIT_INTERRUPTED)
+
+    try:
         if run_id is None:
             run: str | None = fresh_run_id()
         elif run_id == "same":
@@ -641,9 +706,10 @@ def command(
             endpoints = list(listen) or [DEFAULT_ENDPOINT]
             conf = hub_config(endpoints)
             where = f"listening on {', '.join(endpoints)}"
-        log = open_log(file)
+        recording = open_log(file)
+        check_stop()
         plan = plan_replay(
-            log.messages,
+            recording.messages,
             run=run,
             start_ns=None if start_s is None else round(start_s * 1e9),
             end_ns=None if end_s is None else round(end_s * 1e9),
@@ -651,32 +717,22 @@ def command(
             exclude=exclude,
         )
     except PlatoonError as exc:
-        _cli._fail(f"replay: {exc}", _cli.EXIT_BAD_INPUT)
-    except KeyboardInterrupt:
-        _cli._fail("replay: interrupted", _cli.EXIT_INTERRUPTED)
+        bad(str(exc))
     if not plan.items:
         bad(
             f"{file}: nothing to replay: no recorded message matches the selection "
-            f"({len(log.messages)} messages, {plan.skipped_alive} liveliness records)"
+            f"({len(recording.messages)} messages, {plan.skipped_alive} liveliness records)"
         )
+    check_stop()
+    log.info(
+        "%d messages on %d keys from run(s) %s; skipped %d liveliness records, %d others",
+        len(plan.items),
+        len(plan.keys),
+        ", ".join(plan.recorded_runs),
+        plan.skipped_alive,
+        plan.skipped_other,
+    )
 
-    _replay(_cli, conf, plan, where, rate, loop, wait_subscribers, wait_timeout_s)
-
-
-def _replay(
-    _cli: Any,
-    conf: Any,
-    plan: Plan,
-    where: str,
-    rate: float,
-    loop: bool,
-    wait_subscribers: int,
-    wait_timeout_s: float,
-) -> None:
-    import zenoh
-
-    ctl = _Control(interactive=sys.stdin is not None and sys.stdin.isatty())
-    ctl.install()
     result: ReplayResult | None = None
     try:
         with zenoh.open(conf) as session:
@@ -715,8 +771,6 @@ def _replay(
                     pub.undeclare()
     except zenoh.ZError as exc:
         _cli._fail(f"replay: bus: {_cli._zenoh_message(exc)}", _cli.EXIT_BUS)
-    finally:
-        ctl.restore()
     click.echo(_summary(plan.run, plan, result, rate))
     if result.stopped:
         sys.exit(_cli.EXIT_INTERRUPTED)
