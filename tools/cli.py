@@ -19,12 +19,9 @@ status (docs/cli.md), never a traceback:
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import json
 import logging
-import os
 import re
-import signal
 import sys
 from collections.abc import Iterator
 from pathlib import Path
@@ -40,7 +37,7 @@ from protocol.errors import (
     StepContractError,
 )
 from protocol.scenario import Scenario
-from tools.launcher import DIE_WITH_PARENT_ENV
+from tools.children import die_with_parent
 
 __all__ = ["main"]
 
@@ -81,22 +78,6 @@ def _zenoh_message(exc: Exception) -> str:
     """Zenoh's error text without its Rust source location."""
     text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
     return re.sub(r" at /\S+\.rs:\d+\.?", "", text).strip()
-
-
-def die_with_parent() -> None:
-    """Ask the kernel to SIGTERM this process when the launcher that started it dies.
-
-    Only when the launcher set ``PLATOON_DIE_WITH_PARENT`` to its pid (Linux only);
-    a process started by hand is unaffected.
-    """
-    parent = os.environ.get(DIE_WITH_PARENT_ENV)
-    if not parent or not sys.platform.startswith("linux"):
-        return
-    libc = ctypes.CDLL(None, use_errno=True)
-    pr_set_pdeathsig = 1
-    libc.prctl(pr_set_pdeathsig, signal.SIGTERM)
-    if str(os.getppid()) != parent:  # the launcher died before prctl took effect
-        os.kill(os.getpid(), signal.SIGTERM)
 
 
 @contextlib.contextmanager

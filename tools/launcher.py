@@ -8,7 +8,7 @@ into items of one queue, and the main thread waits on that queue.
 No process is left behind: on every exit path (success, a child failing to start, Ctrl-C,
 SIGTERM) the launcher terminates the remaining children, waits for them, and kills the
 ones that do not stop. Children also ask the kernel to signal them if the launcher dies
-(``PR_SET_PDEATHSIG``, see :func:`tools.cli.die_with_parent`).
+(``PR_SET_PDEATHSIG``, see :func:`tools.children.die_with_parent`).
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ import numpy as np
 from protocol.errors import PlatoonError
 from protocol.scenario import Scenario
 from protocol.trajectory import Trajectory
+from tools.children import DIE_WITH_PARENT_ENV
 from tools.reference import fill_true_errors
 from tools.summary import DesignInfo, build_summary
 from tools.zconfig import free_loopback_endpoint
@@ -44,8 +45,6 @@ __all__ = ["LaunchError", "LaunchOptions", "launch"]
 STOP_GRACE_S = 5.0
 #: Wall time to wait for the world's "ready" line.
 WORLD_READY_TIMEOUT_S = 60.0
-#: Environment variable asking a child to die with its parent (see tools.cli).
-DIE_WITH_PARENT_ENV = "PLATOON_DIE_WITH_PARENT"
 
 
 class LaunchError(PlatoonError, RuntimeError):
@@ -234,7 +233,6 @@ class _Launcher:
                     str(o.out_dir / "recorder.json"),
                 ],
             )
-
 
         for robot in self.scenario.robots:
             self.spawn(

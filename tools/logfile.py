@@ -21,12 +21,14 @@ everything but the last interval of data.
 from __future__ import annotations
 
 import json
+import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final
 
 import msgpack
+import zstandard
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
@@ -50,6 +52,19 @@ METADATA_RECORDER: Final[str] = "platoon.recorder"
 ATTACHMENT_SCENARIO: Final[str] = "scenario.toml"
 #: Longest wall time between two finished chunks: the most a SIGKILL can lose.
 FLUSH_INTERVAL_S: Final[float] = 0.5
+
+
+#: What reading a cut or corrupt MCAP file raises: a record cut short (EndOfFile is an
+#: McapError; struct.error inside a record), a broken ZSTD chunk, or garbage lengths.
+_TRUNCATION_ERRORS = (
+    McapError,
+    ValueError,
+    EOFError,
+    OSError,
+    KeyError,
+    struct.error,
+    zstandard.ZstdError,
+)
 
 
 class LogError(PlatoonError, ValueError):
@@ -155,7 +170,7 @@ def open_log(path: Path) -> LogFile:
             try:
                 reader = make_reader(stream)
                 summary = reader.get_summary()
-            except (McapError, ValueError, EOFError, OSError):
+            except _TRUNCATION_ERRORS:
                 summary = None
             if summary is not None and summary.statistics is not None:
                 stream.seek(0)
@@ -194,7 +209,7 @@ def _read_stream(path: Path, stream: Any, size: int, *, complete: bool) -> LogFi
             elif isinstance(record, Footer):
                 seen_footer = True
             log.salvaged_bytes = stream.tell()
-    except (McapError, ValueError, EOFError, OSError, KeyError) as exc:
+    except _TRUNCATION_ERRORS as exc:
         # A truncated tail (unfinished chunk, half-written record): keep what was read.
         if complete:
             raise LogError(f"{path}: corrupt MCAP file: {exc}") from None

@@ -1,0 +1,34 @@
+"""How a child process started by the launcher follows its parent.
+
+Kept apart from the launcher so that ``platoon world`` and ``platoon agent`` can import it
+without the launcher's heavy dependencies (the world process never loads cvxpy).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import sys
+from typing import Final
+
+__all__ = ["DIE_WITH_PARENT_ENV", "die_with_parent"]
+
+#: Environment variable with the launcher's pid, set for every child it starts.
+DIE_WITH_PARENT_ENV: Final[str] = "PLATOON_DIE_WITH_PARENT"
+_PR_SET_PDEATHSIG: Final[int] = 1
+
+
+def die_with_parent() -> None:
+    """Ask the kernel to SIGTERM this process when the launcher that started it dies.
+
+    Only when the launcher set ``PLATOON_DIE_WITH_PARENT`` to its pid (Linux only);
+    a process started by hand is unaffected.
+    """
+    parent = os.environ.get(DIE_WITH_PARENT_ENV)
+    if not parent or not sys.platform.startswith("linux"):
+        return
+    libc = ctypes.CDLL(None, use_errno=True)
+    libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    if str(os.getppid()) != parent:  # the launcher died before prctl took effect
+        os.kill(os.getpid(), signal.SIGTERM)
