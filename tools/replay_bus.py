@@ -250,6 +250,8 @@ class _Control:
 
     def install(self) -> None:
         self._previous_fd = signal.set_wakeup_fd(self._w, warn_on_full_buffer=False)
+        # Also when SIGINT was inherited as ignored (a job started with `&` by a script):
+        # a replay is stopped with SIGINT or SIGTERM however it was started.
         for s in (signal.SIGINT, signal.SIGTERM):
             self._previous[s] = signal.signal(s, self._on_signal)
 
@@ -496,6 +498,8 @@ def fresh_run_id() -> str:
 def _summary(run: str, plan: Plan, result: ReplayResult, rate: float) -> str:
     first = plan.first_log_time / 1e9
     last = (result.max_log_time if result.max_log_time is not None else plan.first_log_time) / 1e9
+    if result.passes == 0:
+        return f"platoon-replay {run}: stopped while waiting for subscribers, 0 messages published"
     passes = f" in {result.passes} passes" if result.passes > 1 else ""
     verb = "stopped after" if result.stopped else "published"
     return (
@@ -771,6 +775,7 @@ def _command(
                     pub.undeclare()
     except zenoh.ZError as exc:
         _cli._fail(f"replay: bus: {_cli._zenoh_message(exc)}", _cli.EXIT_BUS)
+    assert result is not None  # every other way out of the block above exits
     click.echo(_summary(plan.run, plan, result, rate))
     if result.stopped:
         sys.exit(_cli.EXIT_INTERRUPTED)
