@@ -195,3 +195,17 @@ def test_info_on_a_bad_file_is_one_line(tmp_path: Path) -> None:
         assert len(lines) == 1 and "bad.mcap" in lines[0] and "Traceback" not in res.stderr
     res = _run("info", str(tmp_path / "missing.mcap"))
     assert res.returncode == 2 and "missing.mcap" in res.stderr
+
+
+def test_replay_agent_cli_exit_status(case2_log: Path, tmp_path: Path) -> None:
+    mcap = case2_log / "session.mcap"
+    res = _run("replay", str(mcap), "--agent", "f2")
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert res.stdout.startswith("identical: 500 commands of f2")
+    changed = tmp_path / "changed.toml"
+    changed.write_text(open_log(mcap).scenario_text.replace("-0.7615", "-0.7616"))
+    res = _run("replay", str(mcap), "--agent", "f2", "--in-process", "--scenario", str(changed))
+    assert res.returncode == 1
+    assert "MISMATCH at tick 0" in res.stdout and "expected" in res.stdout and "got" in res.stdout
+    res = _run("replay", str(mcap), "--agent", "ghost", "--in-process")
+    assert res.returncode == 2 and "ghost" in res.stderr and "Traceback" not in res.stderr

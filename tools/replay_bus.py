@@ -29,9 +29,9 @@ a live run.
   stops"), a second one stops; without one, Ctrl-C or SIGTERM stops at once. The session is
   always closed; exit 0 after a complete replay, 130 when stopped.
 
-Regression replay (feeding recorded measurements to an agent and comparing its commands,
-``--agent``) is deliberately not part of this module: it is added later as a separate
-command or option by its owner. Do not add ``--agent`` here.
+With ``--agent ID`` the command is a regression replay instead (:mod:`tools.regress`):
+robot ID's recorded measurements go, tick by tick, to a fresh controller, and its commands
+are compared with the recorded ones bit for bit.
 """
 
 from __future__ import annotations
@@ -592,9 +592,28 @@ def _summary(run: str, plan: Plan, result: ReplayResult, rate: float) -> str:
     show_default=True,
     help="Wall seconds to wait for --wait-subscribers.",
 )
+@click.option(
+    "--agent",
+    "agent",
+    default=None,
+    metavar="ID",
+    help="Regression replay: feed robot ID's recorded measurements to a fresh controller and "
+    "compare its commands with the recorded ones, bit for bit.",
+)
+@click.option(
+    "--in-process",
+    "in_process",
+    is_flag=True,
+    help="With --agent: call the control law in this process instead of a platoon agent.",
+)
+@click.option(
+    "--scenario",
+    "scenario_file",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="With --agent: build the controller from this scenario instead of the recorded one.",
+)
 @click.option("--verbose", "-v", is_flag=True, help="Log to stderr.")
-# Regression replay onto an agent (--agent) is a separate command/option added later by
-# its owner; it is deliberately not an option of this command.
 def command(
     file: Path,
     rate: float,
@@ -608,6 +627,9 @@ def command(
     listen: tuple[str, ...],
     wait_subscribers: int,
     wait_timeout_s: float,
+    agent: str | None,
+    in_process: bool,
+    scenario_file: Path | None,
     verbose: bool,
 ) -> None:
     """Publish the messages recorded in FILE (an MCAP log) onto the bus, with their timing.
@@ -616,9 +638,18 @@ def command(
     replay listens on tcp/127.0.0.1:7447 (viewers connect to it) and publishes under a
     fresh run id replay-<6 hex>. Liveliness records are not replayed.
     Ctrl-C pauses (Enter resumes) when stdin is a terminal; a second Ctrl-C stops.
+
+    With --agent ID: a regression replay of robot ID's controller (exit 0 when every
+    command matches the recording bit for bit, 1 at the first mismatch).
     """
     # tools.cli imports this module at its end: import it here, not at module level.
     from tools import cli as _cli
+
+    if agent is not None:
+        _regression(_cli, file, agent, in_process, scenario_file)
+        return
+    if in_process or scenario_file is not None:
+        _cli._fail("replay: --in-process and --scenario need --agent ID", _cli.EXIT_BAD_INPUT)
 
     def bad(message: str) -> None:
         _cli._fail(f"replay: {message}", _cli.EXIT_BAD_INPUT)
@@ -664,6 +695,44 @@ def command(
         )
     finally:
         ctl.restore()
+
+
+def _regression(
+    _cli: Any, file: Path, agent: str, in_process: bool, scenario_file: Path | None
+) -> None:
+    """``replay --agent``: run :func:`tools.regress.regress` and report the first mismatch."""
+    from protocol.errors import PlatoonError
+    from protocol.scenario import load_scenario
+    from tools.regress import regress
+
+    try:
+        scenario = None if scenario_file is None else load_scenario(scenario_file)
+        result = regress(
+            file, agent, in_process=in_process, scenario=scenario, scenario_file=scenario_file
+        )
+    except PlatoonError as exc:
+        _cli._fail(f"replay: {exc}", _cli._exit_status(exc))
+    except KeyboardInterrupt:
+        _cli._fail("replay: interrupted", _cli.EXIT_INTERRUPTED)
+    where = "in-process" if in_process else "agent process"
+    if result.identical:
+        click.echo(
+            f"identical: {result.compared} commands of {agent} ({where}) match the recording "
+            "bit for bit"
+        )
+        return
+    m = result.mismatch
+    if m is None:
+        click.echo(f"no command of {agent} could be compared")
+    else:
+        click.echo(
+            f"MISMATCH at tick {m.k} (after {result.compared - 1} identical commands of {agent}, "
+            f"{where}):"
+
+        )
+        click.echo(f"  expected {m.expected}")
+        click.echo(f"  got      {m.got if m.got is not None else 'no reply'}")
+    sys.exit(_cli.EXIT_CHECKS_FAILED)
 
 
 def _command(
