@@ -511,6 +511,8 @@ def plot(file: Path, out_dir: Path) -> None:
         written = make_plots(traj, out_dir, title=rec.scenario.name, eta=eta, sigma=sigma)
     except PlatoonError as exc:
         _fail(str(exc), _exit_status(exc))
+    except OSError as exc:
+        _fail(f"plot: {exc.filename or out_dir}: {exc.strerror or exc}", EXIT_RUNTIME)
     note = "" if rec.log.complete else " (from a salvaged file)"
     click.echo(f"wrote {len(written)} figures to {out_dir}{note}")
 
@@ -545,8 +547,13 @@ def rerun(file: Path, out_dir: Path | None) -> None:
             f"new log {result.new_log}"
         )
         return
+    if not result.differences:
+        _fail(
+            "rerun: nothing to compare: the logs hold no meas, cmd or state messages", EXIT_RUNTIME
+        )
     for line in result.differences[:20]:
         click.echo(f"differs: {line}")
+
     click.echo(f"DIFFERENT: {len(result.differences)} differences; new log {result.new_log}")
     sys.exit(EXIT_CHECKS_FAILED)
 

@@ -141,7 +141,8 @@ class _Recorder:
             self.channels[topic] = cid
         return cid
 
-    def write(self, topic: str, data: bytes) -> None:
+    def write(self, topic: str, data: bytes, *, synthetic: bool = False) -> None:
+        """Log one payload; ``synthetic`` marks the recorder's own liveliness records."""
         received = time.time_ns()
         log_time = self.last_log_time
         try:
@@ -155,7 +156,7 @@ class _Recorder:
             seq = d.get("seq")
             if isinstance(seq, int) and not isinstance(seq, bool):
                 self.stats.sequence(topic, seq)
-        else:
+        elif not synthetic:
             self.stats.undecodable[topic] += 1
         self.last_log_time = max(self.last_log_time, log_time)
         self.writer.add_message(
@@ -251,7 +252,8 @@ def _take(
         return False
     alive = item.kind == zenoh.SampleKind.PUT
     rec.stats.liveliness.append({"key": topic, "alive": alive, "log_time": rec.last_log_time})
-    rec.write(topic, liveliness_payload(rec.run, topic, alive))
+    rec.write(topic, liveliness_payload(rec.run, topic, alive), synthetic=True)
+
     agents = keys.alive_agents.removesuffix("*")
     if alive and session is not None and topic.startswith(agents):
         # An agent publishes its gains once, perhaps before this recorder subscribed:

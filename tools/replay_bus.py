@@ -701,6 +701,8 @@ def _regression(
     _cli: Any, file: Path, agent: str, in_process: bool, scenario_file: Path | None
 ) -> None:
     """``replay --agent``: run :func:`tools.regress.regress` and report the first mismatch."""
+    import zenoh
+
     from protocol.errors import PlatoonError
     from protocol.scenario import load_scenario
     from tools.regress import regress
@@ -712,6 +714,8 @@ def _regression(
         )
     except PlatoonError as exc:
         _cli._fail(f"replay: {exc}", _cli._exit_status(exc))
+    except zenoh.ZError as exc:
+        _cli._fail(f"replay: bus: {_cli._zenoh_message(exc)}", _cli.EXIT_BUS)
     except KeyboardInterrupt:
         _cli._fail("replay: interrupted", _cli.EXIT_INTERRUPTED)
     where = "in-process" if in_process else "agent process"
@@ -728,7 +732,6 @@ def _regression(
         click.echo(
             f"MISMATCH at tick {m.k} (after {result.compared - 1} identical commands of {agent}, "
             f"{where}):"
-
         )
         click.echo(f"  expected {m.expected}")
         click.echo(f"  got      {m.got if m.got is not None else 'no reply'}")

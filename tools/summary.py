@@ -357,8 +357,9 @@ def _envelope_check(
             None,
             None,
             limit,
-            "the hypotheses (|v| >= v_min, no saturation, Assumption 2, phi = 0) did not hold "
-            f"over the last 10 % of the run (only from t = {t0 * dt:.2f} s)",
+            "the hypotheses (|v| >= v_min, no saturation or speed clipping, the law's own "
+            "command, Assumption 2, phi = 0) did not hold over the last 10 % of the run "
+            f"(only from t = {t0 * dt:.2f} s)",
         )
     eigs = np.linalg.eigvalsh(design.P)
     kappa = float(eigs[-1] / eigs[0])
