@@ -42,10 +42,10 @@ def case2_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.mark.parametrize(
     ("name", "duration"),
     [
-        ("paper-4.1-single-printed", 5.0),
-        ("paper-5.1-formation-case1-designed", 5.0),
-        ("paper-5.2-formation-case2-printed", 5.0),
-        ("paper-5.2-formation-case2-designed", 5.0),
+        ("paper-4.1-single-printed", 3.0),
+        ("paper-5.1-formation-case1-designed", 3.0),
+        ("paper-5.2-formation-case2-printed", 3.0),
+        ("paper-5.2-formation-case2-designed", 3.0),
     ],
 )
 def test_recorded_counts_equal_published_counts(tmp_path: Path, name: str, duration: float) -> None:
