@@ -40,3 +40,9 @@ NORMAL_NOISE_SIGMAS: Final[float] = 3.0
 
 #: Scenario schema version this code reads.
 SCENARIO_SCHEMA_VERSION: Final[int] = 1
+
+#: Runtime defaults of the world process (``platoon world`` / ``platoon run``).
+DEFAULT_DEADLINE_S: Final[float] = 5.0  # lockstep: wall seconds to wait for a tick's commands
+DEFAULT_STARTUP_TIMEOUT_S: Final[float] = 60.0  # wall seconds to wait for every agent
+DEFAULT_HOLD_S: Final[float] = 0.5  # sim seconds to hold a lost robot's last command
+DEFAULT_POLICY: Final[str] = "hold-brake"

@@ -53,7 +53,6 @@ LOCKSTEP_CASES = [
 ]
 
 
-
 @pytest.mark.parametrize(("name", "duration"), LOCKSTEP_CASES)
 def test_lockstep_is_bit_identical_to_in_process(
     tmp_path: Path, name: str, duration: float

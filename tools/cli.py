@@ -29,6 +29,12 @@ from typing import Any, NoReturn
 
 import click
 
+from protocol.constants import (
+    DEFAULT_DEADLINE_S,
+    DEFAULT_HOLD_S,
+    DEFAULT_POLICY,
+    DEFAULT_STARTUP_TIMEOUT_S,
+)
 from protocol.errors import (
     DesignError,
     DesignParameterError,
@@ -135,14 +141,14 @@ def _runtime_options(f: Any) -> Any:
         "--hold",
         "hold_s",
         type=click.FloatRange(min=0.0),
-        default=0.5,
+        default=DEFAULT_HOLD_S,
         show_default=True,
         help="Sim seconds a robot without commands holds its last one before braking.",
     )(f)
     f = click.option(
         "--policy",
         type=_POLICY,
-        default="hold-brake",
+        default=DEFAULT_POLICY,
         show_default=True,
         help="What a robot gets when its agent is lost or late.",
     )(f)
@@ -150,7 +156,7 @@ def _runtime_options(f: Any) -> Any:
         "--startup-timeout",
         "startup_timeout_s",
         type=click.FloatRange(min=0.0, min_open=True),
-        default=60.0,
+        default=DEFAULT_STARTUP_TIMEOUT_S,
         show_default=True,
         help="Wall seconds to wait for every agent.",
     )(f)
@@ -158,7 +164,7 @@ def _runtime_options(f: Any) -> Any:
         "--deadline",
         "deadline_s",
         type=click.FloatRange(min=0.0, min_open=True),
-        default=5.0,
+        default=DEFAULT_DEADLINE_S,
         show_default=True,
         help="Lockstep: wall seconds to wait for a tick's commands.",
     )(f)

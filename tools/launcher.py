@@ -31,6 +31,12 @@ from typing import IO, Any
 
 import numpy as np
 
+from protocol.constants import (
+    DEFAULT_DEADLINE_S,
+    DEFAULT_HOLD_S,
+    DEFAULT_POLICY,
+    DEFAULT_STARTUP_TIMEOUT_S,
+)
 from protocol.errors import PlatoonError
 from protocol.scenario import Scenario
 from protocol.trajectory import Trajectory
@@ -65,10 +71,10 @@ class LaunchOptions:
     listen: str | None = None
     seed: int | None = None
     noise_free: bool = False
-    deadline_s: float = 5.0
-    startup_timeout_s: float = 60.0
-    policy: str = "hold-brake"
-    hold_s: float = 0.5
+    deadline_s: float = DEFAULT_DEADLINE_S
+    startup_timeout_s: float = DEFAULT_STARTUP_TIMEOUT_S
+    policy: str = DEFAULT_POLICY
+    hold_s: float = DEFAULT_HOLD_S
     record: bool = True
 
 

@@ -42,6 +42,12 @@ import numpy as np
 import zenoh
 
 from protocol.bus import DATA_QOS, MEAS_QOS, Inbox
+from protocol.constants import (
+    DEFAULT_DEADLINE_S,
+    DEFAULT_HOLD_S,
+    DEFAULT_POLICY,
+    DEFAULT_STARTUP_TIMEOUT_S,
+)
 from protocol.errors import PlatoonError
 from protocol.keys import RunKeys
 from protocol.messages import Command
@@ -106,10 +112,10 @@ class WorldOptions:
 
     run: str
     clock: str = "lockstep"
-    deadline_s: float = 5.0
-    startup_timeout_s: float = 60.0
-    policy: str = "hold-brake"
-    hold_s: float = 0.5
+    deadline_s: float = DEFAULT_DEADLINE_S
+    startup_timeout_s: float = DEFAULT_STARTUP_TIMEOUT_S
+    policy: str = DEFAULT_POLICY
+    hold_s: float = DEFAULT_HOLD_S
     out_dir: Path | None = None
     seed: int | None = None
     noise_free: bool = False
