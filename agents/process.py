@@ -36,7 +36,8 @@ from protocol.wire import (
     encode,
 )
 
-__all__ = ["AgentFailure", "AgentOptions", "WorldLost", "fetch_scenario", "serve"]
+__all__ = ["AgentFailure", "AgentOptions", "NoWorld", "WorldLost", "fetch_scenario", "serve"]
+
 
 log = logging.getLogger("platoon.agent")
 
@@ -47,6 +48,10 @@ class AgentFailure(PlatoonError, RuntimeError):
 
 class WorldLost(AgentFailure):
     """The world's liveliness token disappeared before it announced the end of the run."""
+
+
+class NoWorld(AgentFailure):
+    """No world answered the scenario query in time (wrong endpoint or run id, or not up)."""
 
 
 @dataclass(frozen=True)
@@ -106,7 +111,7 @@ def fetch_scenario(
             )
         if time.monotonic() >= deadline:
             what = "any run" if run is None else f"run {run!r}"
-            raise AgentFailure(f"no world answered for {what} within {timeout_s:g} s")
+            raise NoWorld(f"no world answered for {what} within {timeout_s:g} s")
 
 
 class _Agent:

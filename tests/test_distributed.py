@@ -351,3 +351,27 @@ def test_frozen_agent_misses_its_deadline_then_resumes(tmp_path: Path) -> None:
     assert report["bus"]["stale_commands"]["leader"] >= 1
     kinds = [e["kind"] for e in report["events"]]
     assert kinds.count("deadline_miss") >= 1 and "agent_responsive" in kinds
+
+
+def test_agent_for_a_run_nobody_serves_times_out_with_status_5(tmp_path: Path) -> None:
+    path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 2.0)
+    world, endpoint = _start_world(tmp_path, path, "served", "--startup-timeout", "30")
+    agent = Child(
+        platoon_argv(
+            "agent",
+            "--robot",
+            "f1",
+            "--connect",
+            endpoint,
+            "--run",
+            "other",
+            "--fetch-timeout",
+            "2",
+        )
+    )
+    try:
+        assert agent.wait(60) == 5
+    finally:
+        agent.kill()
+        world.kill()
+    assert any("no world answered for run 'other'" in line for line in agent.err), agent.err

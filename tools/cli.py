@@ -9,7 +9,7 @@ status (docs/cli.md), never a traceback:
 2     bad input: a bad scenario file, flag or value
 3     an LMI design is infeasible or its solver failed
 4     the run itself failed (a step-contract violation, the abort policy, a failed child)
-5     start-up timed out (the message names the missing agents)
+5     start-up timed out (the message names the missing agents), or no world answered
 6     the bus could not be opened (port in use, endpoint unreachable)
 7     an agent lost its world before the end of the run
 130   interrupted (Ctrl-C or SIGTERM); every child process has been stopped
@@ -64,14 +64,15 @@ def _fail(message: str, status: int) -> NoReturn:
 
 
 def _exit_status(exc: PlatoonError) -> int:
-    from agents.process import WorldLost
+    from agents.process import NoWorld, WorldLost
     from world.process import StartupTimeout, WorldFailure
 
     if isinstance(exc, DesignParameterError):
         return EXIT_BAD_INPUT
     if isinstance(exc, DesignError):
         return EXIT_DESIGN
-    if isinstance(exc, StartupTimeout):
+    if isinstance(exc, (StartupTimeout, NoWorld)):
+
         return EXIT_TIMEOUT
     if isinstance(exc, WorldLost):
         return EXIT_WORLD_LOST
