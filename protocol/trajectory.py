@@ -33,6 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
+from protocol.scenario import Scenario
+
 __all__ = ["Trajectory"]
 
 _FIELDS = (
@@ -92,6 +94,16 @@ class Trajectory:
             u=np.full((ticks, n, 2), nan),
             u_fb=np.full((ticks, n, 2), nan),
             accel=np.full((ticks, n, 2), nan),
+        )
+
+    @classmethod
+    def for_scenario(cls, scenario: Scenario) -> Trajectory:
+        """Preallocate the arrays of a run of ``scenario`` (robots in file order)."""
+        return cls.empty(
+            tuple(r.id for r in scenario.robots),
+            tuple(r.follows or "" for r in scenario.robots),
+            scenario.ticks,
+            scenario.sim.dt,
         )
 
     @property

@@ -72,7 +72,6 @@ def _exit_status(exc: PlatoonError) -> int:
     if isinstance(exc, DesignError):
         return EXIT_DESIGN
     if isinstance(exc, (StartupTimeout, NoWorld)):
-
         return EXIT_TIMEOUT
     if isinstance(exc, WorldLost):
         return EXIT_WORLD_LOST

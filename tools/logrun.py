@@ -82,9 +82,7 @@ class RecordedRun:
         """
         scn = self.scenario
         robots = tuple(r.id for r in scn.robots)
-        traj = Trajectory.empty(
-            robots, tuple(r.follows or "" for r in scn.robots), scn.ticks, scn.sim.dt
-        )
+        traj = Trajectory.for_scenario(scn)
         T = traj.ticks
         for col, robot in enumerate(robots):
             for s in self.states.get(robot, []):

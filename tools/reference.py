@@ -108,12 +108,7 @@ def run_in_process(scenario: Scenario, progress: ProgressFn | None = None) -> Ru
     design_time = time.perf_counter() - t0
     world = World(scenario)
     ticks = world.ticks
-    traj = Trajectory.empty(
-        world.robot_ids,
-        tuple(r.follows or "" for r in scenario.robots),
-        ticks,
-        scenario.sim.dt,
-    )
+    traj = Trajectory.for_scenario(scenario)
     laws = [controllers[rid].law for rid in world.robot_ids]
     every = max(1, ticks // 100)
     t_loop = time.perf_counter()

@@ -238,6 +238,21 @@ def hypotheses_hold_from(scenario: Scenario, traj: Trajectory, robot_id: str) ->
     return int(idx[-1]) + 1 if idx.size else 0
 
 
+def _hypotheses_too_late(name: str, robot_id: str, limit: float | None, t0_s: float) -> Check:
+    """The not-applicable check of a guarantee whose hypotheses held too late to test it."""
+    return Check(
+        name,
+        robot_id,
+        "guarantee",
+        None,
+        None,
+        limit,
+        "the hypotheses (|v| >= v_min, no saturation or speed clipping, the law's own "
+        "command, Assumption 2, phi = 0) did not hold over the last 10 % of the run "
+        f"(only from t = {t0_s:.2f} s)",
+    )
+
+
 def _feedback_check(
     scenario: Scenario,
     traj: Trajectory,
@@ -268,15 +283,7 @@ def _feedback_check(
     t0 = hypotheses_hold_from(scenario, traj, robot_id)
     dt = scenario.sim.dt
     if t0 > steady_state_start(traj.ticks):
-        return Check(
-            name,
-            robot_id,
-            "guarantee",
-            None,
-            None,
-            eta,
-            f"the hypotheses held only from t = {t0 * dt:.2f} s, after the last 10 % began",
-        )
+        return _hypotheses_too_late(name, robot_id, eta, t0 * dt)
     P = design.P
     alpha = float(design.certificate["alpha"])
     delta_e = scenario.sensors.delta_e()
@@ -350,17 +357,7 @@ def _envelope_check(
     dt = scenario.sim.dt
     limit = 1.0 if name == "decay" else math.sqrt(residual_sq)
     if t0 > steady_state_start(traj.ticks):
-        return Check(
-            name,
-            robot_id,
-            "guarantee",
-            None,
-            None,
-            limit,
-            "the hypotheses (|v| >= v_min, no saturation or speed clipping, the law's own "
-            "command, Assumption 2, phi = 0) did not hold over the last 10 % of the run "
-            f"(only from t = {t0 * dt:.2f} s)",
-        )
+        return _hypotheses_too_late(name, robot_id, limit, t0 * dt)
     eigs = np.linalg.eigvalsh(design.P)
     kappa = float(eigs[-1] / eigs[0])
     tail = err_norm[t0:]

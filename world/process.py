@@ -209,9 +209,7 @@ class _WorldServer:
         self.hold_ticks = round(opts.hold_s / self.dt)
 
         self.bus = _WorldBus(session, self.keys, self.robots, self.inbox)
-        self.traj = Trajectory.empty(
-            self.robots, tuple(r.follows or "" for r in scenario.robots), self.world.ticks, self.dt
-        )
+        self.traj = Trajectory.for_scenario(scenario)
 
     # ------------------------------------------------------------------ bus helpers
 
