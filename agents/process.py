@@ -131,6 +131,8 @@ class _Agent:
         self.inbox = Inbox()
         self.seq_cmd = 0
         self.rejected = 0
+        self.stale = 0  # duplicates and overtaken measurements, discarded
+        self.last_k = -1  # tick of the newest measurement answered
         self.world_seen = False
         key = self.keys.gains(self.robot)
         d = controller.design
@@ -172,7 +174,9 @@ class _Agent:
         In lockstep at most one measurement is ever queued, so this answers every one.
         An agent that fell behind (it was frozen, or the machine is overloaded) answers
         only its newest measurement: replies to older ticks would be stale on arrival.
-        The other items taken from the inbox meanwhile are returned in order.
+        A measurement no newer than the last one answered (a duplicate, or one that a
+        newer one overtook on the link) is discarded, as a frame counter would. The other
+        items taken from the inbox meanwhile are returned in order.
         """
         newest: MeasMsg | None = None
         others: list[tuple[str, Any]] = []
@@ -184,7 +188,9 @@ class _Agent:
                 self.rejected += 1
                 log.warning("rejected a measurement: %s", exc)
             else:
-                if newest is None or msg.k > newest.k:
+                if msg.k <= self.last_k:
+                    self.stale += 1
+                elif newest is None or msg.k > newest.k:
                     newest = msg
             sample = None
             while (got := self.inbox.get(0.0)) is not None:
@@ -235,6 +241,7 @@ class _Agent:
             if tag == "meas":
                 msg, others = self._newest_measurement(item)
                 if msg is not None:
+                    self.last_k = msg.k
                     cmd = self.law.step(msg.meas)
                     self.cmd_pub.put(encode(CmdMsg(run=self.run, seq=self.seq_cmd, cmd=cmd)))
                     self.seq_cmd += 1

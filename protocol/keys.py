@@ -12,6 +12,10 @@ key                                       direction    payload (:mod:`protocol.w
                                                        agents lost and joined, rejections
 ``platoon/<run>/scenario``                queryable    ``scenario``: the scenario text, served
                                                        by the world
+``platoon/<run>/faults``                  world→all    ``fault``: each fault the channel model
+                                                       applied (drops, delays, windows …)
+``platoon/<run>/control/fault``           queryable    ``fault_ctl``: live faults, served by
+                                                       the world (``platoon fault``)
 ``platoon/<run>/alive/world``             liveliness   the world is up
 ``platoon/<run>/alive/agent/<robot>``     liveliness   agent ``<robot>`` is up, gains solved
 ========================================  ===========  =====================================
@@ -104,6 +108,16 @@ class RunKeys:
     def events(self) -> str:
         """World events."""
         return f"{self.root}/events"
+
+    @property
+    def faults(self) -> str:
+        """Every fault the world's channel model applied (one message each)."""
+        return f"{self.root}/faults"
+
+    @property
+    def control_fault(self) -> str:
+        """The world's queryable for live faults (``platoon fault``)."""
+        return f"{self.root}/control/fault"
 
     @property
     def scenario(self) -> str:

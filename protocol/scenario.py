@@ -34,6 +34,8 @@ from __future__ import annotations
 
 import difflib
 import functools
+import itertools
+import math
 import os
 import re
 import tomllib
@@ -42,8 +44,6 @@ from typing import Annotated, Any, Literal, Self, get_args
 
 from pydantic import (
     BaseModel,
-    BeforeValidator,
-    ConfigDict,
     Field,
     Strict,
     ValidationError,
@@ -63,7 +63,19 @@ from protocol.constants import (
     SCENARIO_SCHEMA_VERSION,
 )
 from protocol.errors import ScenarioError
+from protocol.faults import ALL_ROBOTS, LINK_KINDS, PROCESS_KINDS, Fault
 from protocol.keys import SEGMENT_PATTERN
+from protocol.schema_base import CONTEXT_TOML as _CONTEXT_TOML
+from protocol.schema_base import FieldError as _FieldError
+from protocol.schema_base import (
+    FiniteFloat,
+    NonNegativeFloat,
+    PositiveFloat,
+    Row4,
+    Vec2,
+)
+from protocol.schema_base import SchemaModel as _Model
+from protocol.schema_base import reject_python_names as _reject_python_names
 
 __all__ = [
     "ROBOT_ID_PATTERN",
@@ -90,79 +102,13 @@ __all__ = [
     "Start",
     "UniformNoise",
     "WaypointsRef",
+    "describe_validation_error",
     "load_scenario",
     "parse_scenario",
 ]
 
 #: A robot id becomes a Zenoh key segment, so it is restricted to these characters.
 ROBOT_ID_PATTERN = SEGMENT_PATTERN
-
-# ---------------------------------------------------------------------------------------
-# Field types
-# ---------------------------------------------------------------------------------------
-
-#: A finite float. TOML integers are accepted; booleans, strings, nan and inf are not.
-FiniteFloat = Annotated[float, Strict(), Field(allow_inf_nan=False)]
-PositiveFloat = Annotated[FiniteFloat, Field(gt=0)]
-NonNegativeFloat = Annotated[FiniteFloat, Field(ge=0)]
-
-
-def _check_pair(value: Any) -> Any:
-    """Give a clear message for an array that is not exactly ``[x, y]``."""
-    if isinstance(value, list | tuple) and len(value) != 2:
-        raise ValueError(f"must be [x, y] (exactly 2 numbers), got {len(value)} items")
-    return value
-
-
-#: A point or vector of the plane, ``[x, y]`` in TOML.
-Vec2 = Annotated[tuple[FiniteFloat, FiniteFloat], BeforeValidator(_check_pair)]
-Row4 = tuple[FiniteFloat, FiniteFloat, FiniteFloat, FiniteFloat]
-
-# Validation-context flag that parse_scenario sets: the input is a TOML file, so the
-# Python names of aliased fields (``from_``, ``robots``, ``schema_version``) are unknown keys.
-_CONTEXT_TOML = "toml"
-
-
-class _FieldError(ValueError):
-    """A validation error that knows which field, relative to its model, is wrong.
-
-    Parameters
-    ----------
-    path : str
-        Dotted path of the field, relative to the model whose validator raises, e.g.
-        ``"high"`` or ``"robot[1] (f1).follows"``.
-    message : str
-        What is wrong, without the path.
-    """
-
-    def __init__(self, path: str, message: str) -> None:
-        super().__init__(f"{path}: {message}")
-        self.path = path
-        self.message = message
-
-
-class _Model(BaseModel):
-    """Base of every schema model: frozen, unknown keys rejected."""
-
-    model_config = ConfigDict(
-        frozen=True,
-        extra="forbid",
-        validate_by_alias=True,
-        validate_by_name=True,
-    )
-
-
-def _reject_python_names(data: Any, info: ValidationInfo, names: Mapping[str, str]) -> Any:
-    """In a TOML file, reject the Python attribute names of aliased fields.
-
-    ``validate_by_name`` lets Python code write ``ExponentialOffset(from_=...)``; a file
-    must still use the TOML key (``from``), so ``from_`` there is an unknown key.
-    """
-    if isinstance(data, Mapping) and info.context and info.context.get(_CONTEXT_TOML):
-        for python_name, toml_key in names.items():
-            if python_name in data:
-                raise _FieldError(python_name, f"unknown key (the TOML key is '{toml_key}')")
-    return data
 
 
 # ---------------------------------------------------------------------------------------
@@ -769,6 +715,8 @@ class Scenario(_Model):
         Measurement noise (default: none).
     robots : tuple of Robot
         TOML ``[[robot]]``, in file order.
+    faults : tuple of Fault
+        TOML ``[[fault]]``: scheduled link and process faults (:mod:`protocol.faults`).
     """
 
     schema_version: Annotated[int, Strict()] = Field(alias="schema")
@@ -778,6 +726,7 @@ class Scenario(_Model):
     limits: Limits = Limits()
     sensors: Sensors = Sensors()
     robots: tuple[Robot, ...] = Field(alias="robot")
+    faults: tuple[Fault, ...] = Field(default=(), alias="fault")
 
     _text: str = ""
     _source: str = "<string>"
@@ -785,7 +734,11 @@ class Scenario(_Model):
     @model_validator(mode="before")
     @classmethod
     def _toml_keys(cls, data: Any, info: ValidationInfo) -> Any:
-        return _reject_python_names(data, info, {"schema_version": "schema", "robots": "robot"})
+        return _reject_python_names(
+            data,
+            info,
+            {"schema_version": "schema", "robots": "robot", "faults": "fault"},
+        )
 
     @field_validator("schema_version")
     @classmethod
@@ -850,6 +803,35 @@ class Scenario(_Model):
                 nxt = follows[nxt]
             # The walk ended at a robot without ``follows``: with one leader and no
             # cycle, every follower reaches the leader.
+        for i, f in enumerate(self.faults):
+            label = f"fault[{i}]"
+            if f.robot == ALL_ROBOTS:
+                if f.kind in PROCESS_KINDS:
+                    raise _FieldError(
+                        f"{label}.robot", f"a {f.kind} fault names one robot, not '*'"
+                    )
+            elif f.robot not in first:
+                raise _FieldError(f"{label}.robot", f"'{f.robot}' names no robot (ids: {ids})")
+            if f.start >= self.sim.duration:
+                raise _FieldError(
+                    f"{label}.start",
+                    f"must be before the end of the run ({self.sim.duration!r} s), got {f.start!r}",
+                )
+        # One process fault at a time per agent: a frozen agent cannot be killed, etc.
+        spans: dict[str, list[tuple[float, float, int]]] = {}
+        for i, f in enumerate(self.faults):
+            if f.kind in PROCESS_KINDS:
+                stop = f.end if f.kind == "freeze" else f.start + (f.restart_after or math.inf)
+                spans.setdefault(f.robot, []).append((f.start, stop, i))  # type: ignore[arg-type]
+        for robot, items in spans.items():
+            items.sort()
+            for (_, stop, i), (start, _, j) in itertools.pairwise(items):
+                if start < stop:
+                    raise _FieldError(
+                        f"fault[{max(i, j)}].start",
+                        f"overlaps fault[{min(i, j)}] on agent {robot} (one process fault "
+                        "at a time)",
+                    )
         return self
 
     def __eq__(self, other: object) -> bool:
@@ -987,6 +969,9 @@ _UNION_TAGS = frozenset(
 )
 
 
+_FAULT_TAGS = frozenset(LINK_KINDS + PROCESS_KINDS)
+
+
 @functools.cache
 def _known_keys() -> tuple[str, ...]:
     """Every TOML key of the schema, to suggest a fix for a misspelt one."""
@@ -1047,6 +1032,10 @@ def _format_loc(loc: tuple[int | str, ...], data: object) -> str:
         if isinstance(item, str) and item in _UNION_TAGS and prev in _UNION_FIELDS:
             prev = item
             continue  # the tag of a discriminated union, not a key of the file
+        in_fault = prev is None or (isinstance(prev, int) and parts[:1] == [f"fault[{prev}]"])
+        if isinstance(item, str) and item in _FAULT_TAGS and in_fault:
+            prev = item
+            continue  # the kind of a [[fault]] entry (or of a live fault)
         if isinstance(item, int):
             if parts == ["robot"] and isinstance(node, list) and 0 <= item < len(node):
                 robot = node[item]
@@ -1076,6 +1065,8 @@ def _describe(err: Mapping[str, Any]) -> tuple[str, str]:
     if kind == "extra_forbidden":
         key = err["loc"][-1] if err["loc"] else ""
         close = difflib.get_close_matches(str(key), _known_keys(), n=1, cutoff=0.75)
+        if close and close[0] == key:
+            return "", "not a key of this table (it belongs to another kind or table)"
         return "", f"unknown key (did you mean '{close[0]}'?)" if close else "unknown key"
     if kind == "missing":
         return "", "required field missing"
@@ -1128,7 +1119,7 @@ def _describe(err: Mapping[str, Any]) -> tuple[str, str]:
     return "", str(err.get("msg", kind)).replace("\n", " ")
 
 
-def _validation_message(source: str, exc: ValidationError, data: object) -> str:
+def describe_validation_error(source: str, exc: ValidationError, data: object) -> str:
     """Turn a pydantic ``ValidationError`` into the one-line ``ScenarioError`` message."""
     errors = exc.errors(include_url=False)
     # A misspelt key shows up as an unknown key plus, often, a missing one: the unknown
@@ -1175,7 +1166,7 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     try:
         scenario = Scenario.model_validate(data, context={_CONTEXT_TOML: True})
     except ValidationError as exc:
-        raise ScenarioError(_validation_message(source, exc, data)) from None
+        raise ScenarioError(describe_validation_error(source, exc, data)) from None
     scenario._text = text
     scenario._source = source
     return scenario

@@ -19,6 +19,10 @@ key                     shape         meaning
                                       fallback, see ``fallback``)
 ``fallback``            (T, N)        0: the agent's command was applied; 1: the world
                                       held the last one; 2: it braked (loss policy)
+``age``                 (T, N)        ticks between the measurement behind the applied
+                                      command and ``k`` (0 without faults); −1: braking
+``tainted``             (T, N)        the applied command derives from a payload the
+                                      channel biased (``corrupt`` with ``mode = "bias"``)
 ``u``                   (T, N, 2)     Cartesian ``u`` of the law
 ``u_fb``                (T, N, 2)     feedback part ``K ẽ``
 ``accel``               (T, N, 2)     the robot's actual Cartesian acceleration
@@ -30,6 +34,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -49,6 +54,8 @@ _FIELDS = (
     "u_fb",
     "accel",
     "fallback",
+    "age",
+    "tainted",
 )
 
 #: Values of ``Trajectory.fallback``.
@@ -72,6 +79,8 @@ class Trajectory:
     u_fb: np.ndarray
     accel: np.ndarray
     fallback: np.ndarray
+    age: np.ndarray
+    tainted: np.ndarray
 
     @classmethod
     def empty(
@@ -91,6 +100,8 @@ class Trajectory:
             cmd=np.full((ticks, n, 2), nan),
             requested=np.full((ticks, n, 2), nan),
             fallback=np.zeros((ticks, n), dtype=np.int8),
+            age=np.zeros((ticks, n), dtype=np.int32),
+            tainted=np.zeros((ticks, n), dtype=np.bool_),
             u=np.full((ticks, n, 2), nan),
             u_fb=np.full((ticks, n, 2), nan),
             accel=np.full((ticks, n, 2), nan),
@@ -131,7 +142,8 @@ class Trajectory:
             return cls(
                 robots=tuple(str(r) for r in z["robots"]),
                 follows=tuple(str(r) for r in z["follows"]),
-                **{f: z[f] for f in _FIELDS},
+                **{f: z[f] for f in _FIELDS if f in z},
+                **_defaults_for_old_files(z),
             )
 
     def equal(self, other: Trajectory) -> bool:
@@ -141,3 +153,14 @@ class Trajectory:
         return all(
             np.array_equal(getattr(self, f), getattr(other, f), equal_nan=True) for f in _FIELDS
         )
+
+
+def _defaults_for_old_files(z: Any) -> dict[str, np.ndarray]:
+    """``age`` and ``tainted`` of a file written before faults existed (no faults then)."""
+    shape = z["fallback"].shape
+    out: dict[str, np.ndarray] = {}
+    if "age" not in z:
+        out["age"] = np.zeros(shape, dtype=np.int32)
+    if "tainted" not in z:
+        out["tainted"] = np.zeros(shape, dtype=np.bool_)
+    return out

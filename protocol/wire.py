@@ -30,6 +30,8 @@ __all__ = [
     "WIRE_SCHEMA",
     "CmdMsg",
     "EventMsg",
+    "FaultCtlMsg",
+    "FaultMsg",
     "GainsMsg",
     "MeasMsg",
     "ProtocolError",
@@ -37,6 +39,8 @@ __all__ = [
     "StateMsg",
     "decode_cmd",
     "decode_event",
+    "decode_fault",
+    "decode_fault_ctl",
     "decode_gains",
     "decode_meas",
     "decode_scenario",
@@ -93,7 +97,11 @@ class StateMsg:
     """``state`` on ``state/<robot>``: the true state at tick ``k``.
 
     ``applied`` and ``requested`` are the ``(a, ω)`` used over ``[t_k, t_{k+1})`` (after
-    and before the world's saturation); both are None for the final tick.
+    and before the world's saturation); both are None for the final tick. ``fallback``,
+    ``age`` and ``tainted`` are the trajectory's (:mod:`protocol.trajectory`): 0 (the
+    agent's command), 1 (held) or 2 (braked); the age in ticks of the measurement behind
+    the command; whether the channel biased it. They are optional on the wire (0, 0,
+    false when absent, as in logs written before faults existed).
     """
 
     run: str
@@ -106,6 +114,9 @@ class StateMsg:
     v: float
     applied: tuple[float, float] | None
     requested: tuple[float, float] | None
+    fallback: int = 0
+    age: int = 0
+    tainted: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -157,7 +168,45 @@ class ScenarioMsg:
     noise_free: bool
 
 
-Message = MeasMsg | CmdMsg | StateMsg | GainsMsg | EventMsg | ScenarioMsg
+@dataclass(frozen=True, slots=True)
+class FaultMsg:
+    """``fault`` on ``faults``: one applied fault (:class:`world.channel.FaultEvent`).
+
+    ``link`` is ``meas/<robot>`` or ``cmd/<robot>``; ``fault`` the kind that acted (or
+    ``receiver``); ``action`` one of ``dropped``, ``delayed``, ``duplicated``,
+    ``reordered``, ``corrupted``, ``rejected``, ``superseded``, ``stale``,
+    ``window_start``, ``window_end``; ``msg_k`` the tick of the message concerned.
+    """
+
+    run: str
+    seq: int
+    k: int
+    link: str
+    fault: str
+    action: str
+    msg_k: int | None
+    detail: str
+
+
+@dataclass(frozen=True, slots=True)
+class FaultCtlMsg:
+    """``fault_ctl`` on ``control/fault``: a live fault request (``platoon fault``).
+
+    ``op`` is ``add`` (``spec`` is the fault, as a ``[[fault]]`` table with ``start`` and
+    ``end`` relative to the tick the world applies it) or ``clear`` (end every fault on
+    the links that ``robot`` and ``link`` select; None selects all).
+    """
+
+    run: str
+    seq: int
+    k: int
+    op: str
+    spec: dict[str, Any] | None
+    robot: str | None
+    link: str | None
+
+
+Message = MeasMsg | CmdMsg | StateMsg | GainsMsg | EventMsg | ScenarioMsg | FaultMsg | FaultCtlMsg
 
 
 # --------------------------------------------------------------------------- encoding
@@ -187,6 +236,9 @@ def encode(msg: Message) -> bytes:
             v=msg.v,
             applied=None if msg.applied is None else list(msg.applied),
             requested=None if msg.requested is None else list(msg.requested),
+            fallback=msg.fallback,
+            age=msg.age,
+            tainted=msg.tainted,
         )
     elif isinstance(msg, GainsMsg):
         d = _header("gains", msg.run, msg.seq, msg.k)
@@ -204,6 +256,14 @@ def encode(msg: Message) -> bytes:
     elif isinstance(msg, ScenarioMsg):
         d = _header("scenario", msg.run, msg.seq, msg.k)
         d.update(text=msg.text, source=msg.source, seed=msg.seed, noise_free=msg.noise_free)
+    elif isinstance(msg, FaultMsg):
+        d = _header("fault", msg.run, msg.seq, msg.k)
+        d.update(
+            link=msg.link, fault=msg.fault, action=msg.action, msg_k=msg.msg_k, detail=msg.detail
+        )
+    elif isinstance(msg, FaultCtlMsg):
+        d = _header("fault_ctl", msg.run, msg.seq, msg.k)
+        d.update(op=msg.op, spec=msg.spec, robot=msg.robot, link=msg.link)
     else:  # pragma: no cover - the union is closed
         raise TypeError(f"not a message: {type(msg).__name__}")
     return msgpack.packb(d, use_bin_type=True)
@@ -248,8 +308,10 @@ def peek_type(payload: bytes) -> str | None:
     return t if isinstance(t, str) else None
 
 
-def _fields(d: dict[str, Any], allowed: frozenset[str]) -> None:
-    extra = set(d) - allowed
+def _fields(
+    d: dict[str, Any], allowed: frozenset[str], optional: frozenset[str] = frozenset()
+) -> None:
+    extra = set(d) - allowed - optional
     if extra:
         raise ProtocolError(f"unknown fields {sorted(extra)}")
     missing = allowed - set(d)
@@ -354,6 +416,9 @@ _STATE = _HEADER | {"robot", "x", "y", "theta", "v", "applied", "requested"}
 _GAINS = _HEADER | {"robot", "method", "K", "P", "certificate", "startup_s"}
 _EVENT = _HEADER | {"kind", "robot", "detail"}
 _SCENARIO = _HEADER | {"text", "source", "seed", "noise_free"}
+_STATE_OPTIONAL = frozenset({"fallback", "age", "tainted"})
+_FAULT = _HEADER | {"link", "fault", "action", "msg_k", "detail"}
+_FAULT_CTL = _HEADER | {"op", "spec", "robot", "link"}
 
 
 def decode_meas(payload: bytes, *, run: str, robot: str | None = None) -> MeasMsg:
@@ -389,7 +454,10 @@ def decode_cmd(payload: bytes, *, run: str, robot: str | None = None) -> CmdMsg:
 def decode_state(payload: bytes, *, run: str, robot: str | None = None) -> StateMsg:
     """Decode and validate a ``state`` payload."""
     d = _unpack(payload, "state", run)
-    _fields(d, _STATE)
+    _fields(d, _STATE, _STATE_OPTIONAL)
+    fallback = _int(d, "fallback") if "fallback" in d else 0
+    if fallback not in (0, 1, 2):
+        raise ProtocolError(f"fallback must be 0, 1 or 2, got {fallback}")
     return StateMsg(
         run=run,
         seq=_int(d, "seq"),
@@ -401,7 +469,20 @@ def decode_state(payload: bytes, *, run: str, robot: str | None = None) -> State
         v=_float(d, "v"),
         applied=_opt_vec2(d, "applied"),
         requested=_opt_vec2(d, "requested"),
+        fallback=fallback,
+        age=_age(d),
+        tainted=_bool(d, "tainted") if "tainted" in d else False,
     )
+
+
+def _age(d: dict[str, Any]) -> int:
+    """``age`` of a state: ticks, or −1 while braking; 0 when absent (older logs)."""
+    if "age" not in d:
+        return 0
+    v = d["age"]
+    if v == -1 and type(v) is int:
+        return -1
+    return _int(d, "age")
 
 
 def decode_gains(payload: bytes, *, run: str, robot: str | None = None) -> GainsMsg:
@@ -451,4 +532,43 @@ def decode_scenario(payload: bytes, *, run: str) -> ScenarioMsg:
         source=_str(d, "source", limit=4096),
         seed=None if d["seed"] is None else _int(d, "seed"),
         noise_free=_bool(d, "noise_free"),
+    )
+
+
+def decode_fault(payload: bytes, *, run: str) -> FaultMsg:
+    """Decode and validate a ``fault`` payload."""
+    d = _unpack(payload, "fault", run)
+    _fields(d, _FAULT)
+    return FaultMsg(
+        run=run,
+        seq=_int(d, "seq"),
+        k=_int(d, "k"),
+        link=_str(d, "link", limit=128),
+        fault=_str(d, "fault", limit=32),
+        action=_str(d, "action", limit=32),
+        msg_k=None if d["msg_k"] is None else _int(d, "msg_k"),
+        detail=_str(d, "detail", limit=4096),
+    )
+
+
+def decode_fault_ctl(payload: bytes, *, run: str) -> FaultCtlMsg:
+    """Decode a live fault request; the fault itself is validated by the world."""
+    d = _unpack(payload, "fault_ctl", run)
+    _fields(d, _FAULT_CTL)
+    op = _str(d, "op", limit=16)
+    if op not in ("add", "clear"):
+        raise ProtocolError(f"op must be 'add' or 'clear', got {op!r}")
+    spec = None if d["spec"] is None else _json_value(d["spec"], "spec", 0)
+    if spec is not None and not isinstance(spec, dict):
+        raise ProtocolError("spec must be a map")
+    if op == "add" and spec is None:
+        raise ProtocolError("op 'add' needs a spec")
+    return FaultCtlMsg(
+        run=run,
+        seq=_int(d, "seq"),
+        k=_int(d, "k"),
+        op=op,
+        spec=spec,
+        robot=None if d["robot"] is None else _str(d, "robot", limit=64),
+        link=None if d["link"] is None else _str(d, "link", limit=16),
     )

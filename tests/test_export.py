@@ -43,6 +43,12 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The output directory of a real 5 s distributed run (session.mcap, trajectory.npz)."""
     tmp = tmp_path_factory.mktemp("export")
     scenario = short_scenario(tmp, "paper-5.2-formation-case2-printed", 5.0)
+    # A fault window, so the log has fault messages and held ticks too.
+    with scenario.open("a") as f:
+        f.write(
+            '\n[[fault]]\nlink = "cmd"\nrobot = "f2"\nkind = "drop"\np = 0.5\n'
+            "start = 1.0\nend = 2.0\n"
+        )
     res = _cli("run", str(scenario), "--out", str(tmp / "out"), "-q", "--no-plots")
     assert res.returncode == 0, res.stderr
     assert (tmp / "out" / "session.mcap").is_file()
@@ -150,8 +156,9 @@ def test_csv_rows_and_values_round_trip(recording: Path, log: LogFile, traj: Tra
             for col, value in _flatten(d).items():
                 _check_cell(row[col], value, f"{name} {col}")
 
-    # The states are the world's trajectory, bit for bit, tick by tick.
-    assert not traj.fallback.any()
+    # The states are the world's trajectory, bit for bit, tick by tick. The fault window
+    # made the world hold some of f2's commands; the others are the agents' own.
+    assert traj.fallback[:, 2].any() and not traj.fallback[:, :2].any()
     ticks = traj.ticks
     for i, robot in enumerate(traj.robots):
         _, rows = _read_csv(out / f"state__{robot}.csv")
@@ -165,11 +172,15 @@ def test_csv_rows_and_values_round_trip(recording: Path, log: LogFile, traj: Tra
                 assert _same(r["applied_a"], traj.cmd[k, i, 0])
                 assert _same(r["applied_omega"], traj.cmd[k, i, 1])
                 assert _same(r["requested_a"], traj.requested[k, i, 0])
+                assert int(r["fallback"]) == traj.fallback[k, i]
+                assert int(r["age"]) == traj.age[k, i]
             else:
                 assert r["applied_a"] == r["applied_omega"] == r["requested_omega"] == ""
         _, rows = _read_csv(out / f"cmd__{robot}.csv")
         for r in rows:
             k = int(r["k"])
+            if traj.fallback[k, i]:
+                continue  # dropped by the channel: the world held the previous command
             assert _same(r["a"], traj.requested[k, i, 0])
             assert _same(r["omega"], traj.requested[k, i, 1])
             assert _same(r["u_x"], traj.u[k, i, 0]) and _same(r["u_y"], traj.u[k, i, 1])
@@ -281,7 +292,7 @@ def _decoder_accepts(kind: str, d: Any, run: str, topic: str) -> bool:
     try:
         if kind == "liveliness":
             export._check_liveliness(data, run, topic)
-        elif kind in ("event", "scenario"):
+        elif kind in ("event", "scenario", "fault"):
             getattr(wire, f"decode_{kind}")(data, run=run)
         else:
             getattr(wire, f"decode_{kind}")(data, run=run, robot=None)
@@ -362,7 +373,9 @@ def test_json_schemas_accept_exactly_what_the_decoders_accept(log: LogFile) -> N
         jsonschema.Draft202012Validator.check_schema(schema)
         validator = jsonschema.Draft202012Validator(schema)
         # the table and the schema name every field the sender writes, in its order
-        assert list(schema["properties"]) == list(base) == schema["required"]
+        assert list(schema["properties"]) == list(base)
+        optional = {f.name for f in export.MESSAGE_FIELDS[kind] if f.optional}
+        assert schema["required"] == [n for n in base if n not in optional]
         for label, d in _mutations(kind, copy.deepcopy(base)):
             accepted = _decoder_accepts(kind, d, run, topic)
             valid = validator.is_valid(json.loads(json.dumps(d)))

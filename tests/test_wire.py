@@ -35,6 +35,8 @@ from protocol.wire import (
     WIRE_SCHEMA,
     CmdMsg,
     EventMsg,
+    FaultCtlMsg,
+    FaultMsg,
     GainsMsg,
     MeasMsg,
     ProtocolError,
@@ -42,6 +44,8 @@ from protocol.wire import (
     StateMsg,
     decode_cmd,
     decode_event,
+    decode_fault,
+    decode_fault_ctl,
     decode_gains,
     decode_meas,
     decode_scenario,
@@ -125,6 +129,31 @@ def _scenario() -> ScenarioMsg:
     )
 
 
+def _fault() -> FaultMsg:
+    return FaultMsg(
+        run=RUN,
+        seq=4,
+        k=12,
+        link=f"cmd/{ROBOT}",
+        fault="drop",
+        action="dropped",
+        msg_k=12,
+        detail="",
+    )
+
+
+def _fault_ctl() -> FaultCtlMsg:
+    return FaultCtlMsg(
+        run=RUN,
+        seq=0,
+        k=0,
+        op="add",
+        spec={"link": "cmd", "robot": ROBOT, "kind": "drop", "p": 0.3},
+        robot=None,
+        link=None,
+    )
+
+
 SAMPLES: dict[str, Callable[[], Any]] = {
     "meas": _meas,
     "cmd": _cmd,
@@ -132,6 +161,8 @@ SAMPLES: dict[str, Callable[[], Any]] = {
     "gains": _gains,
     "event": _event,
     "scenario": _scenario,
+    "fault": _fault,
+    "fault_ctl": _fault_ctl,
 }
 TYPES = tuple(SAMPLES)
 WITH_ROBOT = ("meas", "cmd", "state", "gains")
@@ -143,16 +174,21 @@ _DECODERS: dict[str, Callable[..., Any]] = {
     "gains": decode_gains,
     "event": decode_event,
     "scenario": decode_scenario,
+    "fault": decode_fault,
+    "fault_ctl": decode_fault_ctl,
 }
 
 HEADER = frozenset({"schema", "type", "run", "seq", "k"})
 FIELDS: dict[str, frozenset[str]] = {
     "meas": HEADER | {"robot", "pos", "vel", "theta", "v"},
     "cmd": HEADER | {"robot", "a", "omega", "u", "u_fb"},
-    "state": HEADER | {"robot", "x", "y", "theta", "v", "applied", "requested"},
+    "state": HEADER
+    | {"robot", "x", "y", "theta", "v", "applied", "requested", "fallback", "age", "tainted"},
     "gains": HEADER | {"robot", "method", "K", "P", "certificate", "startup_s"},
     "event": HEADER | {"kind", "robot", "detail"},
     "scenario": HEADER | {"text", "source", "seed", "noise_free"},
+    "fault": HEADER | {"link", "fault", "action", "msg_k", "detail"},
+    "fault_ctl": HEADER | {"op", "spec", "robot", "link"},
 }
 
 Path = tuple[Any, ...]
@@ -170,6 +206,8 @@ FLOAT_PATHS: dict[str, list[Path]] = {
 #: Integer fields (all in [0, 2^63)).
 INT_PATHS: dict[str, list[Path]] = {t: [("seq",), ("k",)] for t in TYPES}
 INT_PATHS["scenario"].append(("seed",))
+INT_PATHS["fault"].append(("msg_k",))
+
 
 SPECIAL_FLOATS = (
     0.0,
@@ -495,8 +533,35 @@ def test_wrong_robot_is_rejected(kind: str) -> None:
         decode(kind, encode(SAMPLES[kind]()), robot="f2")
 
 
+#: Fields added with faults; absent in older logs, so optional on the wire.
+OPTIONAL = {"state": frozenset({"fallback", "age", "tainted"})}
+
+
 def _all_fields() -> list[tuple[str, str]]:
-    return [(kind, name) for kind in TYPES for name in sorted(FIELDS[kind])]
+    return [
+        (kind, name)
+        for kind in TYPES
+        for name in sorted(FIELDS[kind])
+        if name not in OPTIONAL.get(kind, ())
+    ]
+
+
+def test_state_age_is_minus_one_while_braking_and_never_below() -> None:
+    d = raw("state")
+    d["age"] = -1
+    assert decode("state", pack(d)).age == -1
+    for bad in (-2, 1.0, True, "1", 1 << 63):
+        d["age"] = bad
+        with pytest.raises(ProtocolError, match=r"^age must be an integer"):
+            decode("state", pack(d))
+
+
+def test_optional_state_fields_default_when_absent() -> None:
+    d = raw("state")
+    for name in OPTIONAL["state"]:
+        del d[name]
+    msg = decode("state", pack(d))
+    assert (msg.fallback, msg.age, msg.tainted) == (0, 0, False)
 
 
 @pytest.mark.parametrize(("kind", "name"), _all_fields())

@@ -44,6 +44,7 @@ from protocol.errors import (
 )
 from protocol.scenario import Scenario
 from tools.children import die_with_parent
+from tools.options import connect_option
 
 __all__ = ["main"]
 
@@ -318,6 +319,12 @@ def run(
 @_override_options
 @_runtime_options
 @click.option("--expect-recorder", is_flag=True, help="Wait for `platoon record` before tick 0.")
+@click.option(
+    "--process-faults",
+    is_flag=True,
+    help="A launcher carries out process faults: it reads 'fault' status lines and "
+    "acknowledges them on stdin (set by `platoon run`).",
+)
 @click.option("--verbose", "-v", is_flag=True, help="Log every event to stderr.")
 def world(
     scenario: Path,
@@ -333,6 +340,7 @@ def world(
     policy: str,
     hold_s: float,
     expect_recorder: bool,
+    process_faults: bool,
     verbose: bool,
 ) -> None:
     """Serve SCENARIO's world on the bus: integrate every robot, publish measurements."""
@@ -358,6 +366,7 @@ def world(
             seed=seed,
             noise_free=noise_free,
             expect_recorder=expect_recorder,
+            process_faults=process_faults,
         )
         serve(conf, scen, opts, status=lambda word: click.echo(f"platoon-world {run_id}: {word}"))
 
@@ -365,13 +374,7 @@ def world(
 @cli.command()
 @click.argument("scenario", type=click.Path(dir_okay=False, path_type=Path), required=False)
 @click.option("--robot", required=True, help="Id of the robot this agent controls.")
-@click.option(
-    "--connect",
-    "connect",
-    multiple=True,
-    metavar="ENDPOINT",
-    help="The world's endpoint (repeatable) [default: tcp/127.0.0.1:7447].",
-)
+@connect_option
 @click.option("--run", "run_id", default=None, help="Run id [default: the only run that answers].")
 @_override_options
 @click.option(
@@ -420,13 +423,7 @@ def agent(
     type=click.Path(dir_okay=False, path_type=Path),
     help="The MCAP file to write.",
 )
-@click.option(
-    "--connect",
-    "connect",
-    multiple=True,
-    metavar="ENDPOINT",
-    help="The world's endpoint (repeatable) [default: tcp/127.0.0.1:7447].",
-)
+@connect_option
 @click.option(
     "--stats",
     "stats_path",
@@ -670,3 +667,5 @@ def main() -> None:
 # Commands defined in their own modules register here, one line each.
 cli.add_command(__import__("tools.replay_bus", fromlist=["command"]).command)
 cli.add_command(__import__("tools.export", fromlist=["command"]).command)
+cli.add_command(__import__("tools.fault_cmd", fromlist=["command"]).command)
+cli.add_command(__import__("tools.sweep", fromlist=["command"]).command)

@@ -102,6 +102,10 @@ class Field:
     parts: tuple[str, ...] = ()
     shape: tuple[int, int] = (0, 0)
     value: Any = None
+    minimum: int = 0
+    maximum: int | None = None
+    #: Absent in logs written before the field existed (decoders default it).
+    optional: bool = False
 
 
 def _header(kind: str) -> tuple[Field, ...]:
@@ -146,6 +150,26 @@ MESSAGE_FIELDS: Final[dict[str, tuple[Field, ...]]] = {
         Field("v", "number", "m/s; speed"),
         Field("applied", "vec", "(a, omega) applied over [t_k, t_k+1)", nullable=True, parts=_AW),
         Field("requested", "vec", "(a, omega) before saturation", nullable=True, parts=_AW),
+        Field(
+            "fallback",
+            "int",
+            "0: the agent's command; 1: held; 2: braked (loss policy)",
+            maximum=2,
+            optional=True,
+        ),
+        Field(
+            "age",
+            "int",
+            "ticks between the measurement behind the command and k; -1: braking",
+            minimum=-1,
+            optional=True,
+        ),
+        Field(
+            "tainted",
+            "bool",
+            "the command derives from a payload the channel biased",
+            optional=True,
+        ),
     ),
     "gains": (
         *_header("gains"),
@@ -161,6 +185,14 @@ MESSAGE_FIELDS: Final[dict[str, tuple[Field, ...]]] = {
         Field("kind", "str", "event kind (docs/protocol.md, Events)", limit=64),
         Field("robot", "str", "robot concerned; nil for run-wide events", limit=64, nullable=True),
         Field("detail", "str", "human-readable text", limit=4096),
+    ),
+    "fault": (
+        *_header("fault"),
+        Field("link", "str", "meas/<robot> or cmd/<robot>", limit=128),
+        Field("fault", "str", "the fault kind that acted, or 'receiver'", limit=32),
+        Field("action", "str", "dropped, delayed, ... (docs/faults.md)", limit=32),
+        Field("msg_k", "int", "tick of the message concerned", nullable=True),
+        Field("detail", "str", "human-readable specifics", limit=4096),
     ),
     "scenario": (
         *_header("scenario"),
@@ -246,7 +278,8 @@ def _field_schema(f: Field, run: str) -> dict[str, Any]:
         value = run if f.name == "run" else f.value
         s = {"type": "integer" if isinstance(value, int) else "string", "const": value}
     elif f.kind == "int":
-        s = {"type": "integer", "minimum": 0, "maximum": _INT_MAX}
+        top = _INT_MAX if f.maximum is None else f.maximum
+        s = {"type": "integer", "minimum": f.minimum, "maximum": top}
     elif f.kind == "number":
         s = _number_schema()
     elif f.kind == "str":
@@ -289,7 +322,7 @@ def json_schema(kind: str, run: str) -> dict[str, Any]:
         "(docs/protocol.md), exported from msgpack to JSON",
         "type": "object",
         "properties": {f.name: _field_schema(f, run) for f in fields},
-        "required": [f.name for f in fields],
+        "required": [f.name for f in fields if not f.optional],
         "additionalProperties": False,
     }
     if any(f.kind == "json-map" for f in fields):
@@ -341,6 +374,8 @@ def _route(topic: str, run: str) -> _Route | None:
         return _Route("gains", parts[1])
     if parts == ["events"]:
         return _Route("event")
+    if parts == ["faults"]:
+        return _Route("fault")
     if parts == ["scenario"]:
         return _Route("scenario")
     if parts[0] == "alive" and len(parts) >= 2:
@@ -356,6 +391,7 @@ _ROBOT_DECODERS: Final[dict[str, Callable[..., Any]]] = {
 }
 _RUN_DECODERS: Final[dict[str, Callable[..., Any]]] = {
     "event": wire.decode_event,
+    "fault": wire.decode_fault,
     "scenario": wire.decode_scenario,
 }
 

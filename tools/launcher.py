@@ -30,6 +30,7 @@ from types import FrameType
 from typing import IO, Any
 
 import numpy as np
+import psutil
 
 from protocol.constants import (
     DEFAULT_DEADLINE_S,
@@ -38,6 +39,7 @@ from protocol.constants import (
     DEFAULT_STARTUP_TIMEOUT_S,
 )
 from protocol.errors import PlatoonError
+from protocol.faults import PROCESS_KINDS
 from protocol.scenario import Scenario
 from protocol.trajectory import Trajectory
 from tools.children import DIE_WITH_PARENT_ENV
@@ -118,6 +120,10 @@ class _Launcher:
         self.logs = opts.out_dir / "logs"
         self.t0 = time.perf_counter()
         self.world_running_at: float | None = None
+        self.proc_faults = any(f.kind in PROCESS_KINDS for f in scenario.faults)
+        self.frozen: set[str] = set()
+        self.restarts: dict[str, int] = {}
+        self.replaced: list[_Child] = []  # agents killed and restarted: logs closed at the end
 
     def _overrides(self) -> list[str]:
         args = []
@@ -127,12 +133,12 @@ class _Launcher:
             args.append("--noise-free")
         return args
 
-    def spawn(self, name: str, argv: list[str]) -> _Child:
+    def spawn(self, name: str, argv: list[str], log_name: str | None = None) -> _Child:
         env = dict(os.environ, **{DIE_WITH_PARENT_ENV: str(os.getpid())})
-        log = (self.logs / f"{name}.log").open("w")
+        log = (self.logs / f"{log_name or name}.log").open("w")
         proc = subprocess.Popen(
             argv,
-            stdin=subprocess.DEVNULL,
+            stdin=subprocess.PIPE if name == "world" and self.proc_faults else subprocess.DEVNULL,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
@@ -166,8 +172,49 @@ class _Launcher:
                 child.ready_at = time.perf_counter()
             if child.name == "world" and kind == "out" and line.endswith(": running"):
                 self.world_running_at = time.perf_counter()
+            if child.name == "world" and kind == "out" and ": fault " in line:
+                self._process_fault(child, *line.rsplit(": fault ", 1)[1].split()[:2])
         elif kind == "eof-err":
             child.returncode = child.proc.wait()
+
+    def _process_fault(self, world: _Child, action: str, robot: str) -> None:
+        """Carry out a process fault the world asked for, and acknowledge it on its stdin."""
+        name = f"agent-{robot}"
+        child = self.children.get(name)
+        outcome = "ok"
+        try:
+            if child is None:
+                outcome = f"error: no agent process for {robot}"
+            elif action == "kill":
+                self._thaw(child)
+                child.proc.kill()
+                child.proc.wait()
+            elif action == "restart":
+                n = self.restarts[robot] = self.restarts.get(robot, 0) + 1
+                self.replaced.append(child)
+                self.spawn(name, child.argv, log_name=f"{name}.restart{n}")
+            elif action == "freeze":
+                os.kill(child.proc.pid, signal.SIGSTOP)
+                self.frozen.add(name)
+                _wait_stopped(child.proc.pid)
+            elif action == "thaw":
+                self._thaw(child)
+            else:
+                outcome = f"error: unknown process fault {action!r}"
+        except OSError as exc:
+            outcome = f"error: {exc}"
+        if world.proc.stdin is not None:
+            try:
+                world.proc.stdin.write(f"ack {action} {robot} {outcome}\n")
+                world.proc.stdin.flush()
+            except OSError:
+                pass  # the world is gone; its exit is handled as usual
+
+    def _thaw(self, child: _Child) -> None:
+        if child.name in self.frozen:
+            self.frozen.discard(child.name)
+            if child.proc.poll() is None:
+                os.kill(child.proc.pid, signal.SIGCONT)
 
     def wait_for(self, predicate: Any, timeout: float, what: str) -> None:
         deadline = time.monotonic() + timeout
@@ -219,6 +266,8 @@ class _Launcher:
         ]
         if o.record:
             world_argv.append("--expect-recorder")
+        if self.proc_faults:
+            world_argv.append("--process-faults")
         world = self.spawn("world", world_argv)
         self.wait_for(
             lambda: world.ready_at is not None, WORLD_READY_TIMEOUT_S, "the world to listen"
@@ -270,6 +319,8 @@ class _Launcher:
 
     def stop_all(self) -> None:
         """Ask every child still running to stop; kill those that do not."""
+        for child in self.children.values():
+            self._thaw(child)  # a stopped process would not see SIGTERM
         alive = [c for c in self.children.values() if c.proc.poll() is None]
         deadline = time.monotonic() + STOP_GRACE_S
         # Agents exit on the world's stop event; give them the grace period first.
@@ -287,12 +338,27 @@ class _Launcher:
         for child in self.children.values():
             child.returncode = child.proc.returncode
             child.log.close()
+        for child in self.replaced:
+            if child.proc.poll() is None:
+                child.proc.kill()
+            child.proc.wait()
+            child.log.close()
 
     def terminate_all(self) -> None:
         for child in self.children.values():
             if child.proc.poll() is None:
                 child.proc.terminate()
         self.stop_all()
+
+
+def _wait_stopped(pid: int, timeout: float = STOP_GRACE_S) -> None:
+    """Return once ``pid`` is in the stopped state (SIGSTOP is asynchronous)."""
+    proc = psutil.Process(pid)
+    deadline = time.monotonic() + timeout
+    while proc.status() != psutil.STATUS_STOPPED:
+        if time.monotonic() > deadline:
+            raise OSError(f"process {pid} did not stop within {timeout:g} s")
+        time.sleep(0.001)
 
 
 def _on_signal(signum: int, frame: FrameType | None) -> None:
@@ -384,5 +450,6 @@ def _summary(launcher: _Launcher) -> dict[str, Any]:
         report["saturations"],
         mode="distributed",
         wall_time=report["wall_time"],
+        faults=report["faults"],
         extra=extra,
     )

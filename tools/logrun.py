@@ -15,16 +15,18 @@ import numpy as np
 
 from protocol.keys import RunKeys
 from protocol.scenario import Scenario, parse_scenario
-from protocol.trajectory import FALLBACK_HOLD, Trajectory
+from protocol.trajectory import FALLBACK_BRAKE, Trajectory
 from protocol.wire import (
     CmdMsg,
     EventMsg,
+    FaultMsg,
     GainsMsg,
     MeasMsg,
     ProtocolError,
     StateMsg,
     decode_cmd,
     decode_event,
+    decode_fault,
     decode_gains,
     decode_meas,
     decode_state,
@@ -65,6 +67,7 @@ class RecordedRun:
     states: dict[str, list[StateMsg]] = field(default_factory=lambda: defaultdict(list))
     gains: dict[str, GainsMsg] = field(default_factory=dict)
     events: list[EventMsg] = field(default_factory=list)
+    faults: list[FaultMsg] = field(default_factory=list)
     liveliness: list[dict[str, Any]] = field(default_factory=list)
     channels: dict[str, ChannelInfo] = field(default_factory=dict)
 
@@ -77,8 +80,8 @@ class RecordedRun:
     def trajectory(self) -> Trajectory:
         """The per-tick arrays of the run, as ``platoon run`` wrote them, from the log.
 
-        Ticks missing from a salvaged log stay NaN. ``fallback`` marks ticks where the
-        world applied something other than a recorded command for that tick.
+        Ticks missing from a salvaged log stay NaN. ``fallback``, ``age`` and ``tainted``
+        come from the world's ``state`` messages.
         """
         scn = self.scenario
         robots = tuple(r.id for r in scn.robots)
@@ -92,17 +95,24 @@ class RecordedRun:
                 if s.k < T and s.applied is not None and s.requested is not None:
                     traj.cmd[s.k, col] = s.applied
                     traj.requested[s.k, col] = s.requested
+                    traj.fallback[s.k, col] = s.fallback
+                    traj.age[s.k, col] = s.age
+                    traj.tainted[s.k, col] = s.tainted
             answered: dict[int, CmdMsg] = {}
             for c in self.cmds.get(robot, []):
                 if c.k < T:
-                    answered[c.k] = c
+                    answered.setdefault(c.k, c)
             for k in range(T):
-                c = answered.get(k)
-                if c is not None and (c.cmd.a, c.cmd.omega) == tuple(traj.requested[k, col]):
+                if np.isnan(traj.requested[k, col, 0]):
+                    continue
+                if traj.fallback[k, col] == FALLBACK_BRAKE:
+                    traj.u[k, col] = traj.u_fb[k, col] = 0.0
+                    continue
+                # The applied command answers the measurement of tick k - age (held or not).
+                c = answered.get(k - int(traj.age[k, col]))
+                if c is not None:
                     traj.u[k, col] = c.cmd.u
                     traj.u_fb[k, col] = c.cmd.u_fb
-                elif not np.isnan(traj.requested[k, col, 0]):
-                    traj.fallback[k, col] = FALLBACK_HOLD
         fill_true_errors(scn, traj)
         return traj
 
@@ -165,6 +175,8 @@ def load_run(log: LogFile) -> RecordedRun:
             rec.gains.setdefault(msg.robot, msg)
         elif isinstance(msg, EventMsg):
             rec.events.append(msg)
+        elif isinstance(msg, FaultMsg):
+            rec.faults.append(msg)
         elif isinstance(msg, dict):
             rec.liveliness.append(
                 {"key": m.topic, "alive": msg.get("alive"), "t": m.log_time / 1e9}
@@ -183,6 +195,8 @@ def _decode(kind: str, rest: str, data: bytes, run: str) -> Any:
         return decode_gains(data, run=run, robot=rest.rsplit("/", 1)[0])
     if kind == "events":
         return decode_event(data, run=run)
+    if kind == "faults":
+        return decode_fault(data, run=run)
     if kind == "alive":
         import msgpack
 

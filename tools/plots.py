@@ -11,9 +11,11 @@ file                       content                                        paper
 ``relative_position.png``  follower − predecessor against ``d(t)``        Figs. 8, 9, 13
 ``control_norm.png``       ``‖u‖`` and ``‖K e‖`` per robot, with ``η``    Figs. 6, 12
 ``inputs.png``             applied and requested ``(a, ω)`` per robot     —
+``link.png``               command age, held and braked ticks per robot   —
 =========================  =============================================  ==============
 
-``relative_position.png`` is skipped when the run has no follower. The figures use the
+``relative_position.png`` is skipped when the run has no follower, ``link.png`` when
+every command was the agent's own, on time (no fault or loss acted). The figures use the
 object-oriented :class:`matplotlib.figure.Figure` API only: no pyplot, no global state,
 no backend switch (``savefig`` renders PNG with Agg). Long runs are decimated by a
 stride to at most :data:`MAX_POINTS` points per line.
@@ -29,7 +31,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from protocol.trajectory import Trajectory
+from protocol.trajectory import FALLBACK_BRAKE, FALLBACK_HOLD, Trajectory
 
 __all__ = ["MAX_POINTS", "make_plots"]
 
@@ -97,6 +99,8 @@ def make_plots(
         figures.append(("relative_position.png", _relative_position(traj, title)))
     figures.append(("control_norm.png", _control_norm(traj, title, eta, sigma)))
     figures.append(("inputs.png", _inputs(traj, title)))
+    if traj.fallback.any() or traj.age.any() or traj.tainted.any():
+        figures.append(("link.png", _link(traj, title)))
 
     written: list[Path] = []
     for name, fig in figures:
@@ -332,6 +336,46 @@ def _position_error(traj: Trajectory, title: str) -> Figure:
         ax.semilogy(t, norms[:, i], color=_color(i), lw=1.2, label=_label(traj, i))
     _finish(ax, xlabel="t [s]", ylabel="‖e‖ [m, m/s]", title="full error norm ‖e‖")
     _suptitle(fig, f"{title}: position error $e_p$ and ‖e‖")
+    return fig
+
+
+def _link(traj: Trajectory, title: str) -> Figure:
+    """What the channel and the loss policy did to each robot's commands."""
+    n_rob = len(traj.robots)
+    fig, axes = _grid_figure(n_rob, 1, width=8.0, row_height=1.9)
+    t = traj.t[:-1]
+    for i in range(n_rob):
+        ax = axes[i, 0]
+        age = traj.age[:, i].astype(float)
+        age[age < 0] = np.nan  # braking: no command behind it
+        ax.step(t, age, where="post", color="C0", lw=1.0, label="command age [ticks]")
+        top = max(1.0, float(np.nanmax(age)) if np.isfinite(age).any() else 1.0)
+        for code, color, label in ((FALLBACK_HOLD, "C1", "held"), (FALLBACK_BRAKE, "C3", "braked")):
+            mask = traj.fallback[:, i] == code
+            if mask.any():
+                ax.fill_between(
+                    t, 0, top, where=mask, step="post", color=color, alpha=0.3, lw=0, label=label
+                )
+        if traj.tainted[:, i].any():
+            ax.fill_between(
+                t,
+                0,
+                top,
+                where=traj.tainted[:, i],
+                step="post",
+                color="C4",
+                alpha=0.3,
+                lw=0,
+                label="biased payload",
+            )
+        _finish(
+            ax,
+            xlabel="t [s]" if i == n_rob - 1 else None,
+            ylabel="ticks",
+            title=_label(traj, i),
+            legend=True,
+        )
+    _suptitle(fig, f"{title}: link faults and loss policy")
     return fig
 
 

@@ -1,24 +1,33 @@
 """The in-process reference run: the world and every robot's law in one process.
 
 No bus is involved. This is the ground truth that the distributed runtime must
-reproduce bit for bit: the same :class:`world.world.World` and the same
-:mod:`agents.control` laws, exchanging the same :mod:`protocol.messages` records.
+reproduce bit for bit: the same :class:`world.world.World`, the same channel model
+(:class:`world.channel.Channel`) and loss policy (:class:`world.actuator.Actuator`), and
+the same :mod:`agents.control` laws, exchanging the same :mod:`protocol.messages` records.
+
+Process faults are modelled by their effect: a killed agent answers nothing until its
+restart, a frozen one nothing until it is thawed. Stateless laws make a restarted agent
+identical to the one it replaces.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from agents.build import Controller, build_controller
 from agents.offsets import make_offset
 from agents.references import make_reference
+from protocol.constants import DEFAULT_HOLD_S, DEFAULT_POLICY
 from protocol.errors import StepContractError
 from protocol.scenario import Scenario
 from protocol.trajectory import Trajectory
+from world.actuator import Actuator
+from world.channel import Channel
+from world.schedule import process_actions
 from world.world import Status, World
 
 __all__ = ["RunResult", "fill_true_errors", "run_in_process"]
@@ -37,6 +46,7 @@ class RunResult:
     trajectory: Trajectory
     wall_time: float
     design_time: float
+    faults: dict[str, dict[str, int]] = field(default_factory=dict)
 
 
 def fill_true_errors(scenario: Scenario, traj: Trajectory) -> None:
@@ -82,7 +92,14 @@ def fill_true_errors(scenario: Scenario, traj: Trajectory) -> None:
     traj.accel[..., 1] = a * np.sin(thk) + vk * w * np.cos(thk)
 
 
-def run_in_process(scenario: Scenario, progress: ProgressFn | None = None) -> RunResult:
+def run_in_process(
+    scenario: Scenario,
+    progress: ProgressFn | None = None,
+    *,
+    policy: str = DEFAULT_POLICY,
+    hold_s: float = DEFAULT_HOLD_S,
+    controllers: dict[str, Controller] | None = None,
+) -> RunResult:
     """Run ``scenario`` to the end in this process.
 
     Parameters
@@ -91,6 +108,11 @@ def run_in_process(scenario: Scenario, progress: ProgressFn | None = None) -> Ru
         Validated scenario (apply seed overrides before calling).
     progress : callable, optional
         ``progress(done, total)``, called about once per percent.
+    policy, hold_s
+        The loss policy and hold time, as for the world process.
+    controllers : dict, optional
+        Controllers already built for this scenario (a sweep reuses them: the design
+        does not depend on the seed or the faults).
 
     Returns
     -------
@@ -102,28 +124,70 @@ def run_in_process(scenario: Scenario, progress: ProgressFn | None = None) -> Ru
         If a robot's design fails (the message names the robot).
     protocol.errors.StepContractError
         If the world rejects a step.
+    world.actuator.PolicyAbort
+        The ``abort`` policy met a robot without a new command.
     """
     t0 = time.perf_counter()
-    controllers = {r.id: build_controller(scenario, r.id) for r in scenario.robots}
+    if controllers is None:
+        controllers = {r.id: build_controller(scenario, r.id) for r in scenario.robots}
     design_time = time.perf_counter() - t0
     world = World(scenario)
     ticks = world.ticks
+    dt = scenario.sim.dt
     traj = Trajectory.for_scenario(scenario)
-    laws = [controllers[rid].law for rid in world.robot_ids]
+    robots = world.robot_ids
+    laws = {rid: controllers[rid].law for rid in robots}
+    channel = Channel.for_faults(robots, scenario.sim.seed, dt, scenario.faults)
+    actuator = Actuator(policy, round(hold_s / dt), scenario.limits.accel, dt)
+    actions = process_actions(scenario.faults, dt, ticks)
+    killed: set[str] = set()
+    frozen: set[str] = set()
+    biased: set[tuple[str, int]] = set()
     every = max(1, ticks // 100)
     t_loop = time.perf_counter()
     while world.status is Status.RUNNING:
         k = world.k
+        for act in actions.get(k, ()):
+            _model_process_action(act.action, act.robot, killed, frozen)
+        channel.begin_tick(k)
         traj.state[k] = world.plant._state
-        measurements = world.measure()
+        for meas in world.measure():
+            channel.send_meas(k, meas)
+        answered = []
+        for rid in robots:
+            got = channel.deliver(k, rid).newest
+            if got is None or rid in killed or not channel.validate(k, "meas", rid, got):
+                continue
+            channel.accept("meas", rid, got.msg_k)
+            if got.corrupted == "bias":
+                biased.add((rid, got.msg_k))
+            if rid not in frozen:
+                answered.append(laws[rid].step(got.payload))  # type: ignore[arg-type]
+        for cmd in answered:
+            channel.send_cmd(k, cmd)
         commands = {}
-        for law, meas in zip(laws, measurements, strict=True):
-            cmd = law.step(meas)
-            commands[cmd.robot] = cmd
-            col = world.index[cmd.robot]
+        for col, rid in enumerate(robots):
+            new = channel.effective(k, rid).newest
+            if new is not None and not channel.validate(k, "cmd", rid, new):
+                new = None
+            if new is not None:
+                channel.accept("cmd", rid, new.msg_k)
+            applied = actuator.apply(
+                k,
+                rid,
+                None if new is None else new.payload,  # type: ignore[arg-type]
+                -1 if new is None else new.msg_k,
+                new is not None and (new.corrupted == "bias" or (rid, new.msg_k) in biased),
+                float(world.plant._state[col, 3]),
+            )
+            cmd = applied.cmd
+            commands[rid] = cmd
             traj.requested[k, col] = (cmd.a, cmd.omega)
             traj.u[k, col] = cmd.u
             traj.u_fb[k, col] = cmd.u_fb
+            traj.fallback[k, col] = applied.mode
+            traj.age[k, col] = applied.age
+            traj.tainted[k, col] = applied.tainted
         status = world.step(commands)
         if status.status is Status.FAILED:
             raise StepContractError(status.message)
@@ -142,4 +206,18 @@ def run_in_process(scenario: Scenario, progress: ProgressFn | None = None) -> Ru
         trajectory=traj,
         wall_time=wall,
         design_time=design_time,
+        faults=channel.counts(),
     )
+
+
+def _model_process_action(action: str, robot: str, killed: set[str], frozen: set[str]) -> None:
+    """The effect of a process fault on who answers (the reference has no processes)."""
+    if action == "kill":
+        killed.add(robot)
+        frozen.discard(robot)
+    elif action == "restart":
+        killed.discard(robot)
+    elif action == "freeze":
+        frozen.add(robot)
+    elif action == "thaw":
+        frozen.discard(robot)

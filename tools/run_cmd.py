@@ -43,6 +43,7 @@ def summarise_in_process(result: RunResult) -> dict[str, Any]:
         sats,
         mode="in-process",
         wall_time=result.wall_time,
+        faults=result.faults,
         extra={"design_time": result.design_time},
     )
 
@@ -133,6 +134,15 @@ def print_summary(summary: dict[str, Any], console: Console) -> None:
             c["name"], c["robot"], c["kind"], verdict, _fmt(c["value"]), _fmt(c["limit"]), c["note"]
         )
     console.print(checks)
+    links = summary.get("faults", {}).get("links", {})
+    if links:
+        actions = sorted({a for c in links.values() for a in c} - {"sent", "delivered"})
+        faults = Table(title="faults (messages per link)")
+        for col in ("link", "sent", "delivered", *actions):
+            faults.add_column(col)
+        for name, c in links.items():
+            faults.add_row(name, *(str(c.get(a, 0)) for a in ("sent", "delivered", *actions)))
+        console.print(faults)
 
 
 def run_scenario(

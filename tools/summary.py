@@ -26,7 +26,7 @@ from agents.lmi import robust_term_allowance
 from agents.offsets import make_offset
 from protocol.constants import STEADY_STATE_FRACTION
 from protocol.scenario import Scenario
-from protocol.trajectory import Trajectory
+from protocol.trajectory import FALLBACK_BRAKE, FALLBACK_HOLD, Trajectory
 
 __all__ = ["Check", "DesignInfo", "build_summary", "checks_for_robot", "steady_state_start"]
 
@@ -226,6 +226,10 @@ def hypotheses_hold_from(scenario: Scenario, traj: Trajectory, robot_id: str) ->
     bad |= np.any(traj.cmd[:, i, :] != traj.requested[:, i, :], axis=1)
     bad |= np.abs(traj.state[1:, i, 3]) >= scenario.limits.speed
     bad |= traj.fallback[:, i] != 0
+    # A command computed from an old measurement (channel delay) or a biased payload
+    # leaves the error dynamics of the theorems too.
+    bad |= traj.age[:, i] != 0
+    bad |= traj.tainted[:, i]
 
     if not robot.is_leader:
         j = traj.column(robot.follows)
@@ -248,7 +252,8 @@ def _hypotheses_too_late(name: str, robot_id: str, limit: float | None, t0_s: fl
         None,
         limit,
         "the hypotheses (|v| >= v_min, no saturation or speed clipping, the law's own "
-        "command, Assumption 2, phi = 0) did not hold over the last 10 % of the run "
+        "fresh, unbiased command, Assumption 2, phi = 0) did not hold over the last 10 % "
+        "of the run "
         f"(only from t = {t0_s:.2f} s)",
     )
 
@@ -420,6 +425,7 @@ def robot_metrics(
         "final_position_error": float(pos[-1]),
         "final_velocity_error": float(vel[-1]),
         "steady_state_position_error": _max(pos[ss:]),
+        "peak_position_error": _max(pos),
         "steady_state_error": _max(_norms(err[ss:])),
         "max_feedback_norm": _max(_norms(err[:-1] @ design.K.T)),
         "max_applied_feedback_norm": _max(_norms(traj.u_fb[:, i, :])),
@@ -428,6 +434,9 @@ def robot_metrics(
         "eta": cert.get("eta"),
         "noise_bound": cert.get("noise_bound"),
         "saturations": saturations,
+        "held_ticks": int(np.count_nonzero(traj.fallback[:, i] == FALLBACK_HOLD)),
+        "braked_ticks": int(np.count_nonzero(traj.fallback[:, i] == FALLBACK_BRAKE)),
+        "max_command_age_ticks": int(traj.age[:, i].max(initial=0)),
     }
 
 
@@ -439,6 +448,7 @@ def build_summary(
     *,
     mode: str,
     wall_time: float,
+    faults: dict[str, dict[str, int]] | None = None,
     extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Assemble ``summary.json``.
@@ -457,6 +467,8 @@ def build_summary(
         ``"in-process"`` or ``"distributed"``.
     wall_time : float
         Wall time of the closed loop, s.
+    faults : dict, optional
+        Per link, the channel's counts (:meth:`world.channel.Channel.counts`).
     extra : dict, optional
         Mode-specific sections merged into the top level.
     """
@@ -481,6 +493,10 @@ def build_summary(
         "checks": [c.to_dict() for c in checks],
         "passed": not failed,
         "failed_checks": [f"{c.name}:{c.robot}" for c in failed],
+        "faults": {
+            "scheduled": [f.model_dump(exclude_none=True) for f in scenario.faults],
+            "links": faults or {},
+        },
     }
     if extra:
         summary.update(extra)

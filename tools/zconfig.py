@@ -16,6 +16,7 @@ from collections.abc import Sequence
 import zenoh
 
 from protocol.errors import PlatoonError
+from tools.options import DEFAULT_ENDPOINT
 
 __all__ = [
     "DEFAULT_ENDPOINT",
@@ -24,9 +25,6 @@ __all__ = [
     "free_loopback_endpoint",
     "hub_config",
 ]
-
-#: Where the world listens and agents connect when nothing else is said.
-DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
 
 class ConfigError(PlatoonError, ValueError):

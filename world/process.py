@@ -17,6 +17,22 @@ Clocks
     arrives before tick ``k + 1`` is due is applied over step ``k``; otherwise that is a
     deadline miss and the robot's previous command is held (zero-order hold).
 
+The channel
+-----------
+Every message to and from an agent crosses its simulated link (:mod:`world.channel`),
+where the scenario's ``[[fault]]`` entries and live faults (``platoon fault``, on the
+``control/fault`` queryable) act. The world waits only for replies to the measurements it
+delivered, and each robot applies its newest effective command (:mod:`world.actuator`).
+Every applied fault is a ``fault`` message on ``faults``.
+
+Process faults
+--------------
+With ``process_faults`` (set by ``platoon run``, which owns the agent processes), the
+world asks its launcher to kill, restart, freeze or thaw an agent at the scheduled tick
+by a status line ``fault <action> <robot>`` and, in lockstep, waits for the launcher's
+``ack`` on stdin and for the effect (the token gone, or back with gains), so sim time
+stands still while the launcher acts and the run stays reproducible.
+
 Losing an agent
 ---------------
 An agent is *lost* when its liveliness token disappears (it died or disconnected) and
@@ -29,8 +45,11 @@ sim seconds and then brakes it to a stop (``a = −v/dt`` within the limit, ``ω
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
+import sys
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -48,29 +67,34 @@ from protocol.constants import (
     DEFAULT_POLICY,
     DEFAULT_STARTUP_TIMEOUT_S,
 )
-from protocol.errors import PlatoonError
+from protocol.errors import PlatoonError, ScenarioError
+from protocol.faults import LINKS, parse_fault
 from protocol.keys import RunKeys
 from protocol.messages import Command
 from protocol.scenario import Scenario
 from protocol.trajectory import FALLBACK_BRAKE, FALLBACK_HOLD, Trajectory
 from protocol.wire import (
     EventMsg,
+    FaultMsg,
     GainsMsg,
     MeasMsg,
     ProtocolError,
     ScenarioMsg,
     StateMsg,
     decode_cmd,
+    decode_fault_ctl,
     decode_gains,
     encode,
 )
+from world.actuator import POLICIES, Actuator, PolicyAbort
+from world.channel import Channel, FaultEvent, Item
+from world.schedule import ProcessAction, process_actions
 from world.world import Status, World
 
 __all__ = ["POLICIES", "WorldFailure", "WorldOptions", "serve"]
 
 log = logging.getLogger("platoon.world")
 
-POLICIES = ("hold-brake", "abort")
 #: Wall seconds the world waits, after ``stop``, for the agents to leave.
 LEAVE_TIMEOUT_S = 5.0
 CLOCKS = ("lockstep", "realtime")
@@ -108,6 +132,9 @@ class WorldOptions:
         The overrides already applied to the scenario, served to agents with it.
     expect_recorder : bool
         Also wait for the recorder's token before tick 0, so the log misses nothing.
+    process_faults : bool
+        A launcher reads this world's status lines and acknowledges process faults on
+        its stdin; without it, scheduled process faults are skipped (with an event).
     """
 
     run: str
@@ -120,6 +147,7 @@ class WorldOptions:
     seed: int | None = None
     noise_free: bool = False
     expect_recorder: bool = False
+    process_faults: bool = False
 
 
 @dataclass
@@ -156,6 +184,8 @@ class _WorldBus:
         self.recorder_sub = session.liveliness().declare_subscriber(
             keys.alive_recorder, inbox.sink("recorder"), history=True
         )
+        self.fault_pub = session.declare_publisher(keys.faults, **DATA_QOS)
+        self.control_q = session.declare_queryable(keys.control_fault, inbox.sink("fault_ctl"))
         self.token = session.liveliness().declare_token(keys.alive_world)
 
     def next_seq(self, key: str) -> int:
@@ -171,6 +201,7 @@ class _WorldBus:
             self.alive_sub,
             self.recorder_sub,
             self.scenario_q,
+            self.control_q,
         ):
             entity.undeclare()
 
@@ -196,20 +227,33 @@ class _WorldServer:
         self.alive: set[str] = set()
         self.responsive: set[str] = set(self.robots)
         self.gains: dict[str, GainsMsg] = {}
-        self.last_real: dict[str, tuple[int, Command]] = {}
-        self.mode: dict[str, str] = {}
         self.started = False
         self.failed: str | None = None
         self.fresh: dict[str, Command] = {}
         self.jitter: list[float] = []
-        self.sent: set[str] = set()
         self.recorder_present = False
 
         # Hold time in whole ticks, so the comparison is exact.
-        self.hold_ticks = round(opts.hold_s / self.dt)
+        self.actuator = Actuator(
+            opts.policy, round(opts.hold_s / self.dt), scenario.limits.accel, self.dt
+        )
+        self.channel = Channel.for_faults(
+            self.robots, scenario.sim.seed, self.dt, scenario.faults, self.fault_event
+        )
+        self.actions = process_actions(scenario.faults, self.dt, scenario.ticks)
+        self.frozen: set[str] = set()
+        self.biased: set[tuple[str, int]] = set()
+        # This tick's valid deliveries (robot -> measurement tick) and the awaited subset.
+        self.delivered: dict[str, int] = {}
+        self.awaited: set[str] = set()
+        self.newest_cmd: dict[str, int] = {}
+        self.braking: dict[str, bool] = {}
+        self.acks: list[str] = []
 
         self.bus = _WorldBus(session, self.keys, self.robots, self.inbox)
         self.traj = Trajectory.for_scenario(scenario)
+        if opts.process_faults:
+            threading.Thread(target=self._read_acks, daemon=True).start()
 
     # ------------------------------------------------------------------ bus helpers
 
@@ -228,6 +272,29 @@ class _WorldServer:
         self.events.append({"k": k, "kind": kind, "robot": robot, "detail": detail})
         log.info("event %s robot=%s k=%d: %s", kind, robot, k, detail)
 
+    def fault_event(self, ev: FaultEvent) -> None:
+        """Publish one applied fault on ``faults`` (called by the channel)."""
+        key = self.keys.faults
+        msg = FaultMsg(
+            run=self.opts.run,
+            seq=self.bus.next_seq(key),
+            k=ev.k,
+            link=ev.link,
+            fault=ev.fault,
+            action=ev.action,
+            msg_k=ev.msg_k,
+            detail=ev.detail,
+        )
+        self.bus.fault_pub.put(encode(msg))
+        self.stats.published[key] += 1
+
+    def _read_acks(self) -> None:
+        """Feed the launcher's acknowledgements (stdin lines) into the inbox."""
+        put = self.inbox.sink("ack")
+        for line in sys.stdin:
+            put(line.strip())
+        put("")  # end of file: the launcher is gone
+
     def reject(self, key: str, reason: str) -> None:
         self.stats.rejected[key] += 1
         self.stats.rejection_reasons[reason.split(":")[0]] += 1
@@ -243,6 +310,13 @@ class _WorldServer:
             self._on_gains(tag, item)
         elif tag == "scenario_query":
             self._on_scenario_query(item)
+        elif tag == "fault_ctl":
+            self._on_fault_ctl(item)
+        elif tag == "ack":
+            if self.opts.clock == "lockstep":
+                self.acks.append(item)  # _wait_ack consumes it
+            elif not item.endswith(" ok"):
+                self.event("process_fault", None, f"the launcher reported: {item or 'EOF'}")
         elif tag == "recorder":
             self.recorder_present = item.kind == zenoh.SampleKind.PUT
             if self.started and not self.recorder_present:
@@ -261,19 +335,34 @@ class _WorldServer:
             self.reject(key, str(exc))
             return
         k = self.world.k
-        if msg.k == k and self.world.status is Status.RUNNING:
+        if self.world.status is not Status.RUNNING:
+            return
+        if msg.k > k:
+            self.reject(key, f"future tick {msg.k} (current {k})")
+            return
+        if self.opts.clock == "realtime":
+            # Any newer reply enters the link at its arrival tick (zero-order hold).
+            if msg.k > self.newest_cmd.get(robot, -1):
+                self.newest_cmd[robot] = msg.k
+                if msg.k == self.delivered.get(robot):
+                    self.fresh[robot] = msg.cmd
+                self.channel.send_cmd(k, msg.cmd)
+            else:
+                self.stats.stale[robot] += 1
+            return
+        if msg.k == self.delivered.get(robot) and robot not in self.fresh:
             self.fresh[robot] = msg.cmd
             if robot not in self.responsive:
                 self.responsive.add(robot)
-                self.event("agent_responsive", robot, f"answered tick {k} again")
-        elif msg.k < k:
+                self.event("agent_responsive", robot, f"answered tick {msg.k} again")
+        else:
+            # Lockstep takes only the reply to this tick's delivery, so that the run does
+            # not depend on when a late reply happens to arrive.
             self.stats.stale[robot] += 1
             if robot not in self.responsive and robot in self.alive:
                 # It is catching up: wait for it again from the next tick.
                 self.responsive.add(robot)
                 self.event("agent_responsive", robot, f"answered stale tick {msg.k} at tick {k}")
-        else:
-            self.reject(key, f"future tick {msg.k} (current {k})")
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         robot = self.keys.last_segment(str(sample.key_expr))
@@ -373,56 +462,91 @@ class _WorldServer:
             self.drain(left)
         return time.monotonic() - t0
 
+    # ------------------------------------------------------------------ the channel
+
     def publish_meas(self) -> None:
-        self.sent = set()
+        """Send this tick's measurements over the links; publish what arrives now."""
+        k = self.world.k
+        self.channel.begin_tick(k)
         for m in self.world.measure():
-            if m.robot in self.alive:
-                self.sent.add(m.robot)
-                key = self.keys.meas(m.robot)
-                payload = encode(MeasMsg(run=self.opts.run, seq=self.bus.next_seq(key), meas=m))
-                self.bus.meas_pub[m.robot].put(payload)
-                self.stats.published[key] += 1
-
-    def fallback(self, robot: str) -> Command:
-        """The command of a robot without a fresh one this tick (the loss policy)."""
-        k = self.world.k
-        if self.opts.policy == "abort":
-            raise WorldFailure(f"robot {robot} has no command for tick {k} and the policy is abort")
-        last = self.last_real.get(robot)
-        if last is not None and k - last[0] <= self.hold_ticks:
-            mode = "hold"
-            self.stats.held_ticks[robot] += 1
-            a, w, u, u_fb = last[1].a, last[1].omega, last[1].u, last[1].u_fb
-        else:
-            mode = "brake"
-            self.stats.braked_ticks[robot] += 1
-            v = float(self.world.plant._state[self.world.index[robot], 3])
-            lim = self.world.plant.limits.accel
-            a, w, u, u_fb = min(max(-v / self.dt, -lim), lim), 0.0, (0.0, 0.0), (0.0, 0.0)
-        if self.mode.get(robot) != mode:
-            self.mode[robot] = mode
-            self.event("policy", robot, f"{mode} from tick {k}")
-        col = self.world.index[robot]
-        self.traj.fallback[k, col] = FALLBACK_HOLD if mode == "hold" else FALLBACK_BRAKE
-        return Command(k=k, robot=robot, a=a, omega=w, u=u, u_fb=u_fb)
-
-    def apply(self, commands: dict[str, Command]) -> None:
-        k = self.world.k
+            self.channel.send_meas(k, m)
+        self.delivered = {}
+        self.awaited = set()
         for robot in self.robots:
-            cmd = commands.get(robot)
-            if cmd is None:
-                commands[robot] = self.fallback(robot)
-            else:
-                self.last_real[robot] = (k, cmd)
-                if self.mode.pop(robot, None) is not None:
-                    self.event("policy", robot, f"control resumed at tick {k}")
+            got = self.channel.deliver(k, robot)
+            if got.newest is None or robot not in self.alive:
+                continue  # nothing new, or no agent to receive it
+            valid = self.channel.validate(k, "meas", robot, got.newest)
+            self._publish_meas(robot, got.newest)
+            if not valid:
+                continue  # the agent's validation rejects it: no reply is due
+            self.channel.accept("meas", robot, got.newest.msg_k)
+            if got.newest.corrupted == "bias":
+                self.biased.add((robot, got.newest.msg_k))
+            self.delivered[robot] = got.newest.msg_k
+            if robot in self.responsive and robot not in self.frozen:
+                self.awaited.add(robot)
+            for extra in got.extra:
+                # Duplicates and overtaken messages: the agent must discard them.
+                self._publish_meas(robot, extra)
+
+    def _publish_meas(self, robot: str, item: Item) -> None:
+        key = self.keys.meas(robot)
+        payload = encode(
+            MeasMsg(run=self.opts.run, seq=self.bus.next_seq(key), meas=item.payload)  # type: ignore[arg-type]
+        )
+        self.bus.meas_pub[robot].put(payload)
+        self.stats.published[key] += 1
+
+    def apply(self) -> None:
+        """Resolve each robot's command for this tick, integrate, publish the states."""
+        k = self.world.k
         traj = self.traj
-        traj.state[k] = self.world.plant._state
-        for robot, cmd in commands.items():
-            col = self.world.index[robot]
+        commands: dict[str, Command] = {}
+        for col, robot in enumerate(self.robots):
+            new = self.channel.effective(k, robot).newest
+            if new is not None and not self.channel.validate(k, "cmd", robot, new):
+                self.reject(self.keys.cmd(robot), "corrupted by the channel: not finite")
+                new = None
+            if new is not None:
+                self.channel.accept("cmd", robot, new.msg_k)
+            try:
+                applied = self.actuator.apply(
+                    k,
+                    robot,
+                    None if new is None else new.payload,  # type: ignore[arg-type]
+                    -1 if new is None else new.msg_k,
+                    new is not None
+                    and (new.corrupted == "bias" or (robot, new.msg_k) in self.biased),
+                    float(self.world.plant._state[col, 3]),
+                )
+            except PolicyAbort as exc:
+                raise WorldFailure(str(exc)) from None
+            if applied.mode == FALLBACK_HOLD:
+                self.stats.held_ticks[robot] += 1
+            elif applied.mode == FALLBACK_BRAKE:
+                self.stats.braked_ticks[robot] += 1
+            # Single held ticks are routine under random loss (and counted); the events
+            # mark braking and the recovery from it.
+            if applied.transition == "brake" or (
+                applied.transition == "resumed" and self.braking.pop(robot, False)
+            ):
+                self.braking[robot] = applied.transition == "brake"
+                what = (
+                    f"control resumed at tick {k}"
+                    if applied.transition == "resumed"
+                    else f"{applied.transition} from tick {k}"
+                )
+                self.event("policy", robot, what)
+            cmd = applied.cmd
+            commands[robot] = cmd
             traj.requested[k, col] = (cmd.a, cmd.omega)
             traj.u[k, col] = cmd.u
             traj.u_fb[k, col] = cmd.u_fb
+            traj.fallback[k, col] = applied.mode
+            traj.age[k, col] = applied.age
+            traj.tainted[k, col] = applied.tainted
+        traj.state[k] = self.world.plant._state
         status = self.world.step(commands)
         if status.status is Status.FAILED:
             raise WorldFailure(status.message)
@@ -431,18 +555,120 @@ class _WorldServer:
         traj.cmd[k, :, 1] = w_applied
         self.publish_states(k)
 
+    # ------------------------------------------------------------------ process faults
+
+    def process_faults(self) -> None:
+        """Carry out the process faults scheduled for this tick (see the module doc)."""
+        for act in self.actions.get(self.world.k, ()):
+            self._process_fault(act)
+
+    def _process_fault(self, act: ProcessAction) -> None:
+        robot = act.robot
+        if not self.opts.process_faults:
+            self.event(
+                "process_fault",
+                robot,
+                f"{act.action} skipped: this world has no launcher to carry it out",
+            )
+            return
+        # A killed agent is simply not alive (its token goes); a frozen one is alive but
+        # not awaited.
+        if act.action == "freeze":
+            self.frozen.add(robot)
+        elif act.action in ("thaw", "kill"):
+            self.frozen.discard(robot)
+        self.event("process_fault", robot, f"{act.action} requested")
+        self.status(f"fault {act.action} {robot}")
+        if self.opts.clock != "lockstep":
+            return
+        # Lockstep: sim time stands still until the launcher has acted and the effect
+        # is visible, so the run does not depend on how long that takes.
+        self._wait_ack(act)
+        if act.action == "kill":
+            self._wait(lambda: robot not in self.alive, self.opts.deadline_s, f"{robot} to go")
+        elif act.action == "restart":
+            old = self.gains.pop(robot, None)  # wait for the new agent's own gains
+            self._wait(
+                lambda: robot in self.alive and robot in self.gains,
+                self.opts.startup_timeout_s,
+                f"{robot} to come back",
+            )
+            self.responsive.add(robot)
+            if old is not None and old.K != self.gains[robot].K:
+                self.event("gains_changed", robot, "the restarted agent solved different gains")
+
+    def _wait_ack(self, act: ProcessAction) -> None:
+        want = f"ack {act.action} {act.robot}"
+        self._wait(
+            lambda: any(a.startswith(want) or a == "" for a in self.acks),
+            self.opts.deadline_s,
+            f"the launcher to {act.action} {act.robot}",
+        )
+        for a in self.acks:
+            if a.startswith(want):
+                self.acks.remove(a)
+                if a != want + " ok":
+                    self.event("process_fault", act.robot, f"{act.action} failed: {a}")
+                return
+        raise WorldFailure(f"the launcher is gone (stdin closed) before {act.action} {act.robot}")
+
+    def _wait(self, done: Callable[[], bool], timeout: float, what: str) -> None:
+        deadline = time.monotonic() + timeout
+        while not done():
+            left = deadline - time.monotonic()
+            if left <= 0.0:
+                raise WorldFailure(f"timed out after {timeout:g} s waiting for {what}")
+            self.drain(left)
+
+    # ------------------------------------------------------------------ live faults
+
+    def _on_fault_ctl(self, query: zenoh.Query) -> None:
+        """A live fault request: apply it at this tick boundary and reply how it went."""
+        k = self.world.k
+        ok, detail = True, ""
+        try:
+            payload = query.payload
+            if payload is None:
+                raise ProtocolError("no payload")
+            req = decode_fault_ctl(payload.to_bytes(), run=self.opts.run)
+            if req.op == "add":
+                spec = parse_fault(req.spec or {}, "fault")
+                if spec.kind in ("kill", "freeze"):
+                    raise ScenarioError(
+                        "fault: live faults act on links; kill and freeze are scheduled"
+                    )
+                if spec.robot != "*" and spec.robot not in self.world.index:
+                    raise ScenarioError(f"fault: robot: '{spec.robot}' names no robot")
+                links = self.channel.add_live(spec, k)
+                detail = f"{spec.kind} on {', '.join(links)} from tick {k}"
+            else:
+                if req.robot == "*":
+                    req = dataclasses.replace(req, robot=None)
+                if req.robot is not None and req.robot not in self.world.index:
+                    raise ScenarioError(f"fault: robot: '{req.robot}' names no robot")
+                if req.link is not None and req.link not in LINKS:
+                    raise ScenarioError(f"fault: link: must be one of {', '.join(LINKS)}")
+                n = self.channel.clear(k, req.robot, req.link)
+                detail = f"cleared {n} active fault(s) at tick {k}"
+        except (ProtocolError, ScenarioError) as exc:
+            ok, detail = False, str(exc)
+        self.event("live_fault" if ok else "live_fault_rejected", None, detail)
+        reply = EventMsg(
+            run=self.opts.run,
+            seq=self.bus.next_seq(self.keys.control_fault),
+            k=k,
+            kind="ok" if ok else "error",
+            robot=None,
+            detail=detail,
+        )
+        with query:
+            query.reply(self.keys.control_fault, encode(reply))
+
     def publish_states(self, k: int) -> None:
         traj = self.traj
+        final = k >= traj.ticks
         for i, robot in enumerate(self.robots):
             x, y, th, v = traj.state[k, i].tolist()
-            applied = (
-                None if k >= traj.ticks else (float(traj.cmd[k, i, 0]), float(traj.cmd[k, i, 1]))
-            )
-            requested = (
-                None
-                if k >= traj.ticks
-                else (float(traj.requested[k, i, 0]), float(traj.requested[k, i, 1]))
-            )
             key = self.keys.state(robot)
             msg = StateMsg(
                 run=self.opts.run,
@@ -453,8 +679,13 @@ class _WorldServer:
                 y=y,
                 theta=th,
                 v=v,
-                applied=applied,
-                requested=requested,
+                applied=None if final else (float(traj.cmd[k, i, 0]), float(traj.cmd[k, i, 1])),
+                requested=None
+                if final
+                else (float(traj.requested[k, i, 0]), float(traj.requested[k, i, 1])),
+                fallback=0 if final else int(traj.fallback[k, i]),
+                age=0 if final else int(traj.age[k, i]),
+                tainted=False if final else bool(traj.tainted[k, i]),
             )
             self.bus.state_pub[robot].put(encode(msg))
             self.stats.published[key] += 1
@@ -470,12 +701,16 @@ class _WorldServer:
 
     def tick_lockstep(self) -> None:
         self.fresh = {}
+        # Replies handled before this tick's deliveries answer an earlier tick: stale.
+        self.delivered = {}
+        self.awaited = set()
         self.drain_pending()
+        self.process_faults()
         self.publish_meas()
         deadline = time.monotonic() + self.opts.deadline_s
         while True:
-            # Only robots that were sent this tick's measurement can answer it.
-            awaiting = (self.alive & self.responsive & self.sent) - set(self.fresh)
+            # Only robots that were delivered a measurement this tick can answer.
+            awaiting = (self.awaited & self.alive & self.responsive) - set(self.fresh)
             if not awaiting:
                 break
             left = deadline - time.monotonic()
@@ -492,7 +727,12 @@ class _WorldServer:
                         f"{self.opts.deadline_s:g} s; not awaited until it answers",
                     )
                 break
-        self.apply(dict(self.fresh))
+        k = self.world.k
+        for robot in self.robots:
+            cmd = self.fresh.get(robot)
+            if cmd is not None:
+                self.channel.send_cmd(k, cmd)
+        self.apply()
 
     def run_lockstep(self) -> None:
         while self.world.status is Status.RUNNING:
@@ -501,6 +741,7 @@ class _WorldServer:
     def run_realtime(self) -> None:
         t0 = time.monotonic()
         self.fresh = {}
+        self.process_faults()
         self.publish_meas()
         while self.world.status is Status.RUNNING:
             k = self.world.k
@@ -512,14 +753,14 @@ class _WorldServer:
                 self.drain(left)
             woke = time.monotonic()
             self.jitter.append(woke - due)
-            for robot in sorted(self.alive - set(self.fresh)):
+            for robot in sorted(self.awaited - set(self.fresh)):
                 self.stats.deadline_misses[robot] += 1
-            commands = dict(self.fresh)
-            # Zero-order hold: a robot whose command for this tick is late keeps its last
-            # one, within the hold time, by the loss policy.
-            self.apply(commands)
+            # Replies already entered their links as they arrived (see _on_cmd); a robot
+            # whose reply is late keeps its last command, within the hold time.
+            self.apply()
             self.fresh = {}
             if self.world.status is Status.RUNNING:
+                self.process_faults()
                 self.publish_meas()
 
     def wait_for_agents_to_leave(self) -> None:
@@ -586,6 +827,7 @@ class _WorldServer:
                 for r, g in sorted(self.gains.items())
             },
             "saturations": {r: self.world.saturations(r).to_dict() for r in self.robots},
+            "faults": self.channel.counts(),
             "events": self.events,
             "failed": self.failed,
         }

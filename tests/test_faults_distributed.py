@@ -1,0 +1,192 @@
+"""Faults on the real runtime: separate processes on a real Zenoh bus, recorded to MCAP.
+
+The lockstep runs are bit-identical to the in-process reference with the same faults, so
+the reference's measured effects (``tests/test_faults.py``) are the runtime's too.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from collections import Counter
+from pathlib import Path
+
+import pytest
+from helpers import Child, platoon_argv, short_scenario
+from test_distributed import _strip_timing
+from test_faults import ALL_LINK_FAULTS
+
+from protocol.scenario import load_scenario
+from protocol.trajectory import FALLBACK_BRAKE, Trajectory
+from tools.logfile import open_log
+from tools.logrun import load_run
+from tools.reference import run_in_process
+from tools.run_cmd import summarise_in_process
+from tools.zconfig import free_loopback_endpoint
+
+RUN_TIMEOUT_S = 240
+
+
+def _run(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        platoon_argv(*args), capture_output=True, text=True, timeout=RUN_TIMEOUT_S, check=False
+    )
+
+
+def _scenario(tmp_path: Path, tables: str, duration: float) -> Path:
+    path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", duration)
+    path.write_text(path.read_text() + tables)
+    return path
+
+
+def test_every_link_fault_in_lockstep_is_bit_identical_and_recorded(tmp_path: Path) -> None:
+    path = _scenario(tmp_path, ALL_LINK_FAULTS, 3.0)
+    out = tmp_path / "out"
+    res = _run("run", str(path), "--out", str(out), "--no-plots", "-q")
+    assert res.returncode == 0, res.stderr
+    ref = run_in_process(load_scenario(path))
+    got = Trajectory.load(out / "trajectory.npz")
+    assert got.equal(ref.trajectory)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["faults"]["links"] == ref.faults
+    ref_summary = summarise_in_process(ref)
+    assert _strip_timing(summary["robots"]) == _strip_timing(ref_summary["robots"])
+    assert summary["checks"] == ref_summary["checks"]
+    world = json.loads((out / "world.json").read_text())
+    # The agent of f1 discarded the duplicates; the leader's rejected the NaN payloads.
+    assert world["bus"]["rejected"] == {}
+    # Every applied fault is a message on the bus, and so in the log.
+    rec = load_run(open_log(out / "session.mcap"))
+    logged = Counter((f.link, f.action) for f in rec.faults)
+    expected = Counter({(link, a): n for link, c in ref.faults.items() for a, n in c.items()})
+    for key in ("sent", "delivered"):
+        for link in ref.faults:
+            expected.pop((link, key), None)
+    assert logged == expected
+    # The log rebuilds the trajectory, fallbacks and message ages included.
+    assert rec.trajectory().equal(got)
+
+
+def test_kill_restart_and_freeze_in_lockstep_match_the_reference(tmp_path: Path) -> None:
+    tables = (
+        '\n[[fault]]\nrobot = "f1"\nkind = "kill"\nstart = 0.5\nrestart_after = 1.0\n'
+        '[[fault]]\nrobot = "f2"\nkind = "freeze"\nstart = 2.0\nend = 2.3\n'
+        '[[fault]]\nrobot = "leader"\nkind = "kill"\nstart = 2.5\n'
+    )
+    path = _scenario(tmp_path, tables, 3.0)
+    out = tmp_path / "out"
+    res = _run("run", str(path), "--out", str(out), "--no-plots", "-q")
+    assert res.returncode == 0, res.stderr
+    got = Trajectory.load(out / "trajectory.npz")
+    assert got.equal(run_in_process(load_scenario(path)).trajectory)
+    assert (got.fallback[100:150, 1] == FALLBACK_BRAKE).all()
+    world = json.loads((out / "world.json").read_text())
+    requested = [
+        (e["k"], e["robot"], e["detail"]) for e in world["events"] if e["kind"] == "process_fault"
+    ]
+    assert requested == [
+        (50, "f1", "kill requested"),
+        (150, "f1", "restart requested"),
+        (200, "f2", "freeze requested"),
+        (230, "f2", "thaw requested"),
+        (250, "leader", "kill requested"),
+    ]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["exit_codes"]["agent-leader"] == -9
+    assert summary["exit_codes"]["agent-f1"] == 0  # the restarted one
+    assert (out / "logs" / "agent-f1.restart1.log").is_file()
+
+
+def test_live_fault_applied_and_cleared_on_a_running_world(tmp_path: Path) -> None:
+    path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 6.0)
+    endpoint = free_loopback_endpoint()
+    out = tmp_path / "world"
+    world = Child(
+        platoon_argv(
+            "world",
+            str(path),
+            "--listen",
+            endpoint,
+            "--run",
+            "live",
+            "--out",
+            str(out),
+            "--clock",
+            "realtime",
+        )
+    )
+    agents: list[Child] = []
+    try:
+        world.wait_line(": ready", 60)
+        agents = [
+            Child(platoon_argv("agent", "--robot", r, "--connect", endpoint, str(path)))
+            for r in ("leader", "f1", "f2")
+        ]
+        world.wait_line(": running", 120)
+        common = ("fault", "--run", "live", "--connect", endpoint)
+        res = _run(*common, "--robot", "f1", "--link", "cmd", "--kind", "drop", "--p", "1.0")
+        assert res.returncode == 0, res.stderr
+        assert "drop on cmd/f1 from tick" in res.stdout
+        applied = int(res.stdout.rsplit("tick", 1)[1])
+        bad = _run(*common, "--robot", "f9", "--link", "cmd", "--kind", "drop", "--p", "0.5")
+        assert bad.returncode == 2 and "names no robot" in bad.stderr
+        assert len(bad.stderr.strip().splitlines()) == 1
+        res = _run(*common, "--clear")
+        assert res.returncode == 0, res.stderr
+        cleared = int(res.stdout.rsplit("tick", 1)[1])
+        assert world.wait(60) == 0, world.err
+        for a in agents:
+            assert a.wait(30) == 0, a.err
+    finally:
+        for c in (world, *agents):
+            c.kill()
+    report = json.loads((out / "world.json").read_text())
+    kinds = [e["kind"] for e in report["events"]]
+    assert kinds.count("live_fault") == 2 and kinds.count("live_fault_rejected") == 1
+    # With p = 1 every command of f1 sent between the two requests was lost, no other.
+    c = report["faults"]["cmd/f1"]
+    assert c["window_start"] == c["window_end"] == 1
+    assert abs(c["dropped"] - (cleared - applied)) <= 2
+    traj = Trajectory.load(out / "trajectory.npz")
+    assert traj.fallback[applied + 2 : cleared - 1, 1].all()
+    assert not traj.fallback[cleared + 2 :, 1].any()
+    assert set(report["faults"]) == {"cmd/f1"}
+
+
+def test_a_sweep_tabulates_and_plots_a_short_grid(tmp_path: Path) -> None:
+    path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 4.0)
+    out = tmp_path / "sweep"
+    res = _run(
+        "sweep",
+        str(path),
+        "--link",
+        "cmd",
+        "--kind",
+        "drop",
+        "--values",
+        "0,0.5",
+        "--seeds",
+        "2",
+        "--jobs",
+        "1",
+        "--out",
+        str(out),
+    )
+    assert res.returncode == 0, res.stderr
+    data = json.loads((out / "sweep.json").read_text())
+    assert [r["value"] for r in data["rows"]] == [0.0, 0.5]
+    assert len(data["runs"]) == 4 and (out / "sweep.png").stat().st_size > 0
+    runs = {(r["value"], r["seed"]): r for r in data["runs"]}
+    for seed in data["seeds"]:
+        assert runs[(0.0, seed)]["held_ticks"] == 0 < runs[(0.5, seed)]["held_ticks"]
+    assert "steady |e_p|" in res.stdout
+    bad = _run("sweep", str(path), "--link", "cmd", "--kind", "drop", "--values", "0,1.5")
+    assert bad.returncode == 2 and "must be <= 1" in bad.stderr
+
+
+@pytest.mark.parametrize("args", [("--values", "x"), ("--values", "0", "--set", "nokey")])
+def test_sweep_rejects_bad_flags_in_one_line(tmp_path: Path, args: tuple[str, ...]) -> None:
+    path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 1.0)
+    res = _run("sweep", str(path), "--link", "cmd", "--kind", "drop", *args)
+    assert res.returncode == 2
+    assert len(res.stderr.strip().splitlines()) == 1, res.stderr
