@@ -46,3 +46,7 @@ DEFAULT_DEADLINE_S: Final[float] = 5.0  # lockstep: wall seconds to wait for a t
 DEFAULT_STARTUP_TIMEOUT_S: Final[float] = 60.0  # wall seconds to wait for every agent
 DEFAULT_HOLD_S: Final[float] = 0.5  # sim seconds to hold a lost robot's last command
 DEFAULT_POLICY: Final[str] = "hold-brake"
+
+#: Longest time a fault field (start, end, delay, jitter, lag, restart_after) may give, s:
+#: about a year of sim time, far beyond any run, and small enough to count in ticks.
+MAX_FAULT_TIME_S: Final[float] = 3.2e7

@@ -23,9 +23,10 @@ from typing import Annotated, Any, Literal, Self
 
 from pydantic import Field, Strict, TypeAdapter, ValidationError, model_validator
 
+from protocol.constants import MAX_FAULT_TIME_S
 from protocol.errors import ScenarioError
 from protocol.keys import SEGMENT_PATTERN
-from protocol.schema_base import FieldError, FiniteFloat, NonNegativeFloat, SchemaModel
+from protocol.schema_base import FieldError, FiniteFloat, SchemaModel
 
 __all__ = [
     "ALL_ROBOTS",
@@ -44,6 +45,7 @@ __all__ = [
     "LinkFault",
     "ProcessFault",
     "ReorderFault",
+    "fault_span_ticks",
     "parse_fault",
     "tick_of",
     "ticks_of",
@@ -61,7 +63,15 @@ MEAS_FIELDS: tuple[str, ...] = ("pos.x", "pos.y", "vel.x", "vel.y", "theta", "v"
 CMD_FIELDS: tuple[str, ...] = ("a", "omega")
 
 Probability = Annotated[FiniteFloat, Field(ge=0.0, le=1.0)]
+#: A time of a fault, s: finite, at most MAX_FAULT_TIME_S so that it counts in ticks.
+Seconds = Annotated[FiniteFloat, Field(ge=0.0, le=MAX_FAULT_TIME_S)]
+PositiveSeconds = Annotated[FiniteFloat, Field(gt=0.0, le=MAX_FAULT_TIME_S)]
 RobotSel = Annotated[str, Strict(), Field(pattern=f"({SEGMENT_PATTERN[1:-1]}|\\*)")]
+
+
+def fault_span_ticks(spec: Any, dt: float) -> tuple[int, int | None]:
+    """``(first tick, end tick or None)`` of a fault's window, relative to its origin."""
+    return tick_of(spec.start, dt), None if spec.end is None else tick_of(spec.end, dt)
 
 
 def tick_of(t: float, dt: float) -> int:
@@ -76,8 +86,8 @@ def ticks_of(duration: float, dt: float) -> int:
 
 class _Window(SchemaModel):
     robot: RobotSel
-    start: NonNegativeFloat = 0.0
-    end: NonNegativeFloat | None = None
+    start: Seconds = 0.0
+    end: Seconds | None = None
 
     @model_validator(mode="after")
     def _ordered(self) -> Self:
@@ -97,8 +107,8 @@ class DelayFault(_Link):
     """
 
     kind: Literal["delay"]
-    delay: NonNegativeFloat
-    jitter: NonNegativeFloat = 0.0
+    delay: Seconds
+    jitter: Seconds = 0.0
     distribution: Literal["uniform", "normal"] = "uniform"
 
 
@@ -148,7 +158,7 @@ class ReorderFault(_Link):
 
     kind: Literal["reorder"]
     p: Probability
-    lag: Annotated[FiniteFloat, Field(gt=0.0)]
+    lag: PositiveSeconds
 
 
 class CorruptFault(_Link):
@@ -187,7 +197,7 @@ class KillFault(_Process):
     """SIGKILL the agent at ``start``; with ``restart_after``, start a new one that much later."""
 
     kind: Literal["kill"]
-    restart_after: Annotated[FiniteFloat, Field(gt=0.0)] | None = None
+    restart_after: PositiveSeconds | None = None
 
     @model_validator(mode="after")
     def _no_end(self) -> Self:

@@ -63,7 +63,14 @@ from protocol.constants import (
     SCENARIO_SCHEMA_VERSION,
 )
 from protocol.errors import ScenarioError
-from protocol.faults import ALL_ROBOTS, LINK_KINDS, PROCESS_KINDS, Fault
+from protocol.faults import (
+    ALL_ROBOTS,
+    LINK_KINDS,
+    PROCESS_KINDS,
+    Fault,
+    fault_span_ticks,
+    tick_of,
+)
 from protocol.keys import SEGMENT_PATTERN
 from protocol.schema_base import CONTEXT_TOML as _CONTEXT_TOML
 from protocol.schema_base import FieldError as _FieldError
@@ -817,12 +824,29 @@ class Scenario(_Model):
                     f"{label}.start",
                     f"must be before the end of the run ({self.sim.duration!r} s), got {f.start!r}",
                 )
-        # One process fault at a time per agent: a frozen agent cannot be killed, etc.
-        spans: dict[str, list[tuple[float, float, int]]] = {}
+        dt = self.sim.dt
+        spans: dict[str, list[tuple[int, float, int]]] = {}
         for i, f in enumerate(self.faults):
+            first, end = fault_span_ticks(f, dt)
+            if end is not None and end <= first:
+                raise _FieldError(
+                    f"fault[{i}].end",
+                    f"the window [{f.start!r}, {f.end!r}) s is shorter than one tick (dt = {dt!r})",
+                )
+            if f.kind == "freeze" and f.end > self.sim.duration:  # type: ignore[operator]
+                raise _FieldError(
+                    f"fault[{i}].end",
+                    f"must be within the run ({self.sim.duration!r} s) so the agent is thawed, "
+                    f"got {f.end!r}",
+                )
             if f.kind in PROCESS_KINDS:
-                stop = f.end if f.kind == "freeze" else f.start + (f.restart_after or math.inf)
-                spans.setdefault(f.robot, []).append((f.start, stop, i))  # type: ignore[arg-type]
+                stop: float = end if end is not None else math.inf  # freeze: its thaw tick
+                if f.kind == "kill":
+                    after = getattr(f, "restart_after", None)
+                    stop = math.inf if after is None else first + tick_of(after, dt)
+                spans.setdefault(f.robot, []).append((first, stop, i))
+        # One process fault at a time per agent, counted in ticks: a frozen agent cannot be
+        # killed, a killed one not frozen before its restart.
         for robot, items in spans.items():
             items.sort()
             for (_, stop, i), (start, _, j) in itertools.pairwise(items):

@@ -24,6 +24,7 @@ from protocol.trajectory import FALLBACK_BRAKE, FALLBACK_HOLD, FALLBACK_NONE
 from tools.reference import run_in_process
 from world.actuator import Actuator, PolicyAbort
 from world.channel import Channel, FaultEvent
+from world.schedule import process_actions
 
 DT = 0.01
 ROBOTS = ("leader", "f1", "f2")
@@ -422,6 +423,15 @@ def test_a_killed_agent_is_held_then_braked_until_it_restarts(tmp_path: Path) ->
             'kind = "freeze"\nstart = 2.0\nend = 3.0',
             r"fault\[1\]\.start: overlaps fault\[0\] on agent f1",
         ),
+        (  # distinct in seconds, the same tick
+            'robot = "f1"\nkind = "freeze"\nstart = 1.009\nend = 1.5\n[[fault]]\nrobot = "f1"\n'
+            'kind = "kill"\nstart = 1.004\nrestart_after = 0.004',
+            r"overlaps fault\[0\] on agent f1",
+        ),
+        ('link = "meas"\nrobot = "f1"\nkind = "blackout"\nstart = 1.001\nend = 1.009', "one tick"),
+        ('robot = "f1"\nkind = "freeze"\nstart = 1.0\nend = 99.0', "within the run"),
+        ('link = "cmd"\nrobot = "f1"\nkind = "delay"\ndelay = 1e308', r"must be <= 3\.2e\+07"),
+        ('robot = "f1"\nkind = "kill"\nstart = 1.0\nrestart_after = 1e300', r"must be <= "),
     ],
 )
 def test_bad_fault_tables_give_one_line_naming_the_field(table: str, message: str) -> None:
@@ -441,3 +451,30 @@ def test_a_delay_on_either_link_gives_the_same_run(tmp_path: Path) -> None:
         runs.append(run_in_process(load_scenario(_with_faults(tmp_path / link, table, 2.0))))
     assert runs[0].trajectory.equal(runs[1].trajectory)
     assert (runs[0].trajectory.age[10:] == 7).all()
+
+
+def test_process_faults_that_touch_act_in_the_order_of_time() -> None:
+    text = (SCENARIOS / "paper-5.2-formation-case2-printed.toml").read_text() + (
+        '\n[[fault]]\nrobot = "f1"\nkind = "freeze"\nstart = 2.0\nend = 2.5\n'
+        '[[fault]]\nrobot = "f1"\nkind = "freeze"\nstart = 1.0\nend = 2.0\n'
+        '[[fault]]\nrobot = "f2"\nkind = "kill"\nstart = 2.0\n'
+        '[[fault]]\nrobot = "f2"\nkind = "kill"\nstart = 1.0\nrestart_after = 1.0\n'
+    )
+    scn = parse_scenario(text, "touch.toml")
+    acts = process_actions(scn.faults, scn.sim.dt, scn.ticks)
+    assert [(a.robot, a.action) for a in acts[200]] == [
+        ("f1", "thaw"),
+        ("f2", "restart"),
+        ("f1", "freeze"),
+        ("f2", "kill"),
+    ]
+
+
+def test_clear_counts_only_the_faults_that_had_begun() -> None:
+    ch, _ = _channel(
+        {"link": "cmd", "robot": "f1", "kind": "drop", "p": 0.5},
+        {"link": "cmd", "robot": "f1", "kind": "blackout", "start": 0.5, "end": 0.6},
+    )
+    for k in range(50):
+        ch.begin_tick(k)
+    assert ch.clear(50) == 1  # the blackout would have begun at tick 50, and now never will

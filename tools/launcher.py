@@ -173,7 +173,9 @@ class _Launcher:
             if child.name == "world" and kind == "out" and line.endswith(": running"):
                 self.world_running_at = time.perf_counter()
             if child.name == "world" and kind == "out" and ": fault " in line:
-                self._process_fault(child, *line.rsplit(": fault ", 1)[1].split()[:2])
+                words = line.rsplit(": fault ", 1)[1].split()
+                if len(words) == 2:
+                    self._process_fault(child, *words)
         elif kind == "eof-err":
             child.returncode = child.proc.wait()
 
@@ -183,8 +185,8 @@ class _Launcher:
         child = self.children.get(name)
         outcome = "ok"
         try:
-            if child is None:
-                outcome = f"error: no agent process for {robot}"
+            if child is None or (action != "restart" and child.proc.poll() is not None):
+                outcome = f"error: no running agent process for {robot}"
             elif action == "kill":
                 self._thaw(child)
                 child.proc.kill()

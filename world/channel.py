@@ -407,7 +407,7 @@ class Channel:
                 continue
             for f in lk.faults:
                 if f.end is None or f.end > k:
-                    if f.first <= k:
+                    if f.opened:
                         ended += 1
                     f.first = min(f.first, k)
                     f.end = k

@@ -68,7 +68,7 @@ from protocol.constants import (
     DEFAULT_STARTUP_TIMEOUT_S,
 )
 from protocol.errors import PlatoonError, ScenarioError
-from protocol.faults import LINKS, parse_fault
+from protocol.faults import LINKS, fault_span_ticks, parse_fault
 from protocol.keys import RunKeys
 from protocol.messages import Command
 from protocol.scenario import Scenario
@@ -249,6 +249,7 @@ class _WorldServer:
         self.newest_cmd: dict[str, int] = {}
         self.braking: dict[str, bool] = {}
         self.acks: list[str] = []
+        self.ctl_queue: list[zenoh.Query] = []
 
         self.bus = _WorldBus(session, self.keys, self.robots, self.inbox)
         self.traj = Trajectory.for_scenario(scenario)
@@ -311,7 +312,7 @@ class _WorldServer:
         elif tag == "scenario_query":
             self._on_scenario_query(item)
         elif tag == "fault_ctl":
-            self._on_fault_ctl(item)
+            self.ctl_queue.append(item)  # applied at the next tick boundary
         elif tag == "ack":
             if self.opts.clock == "lockstep":
                 self.acks.append(item)  # _wait_ack consumes it
@@ -598,16 +599,20 @@ class _WorldServer:
                 self.event("gains_changed", robot, "the restarted agent solved different gains")
 
     def _wait_ack(self, act: ProcessAction) -> None:
-        want = f"ack {act.action} {act.robot}"
+        want = ["ack", act.action, act.robot]
+
+        def matches(line: str) -> bool:
+            return line.split()[:3] == want
+
         self._wait(
-            lambda: any(a.startswith(want) or a == "" for a in self.acks),
+            lambda: any(matches(a) or a == "" for a in self.acks),
             self.opts.deadline_s,
             f"the launcher to {act.action} {act.robot}",
         )
         for a in self.acks:
-            if a.startswith(want):
+            if matches(a):
                 self.acks.remove(a)
-                if a != want + " ok":
+                if a.split()[3:] != ["ok"]:
                     self.event("process_fault", act.robot, f"{act.action} failed: {a}")
                 return
         raise WorldFailure(f"the launcher is gone (stdin closed) before {act.action} {act.robot}")
@@ -622,11 +627,19 @@ class _WorldServer:
 
     # ------------------------------------------------------------------ live faults
 
-    def _on_fault_ctl(self, query: zenoh.Query) -> None:
+    def apply_live_faults(self, refuse: str | None = None) -> None:
+        """Apply the live fault requests received since the last tick boundary."""
+        queue, self.ctl_queue = self.ctl_queue, []
+        for query in queue:
+            self._on_fault_ctl(query, refuse)
+
+    def _on_fault_ctl(self, query: zenoh.Query, refuse: str | None = None) -> None:
         """A live fault request: apply it at this tick boundary and reply how it went."""
         k = self.world.k
         ok, detail = True, ""
         try:
+            if refuse is not None:
+                raise ScenarioError(f"fault: {refuse}")
             payload = query.payload
             if payload is None:
                 raise ProtocolError("no payload")
@@ -639,6 +652,12 @@ class _WorldServer:
                     )
                 if spec.robot != "*" and spec.robot not in self.world.index:
                     raise ScenarioError(f"fault: robot: '{spec.robot}' names no robot")
+                first, end = fault_span_ticks(spec, self.dt)
+                if end is not None and end <= first:
+                    raise ScenarioError(
+                        f"fault: the window [{spec.start!r}, {spec.end!r}) s is shorter than "
+                        f"one tick (dt = {self.dt!r})"
+                    )
                 links = self.channel.add_live(spec, k)
                 detail = f"{spec.kind} on {', '.join(links)} from tick {k}"
             else:
@@ -705,6 +724,7 @@ class _WorldServer:
         self.delivered = {}
         self.awaited = set()
         self.drain_pending()
+        self.apply_live_faults()
         self.process_faults()
         self.publish_meas()
         deadline = time.monotonic() + self.opts.deadline_s
@@ -741,6 +761,7 @@ class _WorldServer:
     def run_realtime(self) -> None:
         t0 = time.monotonic()
         self.fresh = {}
+        self.apply_live_faults()
         self.process_faults()
         self.publish_meas()
         while self.world.status is Status.RUNNING:
@@ -760,6 +781,7 @@ class _WorldServer:
             self.apply()
             self.fresh = {}
             if self.world.status is Status.RUNNING:
+                self.apply_live_faults()
                 self.process_faults()
                 self.publish_meas()
 
@@ -887,6 +909,7 @@ def serve(
             server.publish_states(server.world.k)
             server.event("stop", None, f"finished after {server.world.k} ticks")
             server.wait_for_agents_to_leave()
+            server.apply_live_faults(refuse="the run has ended")
             report = server.report(wall, startup_wait)
             server.write(report)
             status("finished")
@@ -896,6 +919,7 @@ def serve(
             # the partial record is kept for diagnosis.
             server.failed = str(exc)
             server.event("stop", None, f"failed: {exc}")
+            server.apply_live_faults(refuse="the run has failed")
             server.write(server.report(time.perf_counter() - t0, startup_wait))
             raise
         finally:

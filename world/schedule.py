@@ -40,4 +40,7 @@ def process_actions(faults: Iterable[Any], dt: float, ticks: int) -> dict[int, l
         elif isinstance(f, FreezeFault):
             add(tick_of(f.start, dt), f.robot, "freeze")
             add(tick_of(f.end, dt), f.robot, "thaw")  # type: ignore[arg-type]
-    return dict(out)
+    # Within a tick, what ends (thaw, restart) goes before what begins (kill, freeze), so
+    # two faults that touch in time act in the order of time, not of the file.
+    rank = {"thaw": 0, "restart": 0, "kill": 1, "freeze": 1}
+    return {k: sorted(acts, key=lambda a: rank[a.action]) for k, acts in out.items()}
