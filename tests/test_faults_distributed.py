@@ -190,3 +190,33 @@ def test_sweep_rejects_bad_flags_in_one_line(tmp_path: Path, args: tuple[str, ..
     res = _run("sweep", str(path), "--link", "cmd", "--kind", "drop", *args)
     assert res.returncode == 2
     assert len(res.stderr.strip().splitlines()) == 1, res.stderr
+
+
+def test_loss_policy_flags_act_the_same_in_both_modes(tmp_path: Path) -> None:
+    tables = '\n[[fault]]\nlink = "cmd"\nrobot = "f1"\nkind = "drop"\np = 0.6\n'
+    path = _scenario(tmp_path, tables, 2.0)
+    outs = {}
+    for mode in ("in-process", "distributed"):
+        outs[mode] = tmp_path / mode
+        extra = ("--in-process",) if mode == "in-process" else ("--no-record",)
+        args = ("run", str(path), "--out", str(outs[mode]), "--no-plots", "-q", "--hold", "0.02")
+        res = _run(*args, *extra)
+        assert res.returncode == 0, res.stderr
+    a = Trajectory.load(outs["in-process"] / "trajectory.npz")
+    b = Trajectory.load(outs["distributed"] / "trajectory.npz")
+    assert a.equal(b)
+    assert (a.fallback[:, 1] == FALLBACK_BRAKE).any()  # 3 ticks of hold, then brakes
+    res = _run(
+        "run",
+        str(path),
+        "--in-process",
+        "--policy",
+        "abort",
+        "-q",
+        "--no-plots",
+        "--out",
+        str(tmp_path / "abort"),
+    )
+    assert res.returncode == 4
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "the policy is abort" in lines[0], res.stderr

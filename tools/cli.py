@@ -66,6 +66,7 @@ def _fail(message: str, status: int) -> NoReturn:
 
 def _exit_status(exc: PlatoonError) -> int:
     from agents.process import NoWorld, WorldLost
+    from world.actuator import PolicyAbort
     from world.process import StartupTimeout, WorldFailure
 
     if isinstance(exc, DesignParameterError):
@@ -76,7 +77,7 @@ def _exit_status(exc: PlatoonError) -> int:
         return EXIT_TIMEOUT
     if isinstance(exc, WorldLost):
         return EXIT_WORLD_LOST
-    if isinstance(exc, (StepContractError, WorldFailure)):
+    if isinstance(exc, (StepContractError, WorldFailure, PolicyAbort)):
         return EXIT_RUNTIME
     return EXIT_BAD_INPUT
 
@@ -256,6 +257,8 @@ def run(
                 noise_free=noise_free,
                 plots=not no_plots,
                 quiet=quiet,
+                policy=policy,
+                hold_s=hold_s,
             )
         else:
             launch = LaunchOptions(

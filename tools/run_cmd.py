@@ -13,6 +13,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
+from protocol.constants import DEFAULT_HOLD_S, DEFAULT_POLICY
 from protocol.scenario import Scenario, load_scenario
 from protocol.trajectory import Trajectory
 from tools.console import wide_console
@@ -154,10 +155,13 @@ def run_scenario(
     plots: bool,
     quiet: bool,
     launch: LaunchOptions | None = None,
+    policy: str = DEFAULT_POLICY,
+    hold_s: float = DEFAULT_HOLD_S,
 ) -> bool:
     """Run a scenario and write its outputs; return whether it passed.
 
-    With ``launch`` the run is distributed (:func:`tools.launcher.launch`), else in-process.
+    With ``launch`` the run is distributed (:func:`tools.launcher.launch`), else in-process
+    with the loss ``policy`` and ``hold_s`` (the launcher's are in ``launch``).
     """
     scenario: Scenario = load_scenario(path)
     if seed is not None or noise_free:
@@ -182,10 +186,13 @@ def run_scenario(
         ) as bar:
             task = bar.add_task(scenario.name, total=scenario.ticks)
             result = run_in_process(
-                scenario, progress=lambda done, _total: bar.update(task, completed=done)
+                scenario,
+                progress=lambda done, _total: bar.update(task, completed=done),
+                policy=policy,
+                hold_s=hold_s,
             )
     else:
-        result = run_in_process(scenario)
+        result = run_in_process(scenario, policy=policy, hold_s=hold_s)
     summary = summarise_in_process(result)
     write_outputs(result.scenario, result.trajectory, summary, out, plots=plots)
     return _report(summary, out, quiet)
