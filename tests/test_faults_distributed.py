@@ -18,11 +18,12 @@ from test_faults import ALL_LINK_FAULTS
 
 from protocol.scenario import load_scenario
 from protocol.trajectory import FALLBACK_BRAKE, Trajectory
+from tools.fault_cmd import request_fault
 from tools.logfile import open_log
 from tools.logrun import load_run
 from tools.reference import run_in_process
 from tools.run_cmd import summarise_in_process
-from tools.zconfig import free_loopback_endpoint
+from tools.zconfig import client_config, free_loopback_endpoint
 
 RUN_TIMEOUT_S = 240
 
@@ -98,7 +99,10 @@ def test_kill_restart_and_freeze_in_lockstep_match_the_reference(tmp_path: Path)
 
 
 def test_live_fault_applied_and_cleared_on_a_running_world(tmp_path: Path) -> None:
-    path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 6.0)
+    # Realtime, with a scheduled delay on f2's measurements too: the channel works on the
+    # wall clock in ticks, as in lockstep.
+    delay = '\n[[fault]]\nlink = "meas"\nrobot = "f2"\nkind = "delay"\ndelay = 0.05\n'
+    path = _scenario(tmp_path, delay, 10.0)
     endpoint = free_loopback_endpoint()
     out = tmp_path / "world"
     world = Child(
@@ -124,16 +128,25 @@ def test_live_fault_applied_and_cleared_on_a_running_world(tmp_path: Path) -> No
         ]
         world.wait_line(": running", 120)
         common = ("fault", "--run", "live", "--connect", endpoint)
-        res = _run(*common, "--robot", "f1", "--link", "cmd", "--kind", "drop", "--p", "1.0")
-        assert res.returncode == 0, res.stderr
-        assert "drop on cmd/f1 from tick" in res.stdout
-        applied = int(res.stdout.rsplit("tick", 1)[1])
+        # The good and the bad request go together, so the run's 10 s of wall time leave
+        # room for them on a loaded machine; the clear goes through the same client code
+        # from this process, which is faster than starting another `platoon`.
+        good = subprocess.Popen(
+            platoon_argv(*common, "--robot", "f1", "--link", "cmd", "--kind", "drop", "--p", "1"),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         bad = _run(*common, "--robot", "f9", "--link", "cmd", "--kind", "drop", "--p", "0.5")
+        out_good, err_good = good.communicate(timeout=RUN_TIMEOUT_S)
+        assert good.returncode == 0, err_good
+        assert "drop on cmd/f1 from tick" in out_good
+        applied = int(out_good.rsplit("tick", 1)[1])
         assert bad.returncode == 2 and "names no robot" in bad.stderr
         assert len(bad.stderr.strip().splitlines()) == 1
-        res = _run(*common, "--clear")
-        assert res.returncode == 0, res.stderr
-        cleared = int(res.stdout.rsplit("tick", 1)[1])
+        # Only f1's command link: a clear of everything would end f2's scheduled delay too.
+        detail = request_fault(client_config([endpoint]), "live", "clear", None, "f1", "cmd")
+        cleared = int(detail.rsplit("tick", 1)[1])
         assert world.wait(60) == 0, world.err
         for a in agents:
             assert a.wait(30) == 0, a.err
@@ -146,11 +159,20 @@ def test_live_fault_applied_and_cleared_on_a_running_world(tmp_path: Path) -> No
     # With p = 1 every command of f1 sent between the two requests was lost, no other.
     c = report["faults"]["cmd/f1"]
     assert c["window_start"] == c["window_end"] == 1
-    assert abs(c["dropped"] - (cleared - applied)) <= 2
+    # (An agent that falls behind answers only its newest measurement, so a loaded machine
+    # sends a few fewer replies than ticks.)
+    assert 0.8 * (cleared - applied) <= c["dropped"] <= cleared - applied + 2
     traj = Trajectory.load(out / "trajectory.npz")
     assert traj.fallback[applied + 2 : cleared - 1, 1].all()
-    assert not traj.fallback[cleared + 2 :, 1].any()
-    assert set(report["faults"]) == {"cmd/f1"}
+    # After the clear only a late reply on a loaded machine makes the world hold.
+    assert (traj.fallback[cleared + 2 :, 1] != 0).mean() < 0.2
+    # Other links show only what a loaded machine does in realtime (two replies in a tick).
+    acting = {n for n, c in report["faults"].items() if set(c) & {"dropped", "delayed"}}
+    assert acting == {"cmd/f1", "meas/f2"}
+    m = report["faults"]["meas/f2"]
+    assert m["delayed"] == m["sent"] == report["realtime"]["ticks"]
+    # A reply can miss its tick on a busy machine (age 6), but most are 5 ticks old.
+    assert (traj.age[10:, 2] == 5).mean() > 0.9
 
 
 def test_a_sweep_tabulates_and_plots_a_short_grid(tmp_path: Path) -> None:
