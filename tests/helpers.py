@@ -155,7 +155,7 @@ class BusProbe:
         """Wait until ``predicate(tag, decoded)`` is true for some message; return it."""
         import time
 
-        from protocol.wire import decode_event, decode_state
+        from protocol.wire import ProtocolError, decode_event, decode_state
 
         deadline = time.monotonic() + timeout
         while True:
@@ -169,11 +169,14 @@ class BusProbe:
                 continue
             tag, sample = got
             payload = sample.payload.to_bytes()
-            if tag == "event":
-                msg = decode_event(payload, run=self.run)
-                self.events.append((msg.kind, msg.robot, msg.k))
-            else:
-                msg = decode_state(payload, run=self.run)
+            try:
+                if tag == "event":
+                    msg = decode_event(payload, run=self.run)
+                    self.events.append((msg.kind, msg.robot, msg.k))
+                else:
+                    msg = decode_state(payload, run=self.run)
+            except ProtocolError:
+                continue  # not the world's: a test that fuzzes the bus sent it
             if predicate(tag, msg):
                 return msg
 
