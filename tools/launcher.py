@@ -95,7 +95,13 @@ class _Child:
         for line in reversed(self.tail):
             if "error:" in line:
                 return line.split("error:", 1)[1].strip()
-        return self.tail[-1] if self.tail else f"exited with status {self.returncode}"
+        rc = self.returncode
+        if rc is not None and rc < 0:
+            try:
+                return f"killed by {signal.Signals(-rc).name}"
+            except ValueError:
+                return f"killed by signal {-rc}"
+        return self.tail[-1] if self.tail else f"exited with status {rc}"
 
 
 def _platoon() -> str:
