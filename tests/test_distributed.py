@@ -212,7 +212,8 @@ def test_sigkill_of_a_follower_then_restart_rejoins(tmp_path: Path) -> None:
 
 
 def test_lockstep_kill_is_detected_and_run_completes(tmp_path: Path) -> None:
-    path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 60.0)
+    # 10 s: the kill at tick 200, 0.5 s of hold, then braking to a stop fit easily.
+    path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 10.0)
     world, endpoint = _start_world(tmp_path, path, "lk")
     run_args = ["--connect", endpoint, "--run", "lk", str(path)]
     agents = {

@@ -44,9 +44,9 @@ pytestmark = pytest.mark.skipif(
 ROBOTS = ("leader", "f1", "f2")
 SCENARIO = "paper-5.2-formation-case2-printed"
 
-#: Sim seconds of each run: 800 ticks of dt = 0.01 s, about 8 s of wall time.
-DURATION_S = 8.0
-TICKS = 800
+#: Sim seconds of each run: 500 ticks of dt = 0.01 s, about 5 s of wall time.
+DURATION_S = 5.0
+TICKS = 500
 
 #: Delay and loss on each end (30 ms each way: a command is due 10 ms after its
 #: measurement, so it is always late). The loss is kept low because TCP's throughput

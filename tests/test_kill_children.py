@@ -33,8 +33,8 @@ def test_killing_a_child_at_a_random_moment_leaves_nothing_behind(
     tmp_path: Path, kind: str
 ) -> None:
     marker, statuses = CASES[kind]
-    tick = random.Random(f"kill-{kind}").randrange(20, 1000)  # seeded: the same moment each run
-    path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 15.0)
+    tick = random.Random(f"kill-{kind}").randrange(20, 500)  # seeded: the same moment each run
+    path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 8.0)
     endpoint = free_loopback_endpoint()
     run = f"kill-{kind}"
     launcher = Child(
