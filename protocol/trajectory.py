@@ -146,6 +146,17 @@ class Trajectory:
                 **_defaults_for_old_files(z),
             )
 
+    def record_command(
+        self, k: int, col: int, cmd: Any, fallback: int, age: int, tainted: bool
+    ) -> None:
+        """Record what robot ``col`` applies over step ``k`` (before saturation)."""
+        self.requested[k, col] = (cmd.a, cmd.omega)
+        self.u[k, col] = cmd.u
+        self.u_fb[k, col] = cmd.u_fb
+        self.fallback[k, col] = fallback
+        self.age[k, col] = age
+        self.tainted[k, col] = tainted
+
     def equal(self, other: Trajectory) -> bool:
         """Bit-identical comparison of every array (NaN equals NaN)."""
         if self.robots != other.robots or self.follows != other.follows:

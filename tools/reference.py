@@ -142,7 +142,6 @@ def run_in_process(
     actions = process_actions(scenario.faults, dt, ticks)
     killed: set[str] = set()
     frozen: set[str] = set()
-    biased: set[tuple[str, int]] = set()
     every = max(1, ticks // 100)
     t_loop = time.perf_counter()
     while world.status is Status.RUNNING:
@@ -156,38 +155,20 @@ def run_in_process(
         answered = []
         for rid in robots:
             got = channel.deliver(k, rid).newest
-            if got is None or rid in killed or not channel.validate(k, "meas", rid, got):
+            if got is None or rid in killed or not channel.accept_meas(k, rid, got):
                 continue
-            channel.accept("meas", rid, got.msg_k)
-            if got.corrupted == "bias":
-                biased.add((rid, got.msg_k))
             if rid not in frozen:
                 answered.append(laws[rid].step(got.payload))  # type: ignore[arg-type]
         for cmd in answered:
             channel.send_cmd(k, cmd)
         commands = {}
         for col, rid in enumerate(robots):
-            new = channel.effective(k, rid).newest
-            if new is not None and not channel.validate(k, "cmd", rid, new):
-                new = None
-            if new is not None:
-                channel.accept("cmd", rid, new.msg_k)
+            new = channel.take_command(k, rid)
             applied = actuator.apply(
-                k,
-                rid,
-                None if new is None else new.payload,  # type: ignore[arg-type]
-                -1 if new is None else new.msg_k,
-                new is not None and (new.corrupted == "bias" or (rid, new.msg_k) in biased),
-                float(world.plant._state[col, 3]),
+                k, rid, new.cmd, new.msg_k, new.tainted, float(world.plant._state[col, 3])
             )
-            cmd = applied.cmd
-            commands[rid] = cmd
-            traj.requested[k, col] = (cmd.a, cmd.omega)
-            traj.u[k, col] = cmd.u
-            traj.u_fb[k, col] = cmd.u_fb
-            traj.fallback[k, col] = applied.mode
-            traj.age[k, col] = applied.age
-            traj.tainted[k, col] = applied.tainted
+            commands[rid] = applied.cmd
+            traj.record_command(k, col, applied.cmd, applied.mode, applied.age, applied.tainted)
         status = world.step(commands)
         if status.status is Status.FAILED:
             raise StepContractError(status.message)

@@ -55,6 +55,7 @@ __all__ = [
     "ACTIONS",
     "Channel",
     "Delivery",
+    "Effective",
     "FaultEvent",
     "Link",
     "corrupt_command",
@@ -131,6 +132,21 @@ class Item:
 
 
 @dataclass(frozen=True, slots=True)
+class Effective:
+    """What a robot's command link gives at one tick (:meth:`Channel.take_command`).
+
+    ``cmd`` is the command that takes effect (None if none does), ``msg_k`` the tick of the
+    measurement it answers, ``tainted`` whether it derives from a biased payload, and
+    ``rejected`` whether a corrupted command failed validation instead.
+    """
+
+    cmd: Command | None
+    msg_k: int = -1
+    tainted: bool = False
+    rejected: bool = False
+
+
+@dataclass(frozen=True, slots=True)
 class Delivery:
     """What a receiver gets at one tick.
 
@@ -145,6 +161,8 @@ class Delivery:
 
 
 _NOTHING = Delivery(None, False)
+_NO_COMMAND = Effective(None)
+_REJECTED = Effective(None, rejected=True)
 
 
 def corrupt_measurement(m: Measurement, fault: CorruptFault) -> Measurement:
@@ -186,8 +204,6 @@ class _Active:
         self.dt = dt
         self.bad = False  # Gilbert-Elliott state
         self.opened = self.closed = False  # window_start / window_end emitted
-        if isinstance(spec, DelayFault):
-            self.base = spec.delay
         if isinstance(spec, ReorderFault):
             self.lag_ticks = max(1, ticks_of(spec.lag, dt))
 
@@ -352,6 +368,8 @@ class Channel:
     emit: Callable[[FaultEvent], None] = field(default=lambda ev: None)
     links: dict[str, Link] = field(init=False)
     live_count: int = field(init=False, default=0)
+    # (robot, tick) of the biased measurements accepted: commands answering them are tainted.
+    _biased: set[tuple[str, int]] = field(init=False, default_factory=set)
 
     def __post_init__(self) -> None:
         self.links = {f"{d}/{r}": Link(d, r) for r in self.robots for d in ("meas", "cmd")}
@@ -451,6 +469,26 @@ class Channel:
     def accept(self, direction: str, robot: str, msg_k: int) -> None:
         """The receiver of ``direction`` accepted ``robot``'s message of tick ``msg_k``."""
         self.links[f"{direction}/{robot}"].accept(msg_k)
+
+    def accept_meas(self, k: int, robot: str, item: Item) -> bool:
+        """The agent reads ``item``: validate it, and accept it if valid (True)."""
+        if not self.validate(k, "meas", robot, item):
+            return False
+        self.accept("meas", robot, item.msg_k)
+        if item.corrupted == "bias":
+            self._biased.add((robot, item.msg_k))
+        return True
+
+    def take_command(self, k: int, robot: str) -> Effective:
+        """The command that takes effect on ``robot`` at tick ``k``, validated and accepted."""
+        new = self.effective(k, robot).newest
+        if new is None:
+            return _NO_COMMAND
+        if not self.validate(k, "cmd", robot, new):
+            return _REJECTED
+        self.accept("cmd", robot, new.msg_k)
+        tainted = new.corrupted == "bias" or (robot, new.msg_k) in self._biased
+        return Effective(new.payload, new.msg_k, tainted)  # type: ignore[arg-type]
 
     def validate(self, k: int, direction: str, robot: str, item: Item) -> bool:
         """Whether the receiver's wire validation accepts ``item``; counts a rejection.

@@ -242,7 +242,6 @@ class _WorldServer:
         )
         self.actions = process_actions(scenario.faults, self.dt, scenario.ticks)
         self.frozen: set[str] = set()
-        self.biased: set[tuple[str, int]] = set()
         # This tick's valid deliveries (robot -> measurement tick) and the awaited subset.
         self.delivered: dict[str, int] = {}
         self.awaited: set[str] = set()
@@ -477,13 +476,10 @@ class _WorldServer:
             got = self.channel.deliver(k, robot)
             if got.newest is None or robot not in self.alive:
                 continue  # nothing new, or no agent to receive it
-            valid = self.channel.validate(k, "meas", robot, got.newest)
+            valid = self.channel.accept_meas(k, robot, got.newest)
             self._publish_meas(robot, got.newest)
             if not valid:
                 continue  # the agent's validation rejects it: no reply is due
-            self.channel.accept("meas", robot, got.newest.msg_k)
-            if got.newest.corrupted == "bias":
-                self.biased.add((robot, got.newest.msg_k))
             self.delivered[robot] = got.newest.msg_k
             if robot in self.responsive and robot not in self.frozen:
                 self.awaited.add(robot)
@@ -505,22 +501,12 @@ class _WorldServer:
         traj = self.traj
         commands: dict[str, Command] = {}
         for col, robot in enumerate(self.robots):
-            new = self.channel.effective(k, robot).newest
-            if new is not None and not self.channel.validate(k, "cmd", robot, new):
+            new = self.channel.take_command(k, robot)
+            if new.rejected:
                 self.reject(self.keys.cmd(robot), "corrupted by the channel: not finite")
-                new = None
-            if new is not None:
-                self.channel.accept("cmd", robot, new.msg_k)
             try:
-                applied = self.actuator.apply(
-                    k,
-                    robot,
-                    None if new is None else new.payload,  # type: ignore[arg-type]
-                    -1 if new is None else new.msg_k,
-                    new is not None
-                    and (new.corrupted == "bias" or (robot, new.msg_k) in self.biased),
-                    float(self.world.plant._state[col, 3]),
-                )
+                v = float(self.world.plant._state[col, 3])
+                applied = self.actuator.apply(k, robot, new.cmd, new.msg_k, new.tainted, v)
             except PolicyAbort as exc:
                 raise WorldFailure(str(exc)) from None
             if applied.mode == FALLBACK_HOLD:
@@ -539,14 +525,8 @@ class _WorldServer:
                     else f"{applied.transition} from tick {k}"
                 )
                 self.event("policy", robot, what)
-            cmd = applied.cmd
-            commands[robot] = cmd
-            traj.requested[k, col] = (cmd.a, cmd.omega)
-            traj.u[k, col] = cmd.u
-            traj.u_fb[k, col] = cmd.u_fb
-            traj.fallback[k, col] = applied.mode
-            traj.age[k, col] = applied.age
-            traj.tainted[k, col] = applied.tainted
+            commands[robot] = applied.cmd
+            traj.record_command(k, col, applied.cmd, applied.mode, applied.age, applied.tainted)
         traj.state[k] = self.world.plant._state
         status = self.world.step(commands)
         if status.status is Status.FAILED:
