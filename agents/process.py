@@ -27,6 +27,7 @@ from protocol.keys import SCENARIO_ANY_RUN, RunKeys, check_run_id
 from protocol.scenario import Scenario, parse_scenario
 from protocol.wire import (
     CmdMsg,
+    EventMsg,
     GainsMsg,
     MeasMsg,
     ProtocolError,
@@ -151,6 +152,8 @@ class _Agent:
         )
         self.cmd_pub = session.declare_publisher(self.keys.cmd(self.robot), **CMD_QOS)
         self.gains_pub = session.declare_publisher(key, **DATA_QOS)
+        self.event_pub = session.declare_publisher(self.keys.agent_events(self.robot), **DATA_QOS)
+        self.seq_event = 0
         self.gains_q = session.declare_queryable(key, self.inbox.sink("gains_query"))
         self.meas_sub = session.declare_subscriber(
             self.keys.meas(self.robot), self.inbox.sink("meas")
@@ -165,6 +168,21 @@ class _Agent:
     def close(self) -> None:
         for entity in (self.token, self.meas_sub, self.event_sub, self.world_sub, self.gains_q):
             entity.undeclare()
+
+    def reject(self, key: str, reason: str) -> None:
+        """Count a message this agent refused, and publish why (the recorder keeps it)."""
+        self.rejected += 1
+        log.warning("rejected a message on %s: %s", key, reason)
+        msg = EventMsg(
+            run=self.run,
+            seq=self.seq_event,
+            k=max(self.last_k, 0),
+            kind="rejected",
+            robot=self.robot,
+            detail=f"{key}: {reason}",
+        )
+        self.seq_event += 1
+        self.event_pub.put(encode(msg))
 
     def _newest_measurement(
         self, first: zenoh.Sample
@@ -185,8 +203,7 @@ class _Agent:
             try:
                 msg = decode_meas(sample.payload.to_bytes(), run=self.run, robot=self.robot)
             except ProtocolError as exc:
-                self.rejected += 1
-                log.warning("rejected a measurement: %s", exc)
+                self.reject(str(sample.key_expr), str(exc))
             else:
                 if msg.k <= self.last_k:
                     self.stale += 1
@@ -205,8 +222,8 @@ class _Agent:
         if tag == "event":
             try:
                 ev = decode_event(item.payload.to_bytes(), run=self.run)
-            except ProtocolError:
-                self.rejected += 1
+            except ProtocolError as exc:
+                self.reject(str(item.key_expr), str(exc))
                 return False
             return ev.kind == "stop"
         if tag == "world":
@@ -306,7 +323,9 @@ def serve(
         agent = _Agent(session, run, scenario, controller, time.perf_counter() - t0)
         try:
             status("ready")
-            return agent.loop(opts.fetch_timeout_s)
+            sent = agent.loop(opts.fetch_timeout_s)
+            status(f"done: {sent} commands, {agent.rejected} rejected, {agent.stale} stale")
+            return sent
 
         finally:
             agent.close()

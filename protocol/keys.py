@@ -10,6 +10,8 @@ key                                       direction    payload (:mod:`protocol.w
                                                        and served by a queryable)
 ``platoon/<run>/events``                  world→all    ``event``: start, stop, deadline misses,
                                                        agents lost and joined, rejections
+``platoon/<run>/agent/<robot>/events``    agent→all    ``event``: what agent ``<robot>``
+                                                       rejected (one per message)
 ``platoon/<run>/scenario``                queryable    ``scenario``: the scenario text, served
                                                        by the world
 ``platoon/<run>/faults``                  world→all    ``fault``: each fault the channel model
@@ -98,6 +100,10 @@ class RunKeys:
     def gains(self, robot: str) -> str:
         """``robot``'s gains and certificate."""
         return f"{self.root}/agent/{robot}/gains"
+
+    def agent_events(self, robot: str) -> str:
+        """Agent ``robot``'s own events (the messages it rejected)."""
+        return f"{self.root}/agent/{robot}/events"
 
     @property
     def gains_all(self) -> str:

@@ -15,7 +15,15 @@ from typing import Any
 import msgpack
 
 from protocol.messages import Command, Measurement
-from protocol.wire import MAX_PAYLOAD_BYTES, CmdMsg, EventMsg, GainsMsg, MeasMsg, encode
+from protocol.wire import (
+    MAX_PAYLOAD_BYTES,
+    CmdMsg,
+    EventMsg,
+    FaultCtlMsg,
+    GainsMsg,
+    MeasMsg,
+    encode,
+)
 
 Case = tuple[bytes, str]
 
@@ -38,6 +46,13 @@ def valid_event(run: str) -> dict[str, Any]:
     return msgpack.unpackb(
         encode(EventMsg(run=run, seq=0, k=3, kind="policy", robot=None, detail="x"))
     )
+
+
+def valid_fault_ctl(run: str, robot: str) -> dict[str, Any]:
+    """A live-fault request that the world would apply: drop half of ``robot``'s commands."""
+    spec = {"link": "cmd", "robot": robot, "kind": "drop", "p": 0.5, "start": 0.0}
+    msg = FaultCtlMsg(run=run, seq=0, k=0, op="add", spec=spec, robot=None, link=None)
+    return msgpack.unpackb(encode(msg))
 
 
 def valid_gains(run: str, robot: str) -> dict[str, Any]:

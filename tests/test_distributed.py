@@ -236,7 +236,7 @@ def test_lockstep_kill_is_detected_and_run_completes(tmp_path: Path) -> None:
 
 
 def test_two_runs_side_by_side(tmp_path: Path) -> None:
-    path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 5.0)
+    path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 2.0)
     procs = [
         subprocess.Popen(
             platoon_argv("run", str(path), "--out", str(tmp_path / f"r{i}"), "--no-plots", "-q"),
@@ -328,7 +328,9 @@ def test_overrides_reach_the_agents_and_match_in_process(tmp_path: Path) -> None
 
 
 def test_frozen_agent_misses_its_deadline_then_resumes(tmp_path: Path) -> None:
-    path = short_scenario(tmp_path, "paper-4.1-single-printed", 300.0)
+    # Long enough that the unawaited ticks after the miss (thousands a second) cannot end
+    # the run before the thawed agent answers again.
+    path = short_scenario(tmp_path, "paper-4.1-single-printed", 60.0)
     world, endpoint = _start_world(tmp_path, path, "frz", "--deadline", "1")
     agent = Child(
         platoon_argv("agent", "--robot", "leader", "--connect", endpoint, "--run", "frz", str(path))

@@ -8,6 +8,7 @@ malformed reaches the integrator.
 from __future__ import annotations
 
 import json
+import queue
 from pathlib import Path
 
 import msgpack
@@ -16,6 +17,7 @@ from fuzz import (
     stale_cmds,
     valid_cmd,
     valid_event,
+    valid_fault_ctl,
     valid_gains,
     valid_meas,
     wrong_type_on,
@@ -25,7 +27,14 @@ from helpers import BusProbe, Child, platoon_argv, short_scenario
 from protocol.bus import DATA_QOS
 from protocol.scenario import load_scenario
 from protocol.trajectory import Trajectory
-from protocol.wire import ProtocolError, decode_cmd, decode_event, decode_gains, decode_meas
+from protocol.wire import (
+    ProtocolError,
+    decode_cmd,
+    decode_event,
+    decode_fault_ctl,
+    decode_gains,
+    decode_meas,
+)
 from tools.reference import run_in_process
 from tools.zconfig import free_loopback_endpoint
 
@@ -52,6 +61,14 @@ def _gains_rejected(payload: bytes) -> bool:
 def _meas_rejected(payload: bytes) -> bool:
     try:
         decode_meas(payload, run=RUN, robot="f1")
+    except ProtocolError:
+        return True
+    return False
+
+
+def _fault_ctl_rejected(payload: bytes) -> bool:
+    try:
+        decode_fault_ctl(payload, run=RUN)
     except ProtocolError:
         return True
     return False
@@ -95,7 +112,10 @@ def test_malformed_messages_on_the_worlds_keys_are_counted_and_change_nothing(
         f"platoon/{RUN}/meas/f1": malformed(valid_meas(RUN, "f1"), 500, 3, keep=_meas_rejected),
         f"platoon/{RUN}/events": malformed(valid_event(RUN), 500, 4, keep=_event_rejected),
     }
+    # Live-fault requests the world must refuse (a valid one would change the run).
+    requests = malformed(valid_fault_ctl(RUN, "f1"), 200, seed=6, keep=_fault_ctl_rejected)
     sent = sum(len(c) for c in attack.values()) + sum(len(c) for c in agent_side.values())
+    sent += len(requests)
     run = Child(
         platoon_argv(
             "run",
@@ -119,6 +139,17 @@ def test_malformed_messages_on_the_worlds_keys_are_counted_and_change_nothing(
             for key, cases in everything.items():
                 for payload, _ in cases:
                     pubs[key].put(payload)
+            replies: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+            for payload, _ in requests:
+                # The callback only queues: no Zenoh call inside it.
+                probe.session.get(
+                    f"platoon/{RUN}/control/fault",
+                    lambda r: replies.put(r.ok.payload.to_bytes() if r.ok else b""),
+                    payload=payload,
+                )
+            for _ in requests:
+                reply = decode_event(replies.get(timeout=180), run=RUN)
+                assert reply.kind == "error" and reply.detail, reply
             # Wait on the world's own events: one "rejected" per rejected message.
             total = sum(expected.values())
             seen = [0]
@@ -144,6 +175,9 @@ def test_malformed_messages_on_the_worlds_keys_are_counted_and_change_nothing(
     assert legit[f"platoon/{RUN}/cmd/f2"] == load_scenario(path).ticks
     assert legit[f"platoon/{RUN}/agent/f2/gains"] in (1, 2)
     assert legit[f"platoon/{RUN}/cmd/ghost"] == legit[f"platoon/{RUN}/agent/ghost/gains"] == 0
+    kinds = [e["kind"] for e in world["events"]]
+    assert kinds.count("live_fault_rejected") == len(requests)
+    assert "live_fault" not in kinds
     rejected_events = [e for e in world["events"] if e["kind"] == "rejected"]
     assert len(rejected_events) == sum(expected.values())
     assert all(e["detail"].split(": ", 1)[1] for e in rejected_events)  # each names a reason
@@ -155,4 +189,15 @@ def test_malformed_messages_on_the_worlds_keys_are_counted_and_change_nothing(
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary["exit_codes"].values()) == {0}
     assert summary["bus"]["recorded"]["messages"] >= sent
+    # Each agent rejected what was sent on its keys, and published one event for each,
+    # which the recorder kept.
+    ticks = load_scenario(path).ticks
+    n_meas = len(agent_side[f"platoon/{RUN}/meas/f1"])
+    n_events = len(agent_side[f"platoon/{RUN}/events"])
+    for robot in ("leader", "f1", "f2"):
+        want = n_events + (n_meas if robot == "f1" else 0)
+        counts = summary["bus"]["agents"][robot]
+        assert counts == {"commands": ticks, "rejected": want, "stale": 0}, robot
+        per_key = summary["bus"]["recorded"]["per_key"]
+        assert per_key[f"platoon/{RUN}/agent/{robot}/events"] == want, robot
     print(f"\nsent {sent} malformed or misaddressed messages; {sum(expected.values())} rejected")

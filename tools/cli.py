@@ -44,7 +44,7 @@ from protocol.errors import (
 )
 from protocol.scenario import Scenario
 from tools.children import die_with_parent
-from tools.options import connect_option
+from tools.options import connect_option, secure_option
 
 __all__ = ["main"]
 
@@ -217,6 +217,7 @@ def _override_options(f: Any) -> Any:
 @click.option(
     "--no-record", is_flag=True, help="Distributed: do not record the bus to DIR/session.mcap."
 )
+@secure_option
 @click.option("--no-plots", is_flag=True, help="Skip the PNG figures.")
 @click.option(
     "--allow-failed-checks", is_flag=True, help="Exit 0 even when a guarantee check fails."
@@ -236,6 +237,7 @@ def run(
     run_id: str | None,
     listen: str | None,
     no_record: bool,
+    secure: Path | None,
     no_plots: bool,
     allow_failed_checks: bool,
     quiet: bool,
@@ -249,6 +251,8 @@ def run(
     from tools.run_cmd import run_scenario
 
     try:
+        if in_process and secure is not None:
+            _fail("--secure secures the bus, and --in-process has none", EXIT_BAD_INPUT)
         if in_process:
             passed = run_scenario(
                 scenario,
@@ -273,6 +277,7 @@ def run(
                 policy=policy,
                 hold_s=hold_s,
                 record=not no_record,
+                secure=secure,
             )
             passed = run_scenario(
                 scenario,
@@ -305,10 +310,11 @@ def run(
 @click.option(
     "--mode",
     type=click.Choice(["peer", "router"]),
-    default="peer",
-    show_default=True,
-    help="Zenoh mode of the world's session (agents connect to it as clients).",
+    default=None,
+    help="Zenoh mode of the world's session (agents connect to it as clients) "
+    "[default: peer; router with --secure].",
 )
+@secure_option
 @click.option(
     "--run", "run_id", default="default", show_default=True, help="Run id for the bus keys."
 )
@@ -332,7 +338,8 @@ def run(
 def world(
     scenario: Path,
     listen: tuple[str, ...],
-    mode: str,
+    mode: str | None,
+    secure: Path | None,
     run_id: str,
     out_dir: Path | None,
     seed: int | None,
@@ -357,7 +364,13 @@ def world(
     with bus_process_errors(""):
         check_run_id(run_id)
         scen = _scenario_with_overrides(scenario, seed, noise_free)
-        conf = hub_config(list(listen) or [DEFAULT_ENDPOINT], mode=mode)
+        conf = hub_config(
+            list(listen) or [DEFAULT_ENDPOINT],
+            mode=mode or ("router" if secure else "peer"),
+            secure=secure,
+            run=run_id,
+            robots=[r.id for r in scen.robots],
+        )
         opts = WorldOptions(
             run=run_id,
             clock=clock,
@@ -378,6 +391,7 @@ def world(
 @click.argument("scenario", type=click.Path(dir_okay=False, path_type=Path), required=False)
 @click.option("--robot", required=True, help="Id of the robot this agent controls.")
 @connect_option
+@secure_option
 @click.option("--run", "run_id", default=None, help="Run id [default: the only run that answers].")
 @_override_options
 @click.option(
@@ -393,6 +407,7 @@ def agent(
     scenario: Path | None,
     robot: str,
     connect: tuple[str, ...],
+    secure: Path | None,
     run_id: str | None,
     seed: int | None,
     noise_free: bool,
@@ -411,7 +426,7 @@ def agent(
     _setup_logging(verbose)
     with bus_process_errors(f"agent {robot}: "):
         scen = None if scenario is None else _scenario_with_overrides(scenario, seed, noise_free)
-        conf = client_config(list(connect) or [DEFAULT_ENDPOINT])
+        conf = client_config(list(connect) or [DEFAULT_ENDPOINT], secure=secure, identity=robot)
         opts = AgentOptions(robot=robot, run=run_id, fetch_timeout_s=fetch_timeout_s)
         serve(conf, opts, scen, status=lambda word: click.echo(f"platoon-agent {robot}: {word}"))
 
@@ -427,6 +442,7 @@ def agent(
     help="The MCAP file to write.",
 )
 @connect_option
+@secure_option
 @click.option(
     "--stats",
     "stats_path",
@@ -447,6 +463,7 @@ def record(
     run_id: str,
     output: Path,
     connect: tuple[str, ...],
+    secure: Path | None,
     stats_path: Path | None,
     fetch_timeout_s: float,
     verbose: bool,
@@ -455,13 +472,14 @@ def record(
 
     from protocol.keys import check_run_id
     from tools.recorder import record as run_recorder
+    from tools.security import RECORDER
     from tools.zconfig import DEFAULT_ENDPOINT, client_config
 
     die_with_parent()
     _setup_logging(verbose)
     with bus_process_errors("record: "):
         check_run_id(run_id)
-        conf = client_config(list(connect) or [DEFAULT_ENDPOINT])
+        conf = client_config(list(connect) or [DEFAULT_ENDPOINT], secure=secure, identity=RECORDER)
         stats = run_recorder(
             conf,
             run_id,
@@ -672,3 +690,4 @@ cli.add_command(__import__("tools.replay_bus", fromlist=["command"]).command)
 cli.add_command(__import__("tools.export", fromlist=["command"]).command)
 cli.add_command(__import__("tools.fault_cmd", fromlist=["command"]).command)
 cli.add_command(__import__("tools.sweep", fromlist=["command"]).command)
+cli.add_command(__import__("tools.certs_cmd", fromlist=["command"]).command)

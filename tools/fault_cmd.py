@@ -7,6 +7,7 @@ tick it took effect. Its ``start`` and ``end`` are relative to that tick, in sim
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import click
@@ -14,7 +15,7 @@ import click
 from protocol.errors import PlatoonError
 from protocol.faults import LINK_KINDS, LINKS, parse_fault
 from protocol.keys import RunKeys, check_run_id
-from tools.options import connect_option
+from tools.options import connect_option, secure_option
 
 __all__ = ["command", "request_fault"]
 
@@ -78,6 +79,7 @@ def request_fault(
 @click.command("fault")
 @click.option("--run", "run_id", required=True, help="Run id of the running world.")
 @connect_option
+@secure_option
 @click.option("--robot", default=None, help="Robot id, or '*' for every robot.")
 @click.option("--link", type=click.Choice(LINKS), default=None, help="Which direction.")
 @click.option("--kind", type=click.Choice(LINK_KINDS), default=None, help="The fault kind.")
@@ -98,6 +100,7 @@ def request_fault(
 def command(
     run_id: str,
     connect: tuple[str, ...],
+    secure: Path | None,
     robot: str | None,
     link: str | None,
     kind: str | None,
@@ -115,6 +118,7 @@ def command(
       platoon fault --run demo --clear
     """
     from tools import cli as _cli
+    from tools.security import OPERATOR
     from tools.zconfig import DEFAULT_ENDPOINT, client_config
 
     given = {name: v for name, v in params.items() if v is not None}
@@ -139,7 +143,7 @@ def command(
     except PlatoonError as exc:
         _cli._fail(str(exc), _cli.EXIT_BAD_INPUT)
     with _cli.bus_process_errors("fault: "):
-        conf = client_config(list(connect) or [DEFAULT_ENDPOINT])
+        conf = client_config(list(connect) or [DEFAULT_ENDPOINT], secure=secure, identity=OPERATOR)
         try:
             detail = request_fault(
                 conf, run_id, op, spec, robot if clear else None, link if clear else None

@@ -78,6 +78,7 @@ class LaunchOptions:
     policy: str = DEFAULT_POLICY
     hold_s: float = DEFAULT_HOLD_S
     record: bool = True
+    secure: Path | None = None
 
 
 @dataclass
@@ -104,6 +105,13 @@ class _Child:
         return self.tail[-1] if self.tail else f"exited with status {rc}"
 
 
+#: An agent's last status line (agents/process.py): what it sent and what it refused.
+_AGENT_DONE = re.compile(
+    r": done: (?P<commands>\d+) commands, (?P<rejected>\d+) rejected, (?P<stale>\d+) stale$"
+)
+_AGENT_COUNTS = ("commands", "rejected", "stale")
+
+
 def _platoon() -> str:
     exe = Path(sys.executable).with_name("platoon")
     return str(exe) if exe.exists() else "platoon"
@@ -120,7 +128,7 @@ class _Launcher:
         self.scenario = scenario
         self.opts = opts
         self.run_id = opts.run_id or _run_id(scenario)
-        self.endpoint = opts.listen or free_loopback_endpoint()
+        self.endpoint = opts.listen or free_loopback_endpoint("tls" if opts.secure else "tcp")
         self.events: queue.SimpleQueue[tuple[str, _Child, str]] = queue.SimpleQueue()
         self.children: dict[str, _Child] = {}
         self.logs = opts.out_dir / "logs"
@@ -130,6 +138,11 @@ class _Launcher:
         self.frozen: set[str] = set()
         self.restarts: dict[str, int] = {}
         self.replaced: list[_Child] = []  # agents killed and restarted: logs closed at the end
+        # What each agent refused, from its last status line (summed over restarts).
+        self.agent_counts: dict[str, dict[str, int]] = {}
+
+    def _secure(self) -> list[str]:
+        return [] if self.opts.secure is None else ["--secure", str(self.opts.secure)]
 
     def _overrides(self) -> list[str]:
         args = []
@@ -178,12 +191,21 @@ class _Launcher:
                 child.ready_at = time.perf_counter()
             if child.name == "world" and kind == "out" and line.endswith(": running"):
                 self.world_running_at = time.perf_counter()
+            if kind == "out" and child.name.startswith("agent-"):
+                self._agent_done(child.name.removeprefix("agent-"), line)
             if child.name == "world" and kind == "out" and ": fault " in line:
                 words = line.rsplit(": fault ", 1)[1].split()
                 if len(words) == 2:
                     self._process_fault(child, *words)
         elif kind == "eof-err":
             child.returncode = child.proc.wait()
+
+    def _agent_done(self, robot: str, line: str) -> None:
+        m = _AGENT_DONE.search(line)
+        if m is not None:
+            counts = self.agent_counts.setdefault(robot, dict.fromkeys(_AGENT_COUNTS, 0))
+            for name in _AGENT_COUNTS:
+                counts[name] += int(m[name])
 
     def _process_fault(self, world: _Child, action: str, robot: str) -> None:
         """Carry out a process fault the world asked for, and acknowledge it on its stdin."""
@@ -271,6 +293,7 @@ class _Launcher:
             "--hold",
             repr(o.hold_s),
             *self._overrides(),
+            *self._secure(),
         ]
         if o.record:
             world_argv.append("--expect-recorder")
@@ -294,6 +317,7 @@ class _Launcher:
                     self.endpoint,
                     "--stats",
                     str(o.out_dir / "recorder.json"),
+                    *self._secure(),
                 ],
             )
 
@@ -311,6 +335,7 @@ class _Launcher:
                     self.run_id,
                     scen,
                     *self._overrides(),
+                    *self._secure(),
                 ],
             )
         self.wait_for(
@@ -427,6 +452,7 @@ def _summary(launcher: _Launcher) -> dict[str, Any]:
     )
     bus = dict(report["bus"])
     bus["events"] = len(report["events"])
+    bus["agents"] = {rid: launcher.agent_counts.get(rid) for rid in designs}
     recorder_stats = out / "recorder.json"
     if launcher.opts.record:
         if not recorder_stats.exists():

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import click
 
-__all__ = ["DEFAULT_ENDPOINT", "connect_option"]
+__all__ = ["DEFAULT_ENDPOINT", "connect_option", "secure_option"]
 
 #: Where the world listens and agents connect when nothing else is said.
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -16,4 +18,15 @@ connect_option = click.option(
     multiple=True,
     metavar="ENDPOINT",
     help=f"The world's endpoint (repeatable) [default: {DEFAULT_ENDPOINT}].",
+)
+
+#: ``--secure DIR`` of every bus command: mutual TLS, user/password and access control.
+secure_option = click.option(
+    "--secure",
+    "secure",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    metavar="DIR",
+    help="Mutual TLS, user/password and access control with the credentials in DIR "
+    "(made by `platoon certs`; see docs/security.md). Endpoints must be tls/HOST:PORT.",
 )

@@ -17,11 +17,13 @@ Crash safety: the writer finishes its chunk and flushes the file at least every
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import signal
 import time
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -214,7 +216,7 @@ def record(
             )
             _, scenario = fetch_scenario(session, run, fetch_timeout_s)
             out.parent.mkdir(parents=True, exist_ok=True)
-            with out.open("wb") as stream:
+            with _named(out), out.open("wb") as stream:
                 rec = _Recorder(stream, run, scenario, inbox)
                 token = session.liveliness().declare_token(keys.alive_recorder)
                 status("ready")
@@ -235,6 +237,16 @@ def record(
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
+
+
+@contextlib.contextmanager
+def _named(path: Path) -> Iterator[None]:
+    """Give an OS error raised while writing ``path`` (a full disk) the file's name."""
+    try:
+        yield
+    except OSError as exc:
+        exc.filename = exc.filename or str(path)
+        raise
 
 
 def _take(

@@ -12,10 +12,12 @@ from __future__ import annotations
 import json
 import socket
 from collections.abc import Sequence
+from pathlib import Path
 
 import zenoh
 
 from protocol.errors import PlatoonError
+from tools import security
 from tools.options import DEFAULT_ENDPOINT
 
 __all__ = [
@@ -49,28 +51,72 @@ def _check_endpoints(endpoints: Sequence[str], option: str) -> list[str]:
     return out
 
 
-def hub_config(listen: Sequence[str], *, mode: str = "peer") -> zenoh.Config:
-    """Configuration of the world: listen on ``listen``, connect nowhere."""
+def _check_secure(endpoints: Sequence[str], option: str) -> None:
+    plain = [ep for ep in endpoints if not ep.startswith("tls/")]
+    if plain:
+        raise ConfigError(
+            f"--secure needs TLS endpoints: {option} {plain[0]!r} is not tls/HOST:PORT"
+        )
+
+
+def hub_config(
+    listen: Sequence[str],
+    *,
+    mode: str = "peer",
+    secure: Path | None = None,
+    run: str | None = None,
+    robots: Sequence[str] = (),
+) -> zenoh.Config:
+    """Configuration of the world: listen on ``listen``, connect nowhere.
+
+    With ``secure`` (a ``platoon certs`` directory), the world is a router that serves
+    mutual TLS, checks user/password and enforces the access rules of run ``run`` for
+    ``robots`` (:mod:`tools.security`); ``mode`` must then be ``router``.
+    """
     if mode not in ("peer", "router"):
         raise ConfigError(f"--mode must be peer or router, got {mode!r}")
+    endpoints = _check_endpoints(listen, "--listen")
+    if secure is not None and mode != "router":
+        raise ConfigError("--secure needs --mode router: the router enforces the access rules")
     conf = _base(mode)
-    conf.insert_json5("listen/endpoints", json.dumps(_check_endpoints(listen, "--listen")))
+    conf.insert_json5("listen/endpoints", json.dumps(endpoints))
     # Fail loudly when the port is taken instead of retrying forever.
     conf.insert_json5("listen/exit_on_failure", "true")
+    if secure is not None:
+        if run is None:
+            raise ConfigError("--secure needs the run id: the access rules name its keys")
+        _check_secure(endpoints, "--listen")
+        security.apply_hub(conf, secure, run, robots)
     return conf
 
 
-def client_config(connect: Sequence[str], *, timeout_s: float = 10.0) -> zenoh.Config:
-    """Configuration of an agent, recorder or tool: a client of the world at ``connect``."""
+def client_config(
+    connect: Sequence[str],
+    *,
+    timeout_s: float = 10.0,
+    secure: Path | None = None,
+    identity: str | None = None,
+) -> zenoh.Config:
+    """Configuration of an agent, recorder or tool: a client of the world at ``connect``.
+
+    With ``secure``, the session connects over mutual TLS as ``identity`` (a robot id,
+    ``recorder`` or ``operator``) with that identity's certificate and password.
+    """
+    endpoints = _check_endpoints(connect, "--connect")
     conf = _base("client")
-    conf.insert_json5("connect/endpoints", json.dumps(_check_endpoints(connect, "--connect")))
+    conf.insert_json5("connect/endpoints", json.dumps(endpoints))
     conf.insert_json5("connect/timeout_ms", json.dumps(int(timeout_s * 1000)))
     conf.insert_json5("connect/exit_on_failure", "true")
+    if secure is not None:
+        if identity is None:
+            raise ConfigError("--secure needs an identity")
+        _check_secure(endpoints, "--connect")
+        security.apply_client(conf, secure, identity)
     return conf
 
 
-def free_loopback_endpoint() -> str:
-    """A TCP endpoint on 127.0.0.1 whose port was free a moment ago.
+def free_loopback_endpoint(scheme: str = "tcp") -> str:
+    """A ``tcp`` (or, with ``scheme="tls"``, TLS) endpoint on 127.0.0.1 whose port was free.
 
     The port is chosen by the kernel; another process could take it before the world
     binds it, in which case the world fails to start with "port in use" and the launcher
@@ -79,4 +125,4 @@ def free_loopback_endpoint() -> str:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    return f"tcp/127.0.0.1:{port}"
+    return f"{scheme}/127.0.0.1:{port}"

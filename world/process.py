@@ -784,10 +784,15 @@ class _WorldServer:
         if self.opts.out_dir is None:
             return
         self.opts.out_dir.mkdir(parents=True, exist_ok=True)
-        self.traj.save(self.opts.out_dir / "trajectory.npz")
-        (self.opts.out_dir / "world.json").write_text(
-            json.dumps(report, indent=2, allow_nan=False) + "\n"
-        )
+        path = self.opts.out_dir / "trajectory.npz"
+        try:
+            self.traj.save(path)
+            path = self.opts.out_dir / "world.json"
+            path.write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
+        except OSError as exc:
+            # A full disk raises from inside numpy or a write with no file name: name it.
+            exc.filename = exc.filename or str(path)
+            raise
 
     def report(self, wall: float, startup_wait: float) -> dict[str, Any]:
         s = self.stats
