@@ -26,6 +26,7 @@ from protocol.errors import PlatoonError
 from protocol.keys import SCENARIO_ANY_RUN, RunKeys, check_run_id
 from protocol.scenario import Scenario, parse_scenario
 from protocol.wire import (
+    MAX_DETAIL_CHARS,
     CmdMsg,
     EventMsg,
     GainsMsg,
@@ -179,7 +180,7 @@ class _Agent:
             k=max(self.last_k, 0),
             kind="rejected",
             robot=self.robot,
-            detail=f"{key}: {reason}",
+            detail=f"{key}: {reason}"[:MAX_DETAIL_CHARS],
         )
         self.seq_event += 1
         self.event_pub.put(encode(msg))

@@ -26,6 +26,7 @@ from protocol.errors import PlatoonError
 from protocol.messages import Command, Measurement
 
 __all__ = [
+    "MAX_DETAIL_CHARS",
     "MAX_PAYLOAD_BYTES",
     "WIRE_SCHEMA",
     "CmdMsg",
@@ -290,11 +291,11 @@ def _unpack(payload: bytes, kind: str, run: str) -> dict[str, Any]:
         raise ProtocolError("map keys must be strings")
     schema = d.get("schema")
     if type(schema) is not int or schema != WIRE_SCHEMA:
-        raise ProtocolError(f"schema {d.get('schema')!r}, expected {WIRE_SCHEMA}")
+        raise ProtocolError(f"schema {_show(d.get('schema'))}, expected {WIRE_SCHEMA}")
     if d.get("type") != kind:
-        raise ProtocolError(f"type {d.get('type')!r} on a {kind!r} key")
+        raise ProtocolError(f"type {_show(d.get('type'))} on a {kind!r} key")
     if d.get("run") != run:
-        raise ProtocolError(f"run {d.get('run')!r}, expected {run!r}")
+        raise ProtocolError(f"run {_show(d.get('run'))}, expected {run!r}")
     return d
 
 
@@ -322,7 +323,7 @@ def _fields(
 def _int(d: dict[str, Any], name: str) -> int:
     v = d[name]
     if not isinstance(v, int) or isinstance(v, bool) or v < 0 or v >= 1 << 63:
-        raise ProtocolError(f"{name} must be an integer in [0, 2^63), got {v!r}")
+        raise ProtocolError(f"{name} must be an integer in [0, 2^63), got {_show(v)}")
     return v
 
 
@@ -348,6 +349,18 @@ def _vec2(d: dict[str, Any], name: str) -> tuple[float, float]:
 
 def _opt_vec2(d: dict[str, Any], name: str) -> tuple[float, float] | None:
     return None if d[name] is None else _vec2(d, name)
+
+
+#: Longest ``detail`` of an event or a fault message, in characters.
+MAX_DETAIL_CHARS: Final[int] = 4096
+#: Longest rendering of a received value inside an error message.
+_SHOW_CHARS = 80
+
+
+def _show(v: Any) -> str:
+    """``repr(v)``, cut short: a refused value must not make a huge error message."""
+    text = repr(v)
+    return text if len(text) <= _SHOW_CHARS else text[: _SHOW_CHARS - 1] + "…"
 
 
 def _str(d: dict[str, Any], name: str, *, limit: int = 256) -> str:
@@ -392,7 +405,7 @@ def _bool(d: dict[str, Any], name: str) -> bool:
 def _robot(d: dict[str, Any], robot: str | None) -> str:
     r = _str(d, "robot", limit=64)
     if robot is not None and r != robot:
-        raise ProtocolError(f"robot {r!r} on the key of robot {robot!r}")
+        raise ProtocolError(f"robot {_show(r)} on the key of robot {robot!r}")
     return r
 
 
@@ -516,7 +529,7 @@ def decode_event(payload: bytes, *, run: str) -> EventMsg:
         k=_int(d, "k"),
         kind=_str(d, "kind", limit=64),
         robot=robot,
-        detail=_str(d, "detail", limit=4096),
+        detail=_str(d, "detail", limit=MAX_DETAIL_CHARS),
     )
 
 
@@ -547,7 +560,7 @@ def decode_fault(payload: bytes, *, run: str) -> FaultMsg:
         fault=_str(d, "fault", limit=32),
         action=_str(d, "action", limit=32),
         msg_k=None if d["msg_k"] is None else _int(d, "msg_k"),
-        detail=_str(d, "detail", limit=4096),
+        detail=_str(d, "detail", limit=MAX_DETAIL_CHARS),
     )
 
 

@@ -40,14 +40,13 @@ def _run(*args: str, timeout: float = RUN_TIMEOUT_S) -> subprocess.CompletedProc
     )
 
 
-# Short runs of every paper scenario keep the suite fast; the README's main job (§5.2,
-# printed gains) runs in full, under attack, in tests/test_fuzz_world.py.
+# Short runs of each paper case with gains the agents design, and the 10-robot chain.
+# Printed gains take the same path once the agent has its K: the README's main job (§5.2,
+# printed gains) runs in full, under attack, in tests/test_fuzz_world.py, and for 20 s in
+# secure mode in tests/test_security.py.
 LOCKSTEP_CASES = [
-    ("paper-4.1-single-printed", 10.0),
     ("paper-4.1-single-designed", 10.0),
-    ("paper-5.1-formation-case1-printed", 10.0),
     ("paper-5.1-formation-case1-designed", 10.0),
-    ("paper-5.2-formation-case2-printed", 10.0),
     ("paper-5.2-formation-case2-designed", 10.0),
     ("chain-10-lemniscate", 5.0),
 ]

@@ -42,10 +42,9 @@ def case2_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.mark.parametrize(
     ("name", "duration"),
     [
+        # One robot, and three (the other cases record the same keys per robot).
         ("paper-4.1-single-printed", 3.0),
-        ("paper-5.1-formation-case1-designed", 3.0),
         ("paper-5.2-formation-case2-printed", 3.0),
-        ("paper-5.2-formation-case2-designed", 3.0),
     ],
 )
 def test_recorded_counts_equal_published_counts(tmp_path: Path, name: str, duration: float) -> None:

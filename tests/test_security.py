@@ -134,51 +134,129 @@ def test_certs_cli_makes_a_directory_from_a_scenario_and_refuses_bad_input(
 
 
 def test_a_missing_or_misissued_credential_is_named(creds: Path, tmp_path: Path) -> None:
-    broken = tmp_path / "broken"
-    shutil.copytree(creds, broken)
-    (broken / "f1" / KEY).unlink()
-    with pytest.raises(SecurityError, match=r"missing f1/key\.pem"):
-        load_identity(broken, "f1")
-    shutil.copy(broken / "f2" / CERT, broken / "leader" / CERT)  # f2's certificate
-    with pytest.raises(
-        SecurityError, match=r"leader/cert\.pem is issued to \['f2'\], not 'leader'"
-    ):
-        load_identity(broken, "leader")
-    (broken / "f2" / CERT).write_text("not a certificate\n")
-    with pytest.raises(SecurityError, match=r"f2/cert\.pem is not a PEM certificate"):
-        load_identity(broken, "f2")
+    def broken(name: str) -> Path:
+        d = tmp_path / name
+        shutil.copytree(creds, d)
+        return d
+
+    cases = {
+        r"missing f1/key\.pem": (lambda d: (d / "f1" / KEY).unlink(), "f1"),
+        r"leader/cert\.pem is issued to \['f2'\], not 'leader'": (
+            lambda d: shutil.copy(d / "f2" / CERT, d / "leader" / CERT),
+            "leader",
+        ),
+        r"f2/cert\.pem is not a PEM certificate": (
+            lambda d: (d / "f2" / CERT).write_text("not a certificate\n"),
+            "f2",
+        ),
+        r"ca\.pem is not a PEM certificate": (lambda d: (d / CA_CERT).write_text("x\n"), "f1"),
+        r"f1/key\.pem is not an unencrypted PEM private key": (
+            lambda d: (d / "f1" / KEY).write_text("x\n"),
+            "f1",
+        ),
+        r"f1/key\.pem is not the key of f1/cert\.pem": (
+            lambda d: shutil.copy(d / "f2" / KEY, d / "f1" / KEY),
+            "f1",
+        ),
+        r"f1/password is not UTF-8 text": (
+            lambda d: (d / "f1" / PASSWORD).write_bytes(b"\xff\xfe"),
+            "f1",
+        ),
+        r"f1/password is empty": (lambda d: (d / "f1" / PASSWORD).write_text("\n"), "f1"),
+    }
+    for n, (needle, (damage, who)) in enumerate(cases.items()):
+        d = broken(f"b{n}")
+        damage(d)
+        with pytest.raises(SecurityError, match=needle):
+            load_identity(d, who)
+    # A certificate from another `platoon certs` run: valid, but not issued by this CA.
+    other = tmp_path / "other"
+    generate(other, ["f1"])
+    d = broken("mixed")
+    for f in (CERT, KEY):
+        shutil.copy(other / "f1" / f, d / "f1" / f)
+    with pytest.raises(SecurityError, match=r"f1/cert\.pem was not issued by ca\.pem"):
+        load_identity(d, "f1")
     with pytest.raises(SecurityError, match="no such directory"):
         load_identity(tmp_path / "nowhere", "f1")
     ep = free_loopback_endpoint()  # tcp
+    tls = ep.replace("tcp", "tls")
     with pytest.raises(ConfigError, match="--secure needs TLS endpoints"):
         client_config([ep], secure=creds, identity="f1")
     with pytest.raises(ConfigError, match="--secure needs --mode router"):
-        hub_config([ep.replace("tcp", "tls")], mode="peer", secure=creds, run=RUN, robots=ROBOTS)
+        hub_config([tls], mode="peer", secure=creds, run=RUN, robots=ROBOTS)
     with pytest.raises(SecurityError, match="no credentials for f3"):
-        hub_config(
-            [ep.replace("tcp", "tls")], mode="router", secure=creds, run=RUN, robots=(*ROBOTS, "f3")
-        )
+        hub_config([tls], mode="router", secure=creds, run=RUN, robots=(*ROBOTS, "f3"))
+    # A robot may not take a reserved identity's name (its agent would get those rights).
+    with pytest.raises(SecurityError, match="robot id 'recorder' is reserved"):
+        hub_config([tls], mode="router", secure=creds, run=RUN, robots=(*ROBOTS, RECORDER))
 
 
-def test_the_access_rules_give_each_robot_only_its_own_keys() -> None:
+def test_certs_force_rewrites_modes_and_does_not_follow_links(tmp_path: Path) -> None:
+    root = tmp_path / "c"
+    generate(root, ["f1"])
+    (root / "f1" / KEY).chmod(0o644)
+    target = tmp_path / "elsewhere"
+    target.write_text("untouched\n")
+    (root / "ca-key.pem").unlink()
+    (root / "ca-key.pem").symlink_to(target)
+    generate(root, ["f1"], force=True)
+    assert stat.S_IMODE((root / "f1" / KEY).stat().st_mode) == 0o600
+    assert not (root / "ca-key.pem").is_symlink()
+    assert target.read_text() == "untouched\n"
+    with pytest.raises(SecurityError, match="--days must be between 1 and 36500"):
+        generate(tmp_path / "d", ["f1"], days=3_000_000)
+
+
+def test_the_access_rules_are_exactly_the_documented_table() -> None:
+    """Every (identity, flow, message kind) with its key expressions, and nothing more.
+
+    This is docs/security.md's table as data: any rule widened or added fails here.
+    """
     keys = RunKeys(RUN)
     robots = ("leader", "f1", "f2", "f3")
-    rules = acl_rules(keys, robots)
-    assert set(rules) == {*robots, RECORDER, OPERATOR}
+    got: dict[str, dict[tuple[str, str], set[str]]] = {}
+    for name, rules in acl_rules(keys, robots).items():
+        table = got.setdefault(name, {})
+        for rule in rules:
+            assert rule["permission"] == "allow", rule
+            for flow in rule["flows"]:
+                for msg in rule["messages"]:
+                    table.setdefault((flow, msg), set()).update(rule["key_exprs"])
+    alive = f"{keys.root}/alive/**"
     for r in robots:
-        own = {keys.cmd(r), keys.gains(r), keys.agent_events(r)}
-        for rule in rules[r]:
-            assert rule["permission"] == "allow" and len(rule["flows"]) == 1
-            for other in set(robots) - {r}:
-                # No rule of r names another robot's key, in either direction.
-                assert not any(f"/{other}" in k for k in rule["key_exprs"]), rule
-            if rule["flows"] == ["ingress"] and "put" in rule["messages"]:
-                assert set(rule["key_exprs"]) <= own, rule
-            if rule["flows"] == ["ingress"] and "declare_subscriber" in rule["messages"]:
-                assert set(rule["key_exprs"]) <= {keys.meas(r), keys.events}, rule
-    for name in (RECORDER, OPERATOR):
-        for rule in rules[name]:
-            assert not (rule["flows"] == ["ingress"] and "put" in rule["messages"]), rule
+        assert got[r] == {
+            ("ingress", "put"): {keys.cmd(r), keys.gains(r), keys.agent_events(r)},
+            ("ingress", "declare_subscriber"): {keys.meas(r), keys.events},
+            ("ingress", "declare_queryable"): {keys.gains(r)},
+            ("ingress", "reply"): {keys.gains(r)},
+            ("ingress", "query"): {keys.scenario, "platoon/*/scenario"},
+            ("ingress", "liveliness_token"): {keys.alive_agent(r)},
+            ("ingress", "declare_liveliness_subscriber"): {keys.alive_world},
+            ("ingress", "liveliness_query"): {keys.alive_world},
+            ("egress", "put"): {keys.meas(r), keys.events},
+            ("egress", "query"): {keys.gains(r)},
+            ("egress", "reply"): {keys.scenario},
+            ("egress", "liveliness_token"): {keys.alive_world},
+            ("egress", "declare_subscriber"): {keys.cmd_all, keys.gains_all, keys.everything},
+            ("egress", "declare_queryable"): {keys.scenario},
+        }, r
+    assert got[RECORDER] == {
+        ("ingress", "declare_subscriber"): {keys.everything},
+        ("ingress", "declare_liveliness_subscriber"): {alive},
+        ("ingress", "liveliness_query"): {alive},
+        ("ingress", "liveliness_token"): {keys.alive_recorder},
+        ("ingress", "query"): {keys.scenario, keys.gains_all},
+        ("egress", "put"): {keys.everything},
+        ("egress", "reply"): {keys.everything},
+        ("egress", "liveliness_token"): {alive},
+        ("egress", "declare_queryable"): {keys.scenario, keys.gains_all},
+    }
+    assert got[OPERATOR] == {
+        ("ingress", "query"): {keys.control_fault},
+        ("egress", "reply"): {keys.control_fault},
+        ("egress", "declare_queryable"): {keys.control_fault},
+    }
 
 
 # --- real sessions on loopback -----------------------------------------------------------
@@ -195,8 +273,10 @@ def _next(q: queue.SimpleQueue[tuple[str, bytes]], what: str) -> tuple[str, byte
         raise AssertionError(f"timed out after {WAIT_S} s waiting for {what}") from None
 
 
-def _raw_client(endpoint: str, creds: Path, cert_of: str, user: str, password: str) -> zenoh.Config:
-    """A client with any certificate and any user/password (an attacker's choice)."""
+def _raw_client(
+    endpoint: str, creds: Path, cert_of: str, user: str | None, password: str | None
+) -> zenoh.Config:
+    """A client with any certificate and any user/password, or none (an attacker's choice)."""
     conf = client_config([endpoint], timeout_s=REFUSE_S)
     tls = {
         "root_ca_certificate": str(creds / CA_CERT),
@@ -205,8 +285,21 @@ def _raw_client(endpoint: str, creds: Path, cert_of: str, user: str, password: s
         "enable_mtls": True,
     }
     conf.insert_json5("transport/link/tls", json.dumps(tls))
-    conf.insert_json5("transport/auth/usrpwd", json.dumps({"user": user, "password": password}))
+    if user is not None:
+        auth = {"user": user, "password": password}
+        conf.insert_json5("transport/auth/usrpwd", json.dumps(auth))
     return conf
+
+
+def _matched(pub: zenoh.Publisher) -> None:
+    """Wait until the router knows a subscriber for ``pub`` (an event, not a sleep)."""
+    got: queue.SimpleQueue[bool] = queue.SimpleQueue()
+    listener = pub.declare_matching_listener(lambda status: got.put(status.matching))
+    try:
+        if not pub.matching_status.matching:
+            assert got.get(timeout=WAIT_S)
+    finally:
+        listener.undeclare()
 
 
 def test_the_router_refuses_rogues_and_confines_each_identity(creds: Path, tmp_path: Path) -> None:
@@ -218,67 +311,79 @@ def test_the_router_refuses_rogues_and_confines_each_identity(creds: Path, tmp_p
     with zenoh.open(hub) as world:
         cmds: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
         world.declare_subscriber(keys.cmd_all, _sink(cmds))
-        ctl: queue.SimpleQueue[str] = queue.SimpleQueue()
+        queries: queue.SimpleQueue[zenoh.Query] = queue.SimpleQueue()
+        world.declare_queryable(keys.control_fault, queries.put)  # replied in this thread
 
-        def on_query(query: zenoh.Query) -> None:
-            ctl.put(str(query.key_expr))  # no Zenoh call here: replies are not needed
-
-        world.declare_queryable(keys.control_fault, on_query)
-
-        # Without credentials, with a wrong password, or with a certificate but no
-        # password, a session cannot connect at all.
+        # Without credentials, with a wrong password, an unknown user, a certificate but
+        # no password, or plain TCP, a session cannot connect at all.
         rogues = {
             "no credentials": client_config([endpoint], timeout_s=REFUSE_S),
             "wrong password": _raw_client(endpoint, creds, "f1", "f1", "guess"),
             "unknown user": _raw_client(endpoint, creds, "f1", "mallory", f1_pw),
+            "a certificate, no password": _raw_client(endpoint, creds, "f1", None, None),
+            "plain TCP": client_config([endpoint.replace("tls", "tcp")], timeout_s=REFUSE_S),
         }
-        plain = client_config([endpoint.replace("tls", "tcp")], timeout_s=REFUSE_S)
-        rogues["plain TCP"] = plain
         for what, conf in rogues.items():
             with pytest.raises(zenoh.ZError, match="Unable to connect"):
                 zenoh.open(conf).close()
                 pytest.fail(f"a session with {what} connected")
 
-        # f2's password with f1's certificate: it connects (both are valid), but matches
-        # no subject, so the router lets it do nothing.
+        # f2's password with f1's certificate: it connects (both are valid), but matches no
+        # subject, so the router registers none of its declarations.
         stolen = zenoh.open(_raw_client(endpoint, creds, "f1", "f2", f2_pw))
-        with zenoh.open(client_config([endpoint], secure=creds, identity="f1")) as f1:
-            pub_forged = f1.declare_publisher(keys.cmd("f2"), **CMD_QOS)
-            pub_own = f1.declare_publisher(keys.cmd("f1"), **CMD_QOS)
-            pub_stolen = stolen.declare_publisher(keys.cmd("f2"), **CMD_QOS)
-            for _ in range(50):
-                pub_forged.put(b"forged by f1")
-                pub_stolen.put(b"forged with a stolen password")
-            # Sent after the forgeries on the same links: when it arrives, they would have.
-            pub_stolen.put(b"stolen marker")
-            pub_own.put(b"f1 marker")
-            assert _next(cmds, "f1's own command") == (keys.cmd("f1"), b"f1 marker")
-            assert cmds.empty(), [cmds.get() for _ in range(cmds.qsize())]
+        try:
+            # meas/f2 is f2's: with f2's user name alone, the router would register it.
+            stolen.declare_subscriber(keys.meas("f2"), lambda s: None)
+            with zenoh.open(client_config([endpoint], secure=creds, identity="f1")) as f1:
+                pub_forged = f1.declare_publisher(keys.cmd("f2"), **CMD_QOS)
+                pub_own = f1.declare_publisher(keys.cmd("f1"), **CMD_QOS)
+                for _ in range(50):
+                    pub_forged.put(b"forged by f1")
+                # Sent after the forgeries on the same link: when it arrives, they would have.
+                pub_own.put(b"f1 marker")
+                assert _next(cmds, "f1's own command") == (keys.cmd("f1"), b"f1 marker")
+                assert cmds.empty(), [cmds.get() for _ in range(cmds.qsize())]
 
-            # f1 may subscribe to its own measurements, not to f2's.
-            seen: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
-            f1.declare_subscriber(keys.meas("f2"), _sink(seen))
-            f1.declare_subscriber(keys.meas("f1"), _sink(seen))
-            meas_f1 = world.declare_publisher(keys.meas("f1"), **MEAS_QOS)
-            meas_f2 = world.declare_publisher(keys.meas("f2"), **MEAS_QOS)
-            matched: queue.SimpleQueue[bool] = queue.SimpleQueue()
-            listener = meas_f1.declare_matching_listener(lambda s: matched.put(s.matching))
-            if not meas_f1.matching_status.matching:
-                assert matched.get(timeout=WAIT_S)
-            listener.undeclare()
-            meas_f2.put(b"for f2 only")
-            meas_f1.put(b"for f1")
-            assert _next(seen, "f1's measurement") == (keys.meas("f1"), b"for f1")
-            assert seen.empty()
-            assert not meas_f2.matching_status.matching
+                # f1 may subscribe to its own measurements, not to f2's.
+                seen: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
+                f1.declare_subscriber(keys.meas("f2"), _sink(seen))
+                f1.declare_subscriber(keys.meas("f1"), _sink(seen))
+                meas_f1 = world.declare_publisher(keys.meas("f1"), **MEAS_QOS)
+                meas_f2 = world.declare_publisher(keys.meas("f2"), **MEAS_QOS)
+                _matched(meas_f1)  # f1's later declaration has arrived, so its earlier one too
+                meas_f2.put(b"for f2 only")
+                meas_f1.put(b"for f1")
+                assert _next(seen, "f1's measurement") == (keys.meas("f1"), b"for f1")
+                assert seen.empty()
+                # Neither f1's subscription to it nor the stolen session's, declared before
+                # all this, was registered.
+                assert not meas_f2.matching_status.matching
 
-            # Only the operator reaches the live-fault queryable.
-            assert not list(f1.get(keys.control_fault, timeout=REFUSE_S))
-            assert ctl.empty()
-        with zenoh.open(client_config([endpoint], secure=creds, identity=OPERATOR)) as op:
-            op.get(keys.control_fault, timeout=REFUSE_S)
-            assert ctl.get(timeout=WAIT_S) == keys.control_fault
-        stolen.close()
+                # Only the operator reaches the live-fault queryable. f1's query ends (the
+                # router answers it, or it times out) without the world ever seeing it.
+                f1_done: queue.SimpleQueue[str] = queue.SimpleQueue()
+                f1.get(
+                    keys.control_fault,
+                    zenoh.handlers.Callback(
+                        lambda r: f1_done.put("reply"), lambda: f1_done.put("end")
+                    ),
+                    timeout=REFUSE_S,
+                )
+                assert f1_done.get(timeout=WAIT_S) == "end"
+                assert queries.empty()
+            with zenoh.open(client_config([endpoint], secure=creds, identity=OPERATOR)) as op:
+                replies: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+                op.get(
+                    keys.control_fault,
+                    lambda r: replies.put(r.ok.payload.to_bytes() if r.ok else b"error"),
+                    timeout=WAIT_S,
+                )
+                with queries.get(timeout=WAIT_S) as query:
+                    assert str(query.key_expr) == keys.control_fault
+                    query.reply(keys.control_fault, b"seen")
+                assert replies.get(timeout=WAIT_S) == b"seen"
+        finally:
+            stolen.close()
 
 
 # --- a whole secure run, with a forger inside -------------------------------------------

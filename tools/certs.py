@@ -45,8 +45,9 @@ from tools.security import (
 
 __all__ = ["CertsResult", "generate"]
 
-#: Default validity of the generated certificates.
+#: Default validity of the generated certificates, and the longest accepted (100 years).
 DEFAULT_DAYS = 365
+MAX_DAYS = 36500
 #: Names every world certificate answers to, besides the ``--host`` ones.
 LOOPBACK_HOSTS = ("localhost", "127.0.0.1", "::1")
 #: Margin before "now" for the start of validity, against small clock differences.
@@ -73,11 +74,21 @@ def _name(common_name: str) -> x509.Name:
     )
 
 
-def _write_private(path: Path, data: bytes) -> None:
-    """Write ``data`` readable by the owner only (keys and passwords)."""
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+def _write(path: Path, data: bytes, mode: int = 0o644) -> None:
+    """Write a new file ``path`` with ``mode``, replacing (never following) what was there.
+
+    An existing file or symlink is removed first, so ``--force`` neither keeps an old,
+    wider mode nor writes through a link to somewhere else.
+    """
+    path.unlink(missing_ok=True)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, mode)
     with os.fdopen(fd, "wb") as f:
         f.write(data)
+
+
+def _write_private(path: Path, data: bytes) -> None:
+    """Write ``data`` readable by the owner only (keys and passwords)."""
+    _write(path, data, 0o600)
 
 
 def _pem_key(key: ec.EllipticCurvePrivateKey) -> bytes:
@@ -153,8 +164,8 @@ def generate(
             raise SecurityError(f"certs: robot id {robot!r} is not a key segment") from None
         if robot in RESERVED:
             raise SecurityError(f"certs: robot id {robot!r} is reserved for the {robot} identity")
-    if days < 1:
-        raise SecurityError(f"certs: --days must be at least 1, got {days}")
+    if not 1 <= days <= MAX_DAYS:
+        raise SecurityError(f"certs: --days must be between 1 and {MAX_DAYS}, got {days}")
     all_hosts = tuple(dict.fromkeys([*LOOPBACK_HOSTS, *(_check_host(h) for h in hosts)]))
     if root.exists() and not root.is_dir():
         raise SecurityError(f"certs: {root} exists and is not a directory")
@@ -193,7 +204,7 @@ def generate(
         .add_extension(x509.SubjectKeyIdentifier.from_public_key(ca_key.public_key()), False)
         .sign(ca_key, hashes.SHA256())
     )
-    (root / CA_CERT).write_bytes(ca.public_bytes(serialization.Encoding.PEM))
+    _write(root / CA_CERT, ca.public_bytes(serialization.Encoding.PEM))
     _write_private(root / CA_KEY, _pem_key(ca_key))
 
     def issue(name: str, server: bool) -> None:
@@ -217,8 +228,10 @@ def generate(
             builder = builder.add_extension(_san(all_hosts), critical=False)
         cert = builder.sign(ca_key, hashes.SHA256())
         d = root / name
+        if d.is_symlink():
+            raise SecurityError(f"certs: {d} is a symbolic link; remove it first")
         d.mkdir(exist_ok=True)
-        (d / CERT).write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+        _write(d / CERT, cert.public_bytes(serialization.Encoding.PEM))
         _write_private(d / KEY, _pem_key(key))
 
     issue(WORLD, server=True)
@@ -238,5 +251,5 @@ def generate(
         "not_before": not_before.isoformat(),
         "not_after": not_after.isoformat(),
     }
-    (root / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
+    _write(root / MANIFEST, (json.dumps(manifest, indent=2) + "\n").encode())
     return CertsResult(root, (WORLD, *clients), all_hosts, not_after)

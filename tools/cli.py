@@ -44,7 +44,7 @@ from protocol.errors import (
 )
 from protocol.scenario import Scenario
 from tools.children import die_with_parent
-from tools.options import connect_option, secure_option
+from tools.options import connect_option, default_endpoint, secure_option
 
 __all__ = ["main"]
 
@@ -305,7 +305,8 @@ def run(
     "listen",
     multiple=True,
     metavar="ENDPOINT",
-    help="Endpoint to listen on (repeatable) [default: tcp/127.0.0.1:7447].",
+    help="Endpoint to listen on (repeatable) [default: tcp/127.0.0.1:7447, or "
+    "tls/127.0.0.1:7447 with --secure].",
 )
 @click.option(
     "--mode",
@@ -356,7 +357,7 @@ def world(
     """Serve SCENARIO's world on the bus: integrate every robot, publish measurements."""
 
     from protocol.keys import check_run_id
-    from tools.zconfig import DEFAULT_ENDPOINT, hub_config
+    from tools.zconfig import hub_config
     from world.process import WorldOptions, serve
 
     die_with_parent()
@@ -365,7 +366,7 @@ def world(
         check_run_id(run_id)
         scen = _scenario_with_overrides(scenario, seed, noise_free)
         conf = hub_config(
-            list(listen) or [DEFAULT_ENDPOINT],
+            list(listen) or [default_endpoint(secure)],
             mode=mode or ("router" if secure else "peer"),
             secure=secure,
             run=run_id,
@@ -420,13 +421,17 @@ def agent(
     """
 
     from agents.process import AgentOptions, serve
-    from tools.zconfig import DEFAULT_ENDPOINT, client_config
+    from tools.security import robot_identity
+    from tools.zconfig import client_config
 
     die_with_parent()
     _setup_logging(verbose)
     with bus_process_errors(f"agent {robot}: "):
         scen = None if scenario is None else _scenario_with_overrides(scenario, seed, noise_free)
-        conf = client_config(list(connect) or [DEFAULT_ENDPOINT], secure=secure, identity=robot)
+        identity = None if secure is None else robot_identity(robot)
+        conf = client_config(
+            list(connect) or [default_endpoint(secure)], secure=secure, identity=identity
+        )
         opts = AgentOptions(robot=robot, run=run_id, fetch_timeout_s=fetch_timeout_s)
         serve(conf, opts, scen, status=lambda word: click.echo(f"platoon-agent {robot}: {word}"))
 
@@ -473,13 +478,15 @@ def record(
     from protocol.keys import check_run_id
     from tools.recorder import record as run_recorder
     from tools.security import RECORDER
-    from tools.zconfig import DEFAULT_ENDPOINT, client_config
+    from tools.zconfig import client_config
 
     die_with_parent()
     _setup_logging(verbose)
     with bus_process_errors("record: "):
         check_run_id(run_id)
-        conf = client_config(list(connect) or [DEFAULT_ENDPOINT], secure=secure, identity=RECORDER)
+        conf = client_config(
+            list(connect) or [default_endpoint(secure)], secure=secure, identity=RECORDER
+        )
         stats = run_recorder(
             conf,
             run_id,
@@ -691,3 +698,4 @@ cli.add_command(__import__("tools.export", fromlist=["command"]).command)
 cli.add_command(__import__("tools.fault_cmd", fromlist=["command"]).command)
 cli.add_command(__import__("tools.sweep", fromlist=["command"]).command)
 cli.add_command(__import__("tools.certs_cmd", fromlist=["command"]).command)
+cli.add_command(__import__("tools.bench", fromlist=["command"]).command)

@@ -15,7 +15,7 @@ import click
 from protocol.errors import PlatoonError
 from protocol.faults import LINK_KINDS, LINKS, parse_fault
 from protocol.keys import RunKeys, check_run_id
-from tools.options import connect_option, secure_option
+from tools.options import connect_option, default_endpoint, secure_option
 
 __all__ = ["command", "request_fault"]
 
@@ -119,7 +119,7 @@ def command(
     """
     from tools import cli as _cli
     from tools.security import OPERATOR
-    from tools.zconfig import DEFAULT_ENDPOINT, client_config
+    from tools.zconfig import client_config
 
     given = {name: v for name, v in params.items() if v is not None}
     try:
@@ -143,7 +143,9 @@ def command(
     except PlatoonError as exc:
         _cli._fail(str(exc), _cli.EXIT_BAD_INPUT)
     with _cli.bus_process_errors("fault: "):
-        conf = client_config(list(connect) or [DEFAULT_ENDPOINT], secure=secure, identity=OPERATOR)
+        conf = client_config(
+            list(connect) or [default_endpoint(secure)], secure=secure, identity=OPERATOR
+        )
         try:
             detail = request_fault(
                 conf, run_id, op, spec, robot if clear else None, link if clear else None

@@ -91,6 +91,7 @@ class _Child:
     tail: deque[str] = field(default_factory=lambda: deque(maxlen=20))
     ready_at: float | None = None
     returncode: int | None = None
+    eofs: int = 0  # pipes (stdout, stderr) read to their end
 
     def last_error(self) -> str:
         for line in reversed(self.tail):
@@ -197,8 +198,10 @@ class _Launcher:
                 words = line.rsplit(": fault ", 1)[1].split()
                 if len(words) == 2:
                     self._process_fault(child, *words)
-        elif kind == "eof-err":
-            child.returncode = child.proc.wait()
+        else:
+            child.eofs += 1
+            if kind == "eof-err":
+                child.returncode = child.proc.wait()
 
     def _agent_done(self, robot: str, line: str) -> None:
         m = _AGENT_DONE.search(line)
@@ -368,6 +371,13 @@ class _Launcher:
             except subprocess.TimeoutExpired:
                 child.proc.kill()
                 child.proc.wait()
+        # Their last lines (an agent's "done:" counts) may still be in the pipes.
+        deadline = time.monotonic() + STOP_GRACE_S
+        while any(c.eofs < 2 for c in (*self.children.values(), *self.replaced)):
+            ev = self.next_event(max(0.0, deadline - time.monotonic()))
+            if ev is None:
+                break
+            self._note(*ev)
         for child in self.children.values():
             child.returncode = child.proc.returncode
             child.log.close()

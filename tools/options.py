@@ -6,10 +6,24 @@ from pathlib import Path
 
 import click
 
-__all__ = ["DEFAULT_ENDPOINT", "connect_option", "secure_option"]
+__all__ = [
+    "DEFAULT_ENDPOINT",
+    "DEFAULT_SECURE_ENDPOINT",
+    "connect_option",
+    "default_endpoint",
+    "secure_option",
+]
 
 #: Where the world listens and agents connect when nothing else is said.
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+#: The same with ``--secure``, which needs TLS.
+DEFAULT_SECURE_ENDPOINT = "tls/127.0.0.1:7447"
+
+
+def default_endpoint(secure: object) -> str:
+    """The endpoint used when none is given: TLS with ``--secure``, TCP without."""
+    return DEFAULT_ENDPOINT if secure is None else DEFAULT_SECURE_ENDPOINT
+
 
 #: The ``--connect ENDPOINT`` option of every client command (agent, record, fault).
 connect_option = click.option(
@@ -17,7 +31,8 @@ connect_option = click.option(
     "connect",
     multiple=True,
     metavar="ENDPOINT",
-    help=f"The world's endpoint (repeatable) [default: {DEFAULT_ENDPOINT}].",
+    help=f"The world's endpoint (repeatable) [default: {DEFAULT_ENDPOINT}, "
+    f"or {DEFAULT_SECURE_ENDPOINT} with --secure].",
 )
 
 #: ``--secure DIR`` of every bus command: mutual TLS, user/password and access control.

@@ -231,7 +231,8 @@ def record(
                     rec.finish()
             stats = rec.stats.to_dict()
             if stats_path is not None:
-                stats_path.write_text(json.dumps(stats, indent=2) + "\n")
+                with _named(stats_path):
+                    stats_path.write_text(json.dumps(stats, indent=2) + "\n")
             status("finished")
             return stats
     finally:
@@ -241,9 +242,15 @@ def record(
 
 @contextlib.contextmanager
 def _named(path: Path) -> Iterator[None]:
-    """Give an OS error raised while writing ``path`` (a full disk) the file's name."""
+    """Give an OS error raised while writing ``path`` (a full disk) the file's name.
+
+    The only other OS calls in the block print status lines: a closed stdout is not the
+    file's fault.
+    """
     try:
         yield
+    except BrokenPipeError:
+        raise
     except OSError as exc:
         exc.filename = exc.filename or str(path)
         raise

@@ -55,6 +55,7 @@ __all__ = [
     "apply_client",
     "apply_hub",
     "load_identity",
+    "robot_identity",
 ]
 
 CA_CERT: Final = "ca.pem"
@@ -109,28 +110,81 @@ def _require(path: Path, root: Path) -> Path:
     return path
 
 
-def _check_certificate(path: Path, name: str, root: Path) -> None:
-    """The certificate parses, names ``name``, and is valid now."""
+def _read(path: Path, root: Path) -> bytes:
+    """The bytes of ``path``; any failure to read it is a :class:`SecurityError`."""
+    try:
+        return _require(path, root).read_bytes()
+    except OSError as exc:
+        raise SecurityError(
+            f"--secure {root}: cannot read {path.relative_to(root)}: {exc.strerror or exc}"
+        ) from None
+
+
+def _read_text(path: Path, root: Path) -> str:
+    try:
+        return _read(path, root).decode("utf-8")
+    except UnicodeDecodeError:
+        raise SecurityError(
+            f"--secure {root}: {path.relative_to(root)} is not UTF-8 text"
+        ) from None
+
+
+def _certificate(path: Path, root: Path) -> Any:
     from cryptography import x509
-    from cryptography.x509.oid import NameOID
 
     try:
-        cert = x509.load_pem_x509_certificate(path.read_bytes())
+        return x509.load_pem_x509_certificate(_read(path, root))
     except ValueError as exc:
         raise SecurityError(
             f"--secure {root}: {path.relative_to(root)} is not a PEM certificate ({exc})"
         ) from None
+
+
+def _check_identity(ident: Identity, root: Path) -> None:
+    """Check what Zenoh would only report as "unable to connect", after a time-out.
+
+    The certificate names the identity, it and the CA are valid now, the CA issued it,
+    and the private key next to it is its key.
+    """
+    from cryptography.exceptions import InvalidSignature
+    from cryptography.hazmat.primitives import serialization
+    from cryptography.x509.oid import NameOID
+
+    name, path = ident.name, ident.cert
+    cert = _certificate(path, root)
+    ca = _certificate(ident.ca, root)
     cns = [a.value for a in cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)]
     if cns != [name]:
         raise SecurityError(
             f"--secure {root}: {path.relative_to(root)} is issued to {cns}, not {name!r}"
         )
     now = dt.datetime.now(dt.UTC)
-    if not cert.not_valid_before_utc <= now <= cert.not_valid_after_utc:
+    for where, c in ((path, cert), (ident.ca, ca)):
+        if not c.not_valid_before_utc <= now <= c.not_valid_after_utc:
+            raise SecurityError(
+                f"--secure {root}: {where.relative_to(root)} is valid from "
+                f"{c.not_valid_before_utc:%Y-%m-%d %H:%M} to "
+                f"{c.not_valid_after_utc:%Y-%m-%d %H:%M} UTC, not now"
+            )
+    try:
+        cert.verify_directly_issued_by(ca)
+    except (ValueError, TypeError, InvalidSignature):
         raise SecurityError(
-            f"--secure {root}: {path.relative_to(root)} is valid from "
-            f"{cert.not_valid_before_utc:%Y-%m-%d %H:%M} to "
-            f"{cert.not_valid_after_utc:%Y-%m-%d %H:%M} UTC, not now"
+            f"--secure {root}: {path.relative_to(root)} was not issued by {CA_CERT}"
+        ) from None
+    try:
+        key = serialization.load_pem_private_key(_read(ident.key, root), password=None)
+    except (ValueError, TypeError) as exc:
+        raise SecurityError(
+            f"--secure {root}: {ident.key.relative_to(root)} is not an unencrypted PEM "
+            f"private key ({exc})"
+        ) from None
+    pem = serialization.Encoding.PEM
+    spki = serialization.PublicFormat.SubjectPublicKeyInfo
+    if key.public_key().public_bytes(pem, spki) != cert.public_key().public_bytes(pem, spki):
+        raise SecurityError(
+            f"--secure {root}: {ident.key.relative_to(root)} is not the key of "
+            f"{path.relative_to(root)}"
         )
 
 
@@ -139,22 +193,28 @@ def load_identity(root: Path, name: str) -> Identity:
     if not root.is_dir():
         raise SecurityError(f"--secure {root}: no such directory (create it with `platoon certs`)")
     d = root / name
-    ca = _require(root / CA_CERT, root)
-    cert = _require(d / CERT, root)
-    key = _require(d / KEY, root)
-    _check_certificate(cert, name, root)
     password = None
     if name != WORLD:
-        password = _require(d / PASSWORD, root).read_text().strip()
+        password = _read_text(d / PASSWORD, root).strip()
         if not password:
             raise SecurityError(f"--secure {root}: {name}/{PASSWORD} is empty")
-    return Identity(name, ca, cert, key, password)
+    ident = Identity(name, root / CA_CERT, d / CERT, d / KEY, password)
+    _check_identity(ident, root)
+    return ident
+
+
+def robot_identity(robot: str) -> str:
+    """The identity name of robot ``robot``'s agent; reserved names are refused."""
+    if robot in RESERVED:
+        raise SecurityError(
+            f"--secure: robot id {robot!r} is reserved for the {robot} identity; rename the robot"
+        )
+    return robot
 
 
 def _users(root: Path) -> set[str]:
-    path = _require(root / WORLD / PASSWORDS, root)
     users = set()
-    for n, line in enumerate(path.read_text().splitlines(), 1):
+    for n, line in enumerate(_read_text(root / WORLD / PASSWORDS, root).splitlines(), 1):
         user, sep, password = line.partition(":")
         if not sep or not user or not password:
             raise SecurityError(f"--secure {root}: {WORLD}/{PASSWORDS} line {n} is not user:pw")
@@ -256,6 +316,8 @@ def apply_hub(conf: Any, root: Path, run: str, robots: Sequence[str]) -> None:
     SecurityError
         A missing or bad file, or a robot of the scenario without credentials.
     """
+    for r in robots:
+        robot_identity(r)
     ident = load_identity(root, WORLD)
     users = _users(root)
     missing = [r for r in (*robots, RECORDER, OPERATOR) if r not in users]

@@ -74,6 +74,7 @@ from protocol.messages import Command
 from protocol.scenario import Scenario
 from protocol.trajectory import FALLBACK_BRAKE, FALLBACK_HOLD, Trajectory
 from protocol.wire import (
+    MAX_DETAIL_CHARS,
     EventMsg,
     FaultMsg,
     GainsMsg,
@@ -231,6 +232,8 @@ class _WorldServer:
         self.failed: str | None = None
         self.fresh: dict[str, Command] = {}
         self.jitter: list[float] = []
+        # Lockstep: per tick, wall ns from publishing the measurements to the last reply.
+        self.round_trip_ns: list[int] = []
         self.recorder_present = False
 
         # Hold time in whole ticks, so the comparison is exact.
@@ -259,6 +262,8 @@ class _WorldServer:
 
     def event(self, kind: str, robot: str | None, detail: str) -> None:
         k = self.world.k
+        # A refused message's key or reason may be long; the event must stay decodable.
+        detail = detail[:MAX_DETAIL_CHARS]
         msg = EventMsg(
             run=self.opts.run,
             seq=self.bus.next_seq(self.keys.events),
@@ -706,6 +711,7 @@ class _WorldServer:
         self.drain_pending()
         self.apply_live_faults()
         self.process_faults()
+        sent = time.perf_counter_ns()
         self.publish_meas()
         deadline = time.monotonic() + self.opts.deadline_s
         while True:
@@ -727,6 +733,7 @@ class _WorldServer:
                         f"{self.opts.deadline_s:g} s; not awaited until it answers",
                     )
                 break
+        self.round_trip_ns.append(time.perf_counter_ns() - sent)
         k = self.world.k
         for robot in self.robots:
             cmd = self.fresh.get(robot)
@@ -797,6 +804,7 @@ class _WorldServer:
     def report(self, wall: float, startup_wait: float) -> dict[str, Any]:
         s = self.stats
         jitter = np.abs(np.array(self.jitter)) if self.jitter else np.zeros(1)
+        trip = np.array(self.round_trip_ns or [0], dtype=np.float64) / 1e3
         return {
             "run": self.opts.run,
             "clock": self.opts.clock,
@@ -822,6 +830,14 @@ class _WorldServer:
                 "jitter_p50_s": float(np.percentile(jitter, 50)),
                 "jitter_p99_s": float(np.percentile(jitter, 99)),
                 "jitter_max_s": float(jitter.max()),
+            },
+            "lockstep": None
+            if self.opts.clock != "lockstep"
+            else {
+                "ticks": len(self.round_trip_ns),
+                "round_trip_p50_us": float(np.percentile(trip, 50)),
+                "round_trip_p99_us": float(np.percentile(trip, 99)),
+                "round_trip_max_us": float(trip.max()),
             },
             "agents": {
                 r: {

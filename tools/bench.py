@@ -1,0 +1,478 @@
+"""``platoon bench``: how fast the stack runs, against the bus's own limit, on this machine.
+
+Every figure is measured in the same invocation, side by side, as the median of several
+repetitions with their spread (min–max):
+
+- **echo floor**: lockstep ticks/s of the echo platoon (:mod:`tools.bench_echo`), N agent
+  processes over the same sessions, QoS, inbox and encodings, with no physics, control,
+  channel model or recording;
+- **lockstep**: ticks/s of a real ``platoon run`` of a chain of N robots (a leader and
+  N-1 followers), recording on, and again with ``--no-record``; the world's per-tick round
+  trip (``world.json`` ``lockstep``), and start-up to tick 0 (the summary's);
+- **LMI solve**: each design method, cold and warm, in a fresh process
+  (:mod:`tools.bench_lmi`);
+- **realtime** at 100 Hz: deadline misses and tick jitter (``world.json`` ``realtime``);
+- **in-process reference** ticks/s (:func:`tools.reference.run_in_process`);
+- **recorder**: the rate a recorder sustains from a synthetic publisher, and its gaps.
+
+The harness asserts nothing about time: these machines are shared and noisy. Targets are
+compared in ``docs/performance.md``, by reading a run's output.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from importlib.metadata import version
+from pathlib import Path
+from typing import Any
+
+import click
+
+__all__ = ["Plan", "chain_scenario", "command", "run_bench"]
+
+#: The example chain's parameters (scenarios/chain-10-lemniscate.toml).
+_CHAIN_HEAD = """\
+schema = 1
+name = "bench-chain-{n}"
+description = "platoon bench: a leader on a lemniscate and a chain of {f} followers"
+
+[sim]
+dt = 0.01
+duration = {duration!r}
+seed = 7
+
+[sensors]
+position = {{ dist = "uniform", low = 0.0, high = 2e-5 }}
+velocity = {{ dist = "uniform", low = 0.0, high = 1e-3 }}
+
+[[robot]]
+id = "leader"
+start = {{ x = 0.0, y = 0.0, theta = 0.7853981633974483, v = 0.0 }}
+reference = {{ kind = "lemniscate", center = [0.0, 0.0], size = 4.0, omega = 0.1, phase = 0.0 }}
+design = {{ method = "noise", alpha = 0.04, b = 1.55 }}
+"""
+_CHAIN_FOLLOWER = """
+[[robot]]
+id = "f{i}"
+follows = "{prev}"
+start = {{ x = {x!r}, y = {x!r}, theta = 0.7853981633974483, v = 0.0 }}
+offset = {{ kind = "constant", value = [-0.4, -0.4] }}
+sigma = 0.3
+rho = 0.006
+design = {{ method = "noise", alpha = 0.04, b = 1.55 }}
+"""
+
+
+def chain_scenario(path: Path, n: int, duration: float) -> Path:
+    """Write a scenario of ``n`` robots: the example chain's leader and ``n - 1`` followers."""
+    text = _CHAIN_HEAD.format(n=n, f=n - 1, duration=float(duration))
+    for i in range(1, n):
+        prev = "leader" if i == 1 else f"f{i - 1}"
+        text += _CHAIN_FOLLOWER.format(i=i, prev=prev, x=round(-0.4 * i, 10))
+    path.write_text(text)
+    return path
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What to measure, and how much."""
+
+    ns: tuple[int, ...]
+    ticks: int
+    reps: int
+    realtime_s: float
+    realtime_ns: tuple[int, ...]
+    inprocess_ns: tuple[int, ...]
+    inprocess_ticks: int
+    lmi_reps: int
+    recorder_messages: int
+
+
+FULL = Plan(
+    ns=(1, 3, 10, 32),
+    ticks=2000,
+    reps=3,
+    realtime_s=30.0,
+    realtime_ns=(3, 10),
+    inprocess_ns=(3, 10),
+    inprocess_ticks=6000,
+    lmi_reps=5,
+    recorder_messages=60000,
+)
+QUICK = Plan(
+    ns=(1, 3),
+    ticks=300,
+    reps=1,
+    realtime_s=2.0,
+    realtime_ns=(3,),
+    inprocess_ns=(3,),
+    inprocess_ticks=1000,
+    lmi_reps=1,
+    recorder_messages=3000,
+)
+
+
+def _stat(samples: Sequence[float]) -> dict[str, Any]:
+    return {
+        "median": statistics.median(samples),
+        "min": min(samples),
+        "max": max(samples),
+        "samples": list(samples),
+    }
+
+
+def machine() -> dict[str, Any]:
+    """The machine and the versions the figures were measured with."""
+    model = platform.processor() or "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {
+        "cores": os.cpu_count(),
+        "cpu": model,
+        "python": platform.python_version(),
+        "zenoh": version("eclipse-zenoh"),
+        "numpy": version("numpy"),
+        "platform": platform.platform(),
+    }
+
+
+class BenchError(RuntimeError):
+    """A measurement could not be taken; the message says which and why."""
+
+
+def _platoon(*args: str) -> list[str]:
+    exe = Path(sys.executable).with_name("platoon")
+    return [str(exe if exe.exists() else "platoon"), *args]
+
+
+def _run(path: Path, out: Path, *extra: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    argv = _platoon("run", str(path), "--out", str(out), "--no-plots", "-q")
+    argv += ["--allow-failed-checks", *extra]
+    done = subprocess.run(argv, capture_output=True, text=True, check=False)
+    if done.returncode != 0:
+        lines = done.stderr.strip().splitlines()
+        raise BenchError(f"platoon run {path.name} {' '.join(extra)}: {lines[-1] if lines else ''}")
+    world = json.loads((out / "world.json").read_text())
+    summary = json.loads((out / "summary.json").read_text())
+    return world, summary
+
+
+def _echo(plan: Plan, tmp: Path, note: Callable[[str], None]) -> dict[str, Any]:
+    from tools.bench_echo import echo_floor
+
+    out = {}
+    for n in plan.ns:
+        note(f"echo floor, N = {n}")
+        runs = [echo_floor(n, plan.ticks) for _ in range(plan.reps)]
+        out[str(n)] = {
+            "ticks_per_s": _stat([r.ticks_per_s for r in runs]),
+            "round_trip_p50_us": _stat([float(statistics.median(r.tick_ns)) / 1e3 for r in runs]),
+        }
+    return out
+
+
+def _lockstep(plan: Plan, tmp: Path, note: Callable[[str], None]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    duration = plan.ticks * 0.01
+    for n in plan.ns:
+        path = chain_scenario(tmp / f"chain-{n}.toml", n, duration)
+        rows: dict[str, list[float]] = {}
+        for rep in range(plan.reps):
+            for record in (True, False):
+                note(f"lockstep, N = {n}, {'recording' if record else 'no recording'}")
+                flags = () if record else ("--no-record",)
+                world, summary = _run(path, tmp / f"run-{n}-{rep}-{record}", *flags)
+                tag = "rec" if record else "norec"
+                rows.setdefault(f"ticks_per_s_{tag}", []).append(plan.ticks / world["wall_time"])
+                rows.setdefault(f"round_trip_p50_us_{tag}", []).append(
+                    world["lockstep"]["round_trip_p50_us"]
+                )
+                rows.setdefault(f"round_trip_p99_us_{tag}", []).append(
+                    world["lockstep"]["round_trip_p99_us"]
+                )
+                rows.setdefault(f"startup_s_{tag}", []).append(summary["startup_to_tick0_s"])
+                if record:
+                    rows.setdefault("recorded_gaps", []).append(
+                        summary["bus"]["recorded"]["total_gaps"]
+                    )
+        out[str(n)] = {name: _stat(v) for name, v in rows.items()}
+    return out
+
+
+def _lmi(plan: Plan, note: Callable[[str], None]) -> dict[str, Any]:
+    from tools.bench_lmi import METHODS
+
+    out = {}
+    for method in METHODS:
+        note(f"LMI solve, {method}")
+        samples = []
+        for _ in range(plan.reps):
+            argv = [sys.executable, "-m", "tools.bench_lmi", method, str(plan.lmi_reps)]
+            done = subprocess.run(argv, capture_output=True, text=True, check=False)
+            if done.returncode != 0:
+                raise BenchError(f"LMI solve {method}: {done.stderr.strip()[-300:]}")
+            samples.append(json.loads(done.stdout))
+        out[method] = {
+            "import_s": _stat([s["import_s"] for s in samples]),
+            "cold_s": _stat([s["cold_s"] for s in samples]),
+            "warm_s": _stat([w for s in samples for w in s["warm_s"]]),
+        }
+    return out
+
+
+def _realtime(plan: Plan, tmp: Path, note: Callable[[str], None]) -> dict[str, Any]:
+    out = {}
+    for n in plan.realtime_ns:
+        path = chain_scenario(tmp / f"rt-{n}.toml", n, plan.realtime_s)
+        misses, p99, worst = [], [], []
+        for rep in range(plan.reps):
+            note(f"realtime 100 Hz, N = {n}, {plan.realtime_s:g} s")
+            world, _ = _run(path, tmp / f"rt-{n}-{rep}", "--clock", "realtime", "--no-record")
+            misses.append(float(sum(world["bus"]["deadline_misses"].values())))
+            p99.append(world["realtime"]["jitter_p99_s"] * 1e3)
+            worst.append(world["realtime"]["jitter_max_s"] * 1e3)
+        out[str(n)] = {
+            "deadline_misses": _stat(misses),
+            "jitter_p99_ms": _stat(p99),
+            "jitter_max_ms": _stat(worst),
+        }
+    return out
+
+
+def _inprocess(plan: Plan, tmp: Path, note: Callable[[str], None]) -> dict[str, Any]:
+    from protocol.scenario import load_scenario
+    from tools.reference import run_in_process
+
+    out = {}
+    for n in plan.inprocess_ns:
+        scen = load_scenario(chain_scenario(tmp / f"ip-{n}.toml", n, plan.inprocess_ticks * 0.01))
+        note(f"in-process reference, N = {n}")
+        rates = [scen.ticks / run_in_process(scen).wall_time for _ in range(plan.reps)]
+        out[str(n)] = {"ticks_per_s": _stat(rates)}
+    return out
+
+
+def _recorder(plan: Plan, tmp: Path, note: Callable[[str], None]) -> dict[str, Any]:
+    from tools.bench_recorder import sustained_rate
+
+    note(f"recorder, {plan.recorder_messages} messages")
+    runs = [sustained_rate(plan.recorder_messages, tmp / f"rec-{i}") for i in range(plan.reps)]
+    return {
+        "messages_per_s": _stat([r["messages_per_s"] for r in runs]),
+        "gaps": _stat([float(r["gaps"]) for r in runs]),
+        "lost": _stat([float(r["lost"]) for r in runs]),
+    }
+
+
+FIGURES: dict[str, str] = {
+    "echo": "echo floor",
+    "lockstep": "lockstep with and without recording",
+    "lmi": "LMI solve times",
+    "realtime": "realtime at 100 Hz",
+    "inprocess": "in-process reference",
+    "recorder": "recorder sustained rate",
+}
+
+
+def run_bench(
+    plan: Plan, only: Sequence[str] = (), note: Callable[[str], None] = lambda s: None
+) -> dict[str, Any]:
+    """Measure every figure of ``plan`` (or those in ``only``) and return the results."""
+    chosen = [f for f in FIGURES if not only or f in only]
+    result: dict[str, Any] = {"machine": machine(), "plan": plan.__dict__, "figures": {}}
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="platoon-bench-") as d:
+        tmp = Path(d)
+        for fig in chosen:
+            if fig == "echo":
+                value = _echo(plan, tmp, note)
+            elif fig == "lockstep":
+                value = _lockstep(plan, tmp, note)
+            elif fig == "lmi":
+                value = _lmi(plan, note)
+            elif fig == "realtime":
+                value = _realtime(plan, tmp, note)
+            elif fig == "inprocess":
+                value = _inprocess(plan, tmp, note)
+            else:
+                value = _recorder(plan, tmp, note)
+            result["figures"][fig] = value
+    result["wall_s"] = time.perf_counter() - t0
+    result["derived"] = derived(result["figures"])
+    return result
+
+
+def derived(figs: dict[str, Any]) -> dict[str, Any]:
+    """Ratios: lockstep to the echo floor, recording overhead, cost per robot-tick."""
+    out: dict[str, Any] = {}
+    echo, lock = figs.get("echo", {}), figs.get("lockstep", {})
+    for n, row in lock.items():
+        rec = row["ticks_per_s_rec"]["median"]
+        norec = row["ticks_per_s_norec"]["median"]
+        d = {
+            "recording_overhead": 1.0 - rec / norec,
+            "us_per_robot_tick": 1e6 / (rec * int(n)),
+        }
+        if n in echo:
+            d["ratio_to_floor"] = rec / echo[n]["ticks_per_s"]["median"]
+        out[n] = d
+    return out
+
+
+def _fmt(stat: dict[str, Any], scale: float = 1.0, digits: int = 0) -> str:
+    med, lo, hi = (stat[k] * scale for k in ("median", "min", "max"))
+    if lo == hi:
+        return f"{med:.{digits}f}"
+    return f"{med:.{digits}f} ({lo:.{digits}f}–{hi:.{digits}f})"
+
+
+def render(result: dict[str, Any]) -> None:
+    """Print the tables."""
+    from rich.console import Console
+    from rich.table import Table
+
+    # Wide enough for the lockstep table even when piped (rich assumes 80 columns then).
+    console = Console(width=max(Console().width, 120))
+    m = result["machine"]
+    console.print(
+        f"[bold]platoon bench[/bold]: {m['cores']} cores, {m['cpu']}; Python {m['python']}, "
+        f"zenoh {m['zenoh']}, numpy {m['numpy']}; {result['wall_s']:.0f} s. Medians "
+        f"(min–max) of {result['plan']['reps']} repetition(s)."
+    )
+    figs, der = result["figures"], result["derived"]
+    if "echo" in figs or "lockstep" in figs:
+        t = Table(title="Lockstep (ticks/s), chain of N robots")
+        for col in (
+            "N",
+            "echo floor",
+            "rec",
+            "no rec",
+            "ratio",
+            "rec cost",
+            "µs/robot·tick",
+            "round trip p50/p99 µs",
+            "start-up s",
+        ):
+            t.add_column(col, justify="right")
+        ns = sorted({*figs.get("echo", {}), *figs.get("lockstep", {})}, key=int)
+        for n in ns:
+            e = figs.get("echo", {}).get(n)
+            lk = figs.get("lockstep", {}).get(n)
+            d = der.get(n, {})
+            t.add_row(
+                n,
+                _fmt(e["ticks_per_s"]) if e else "—",
+                _fmt(lk["ticks_per_s_rec"]) if lk else "—",
+                _fmt(lk["ticks_per_s_norec"]) if lk else "—",
+                f"{d['ratio_to_floor']:.2f}" if "ratio_to_floor" in d else "—",
+                f"{100 * d['recording_overhead']:.0f} %" if lk else "—",
+                f"{d['us_per_robot_tick']:.0f}" if lk else "—",
+                f"{lk['round_trip_p50_us_rec']['median']:.0f} / "
+                f"{lk['round_trip_p99_us_rec']['median']:.0f}"
+                if lk
+                else "—",
+                _fmt(lk["startup_s_rec"], digits=1) if lk else "—",
+            )
+        console.print(t)
+    if "lmi" in figs:
+        t = Table(title="LMI solve (s), fresh process per repetition")
+        for col in ("method", "import", "cold", "warm"):
+            t.add_column(col, justify="right")
+        for method, row in figs["lmi"].items():
+            t.add_row(
+                method,
+                _fmt(row["import_s"], digits=2),
+                _fmt(row["cold_s"], digits=3),
+                _fmt(row["warm_s"], digits=3),
+            )
+        console.print(t)
+    if "realtime" in figs:
+        t = Table(title=f"Realtime at 100 Hz for {result['plan']['realtime_s']:g} s")
+        for col in ("N", "deadline misses", "jitter p99 ms", "jitter max ms"):
+            t.add_column(col, justify="right")
+        for n, row in figs["realtime"].items():
+            t.add_row(
+                n,
+                _fmt(row["deadline_misses"]),
+                _fmt(row["jitter_p99_ms"], digits=2),
+                _fmt(row["jitter_max_ms"], digits=2),
+            )
+        console.print(t)
+    if "inprocess" in figs:
+        t = Table(title="In-process reference")
+        t.add_column("N", justify="right")
+        t.add_column("ticks/s", justify="right")
+        for n, row in figs["inprocess"].items():
+            t.add_row(n, _fmt(row["ticks_per_s"]))
+        console.print(t)
+    if "recorder" in figs:
+        r = figs["recorder"]
+        console.print(
+            f"Recorder: {_fmt(r['messages_per_s'])} messages/s sustained from one publisher; "
+            f"gaps {_fmt(r['gaps'])}, lost {_fmt(r['lost'])}."
+        )
+
+
+@click.command("bench")
+@click.option("--quick", is_flag=True, help="A smoke run (N = 1, 3; one repetition; < 1 min).")
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=Path("bench.json"),
+    show_default=True,
+    help="Write the figures here as JSON.",
+)
+@click.option(
+    "--only",
+    multiple=True,
+    type=click.Choice(list(FIGURES)),
+    help="Measure only this figure (repeatable).",
+)
+@click.option("--reps", type=click.IntRange(min=1), default=None, help="Repetitions per figure.")
+@click.option(
+    "--n",
+    "ns",
+    multiple=True,
+    type=click.IntRange(min=1, max=64),
+    help="Platoon sizes for the echo and lockstep figures (repeatable).",
+)
+def command(
+    quick: bool, output: Path, only: tuple[str, ...], reps: int | None, ns: tuple[int, ...]
+) -> None:
+    """Benchmark the stack on this machine against the bus's own round-trip limit.
+
+    Prints tables and writes JSON. Nothing is asserted: read the figures.
+    """
+    from dataclasses import replace
+
+    from tools import cli as _cli
+
+    plan = QUICK if quick else FULL
+    if reps is not None:
+        plan = replace(plan, reps=reps)
+    if ns:
+        plan = replace(plan, ns=tuple(sorted(set(ns))))
+    try:
+        result = run_bench(plan, only, note=lambda s: click.echo(f"platoon-bench: {s}", err=True))
+    except BenchError as exc:
+        _cli._fail(f"bench: {exc}", _cli.EXIT_RUNTIME)
+    except KeyboardInterrupt:
+        _cli._fail("bench: interrupted", _cli.EXIT_INTERRUPTED)
+    output.write_text(json.dumps(result, indent=2) + "\n")
+    render(result)
+    click.echo(f"wrote {output}")
