@@ -22,9 +22,10 @@ import zenoh
 
 from agents.build import Controller, build_controller
 from protocol.bus import CMD_QOS, DATA_QOS, Inbox
+from protocol.discovery import NoWorld, fetch_scenario
 from protocol.errors import PlatoonError
-from protocol.keys import SCENARIO_ANY_RUN, RunKeys, check_run_id
-from protocol.scenario import Scenario, parse_scenario
+from protocol.keys import RunKeys, check_run_id
+from protocol.scenario import Scenario
 from protocol.wire import (
     MAX_DETAIL_CHARS,
     CmdMsg,
@@ -34,7 +35,6 @@ from protocol.wire import (
     ProtocolError,
     decode_event,
     decode_meas,
-    decode_scenario,
     encode,
 )
 
@@ -50,10 +50,6 @@ class AgentFailure(PlatoonError, RuntimeError):
 
 class WorldLost(AgentFailure):
     """The world's liveliness token disappeared before it announced the end of the run."""
-
-
-class NoWorld(AgentFailure):
-    """No world answered the scenario query in time (wrong endpoint or run id, or not up)."""
 
 
 @dataclass(frozen=True)
@@ -73,47 +69,6 @@ class AgentOptions:
     robot: str
     run: str | None = None
     fetch_timeout_s: float = 30.0
-
-
-def fetch_scenario(
-    session: zenoh.Session, run: str | None, timeout_s: float
-) -> tuple[str, Scenario]:
-    """Ask the world for its scenario; return ``(run, scenario)``.
-
-    With ``run = None`` every world on the bus is asked, and exactly one must answer.
-    Queries are retried until ``timeout_s`` passes, since the world may still be starting.
-    """
-    selector = SCENARIO_ANY_RUN if run is None else RunKeys(run).scenario
-    deadline = time.monotonic() + timeout_s
-    while True:
-        left = deadline - time.monotonic()
-        replies = list(session.get(selector, timeout=max(0.1, min(2.0, left))))
-        found: dict[str, Scenario] = {}
-        for reply in replies:
-            sample = reply.ok
-            if sample is None:
-                continue
-            key = str(sample.key_expr)
-            key_run = key.split("/")[1]
-            try:
-                msg = decode_scenario(sample.payload.to_bytes(), run=key_run)
-            except ProtocolError as exc:
-                raise AgentFailure(f"the world at {key} sent a bad scenario: {exc}") from None
-            scn = parse_scenario(msg.text, f"{msg.source} (from the world of run {key_run})")
-            if msg.seed is not None or msg.noise_free:
-                scn = scn.with_overrides(seed=msg.seed, noise_free=msg.noise_free)
-            found[key_run] = scn
-
-        if len(found) == 1:
-            ((run_id, scenario),) = found.items()
-            return run_id, scenario
-        if len(found) > 1:
-            raise AgentFailure(
-                f"several runs answer ({', '.join(sorted(found))}); choose one with --run"
-            )
-        if time.monotonic() >= deadline:
-            what = "any run" if run is None else f"run {run!r}"
-            raise NoWorld(f"no world answered for {what} within {timeout_s:g} s")
 
 
 class _Agent:

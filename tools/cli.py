@@ -65,7 +65,8 @@ def _fail(message: str, status: int) -> NoReturn:
 
 
 def _exit_status(exc: PlatoonError) -> int:
-    from agents.process import NoWorld, WorldLost
+    from agents.process import WorldLost
+    from protocol.discovery import NoWorld
     from world.actuator import PolicyAbort
     from world.process import StartupTimeout, WorldFailure
 

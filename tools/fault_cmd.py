@@ -49,14 +49,14 @@ def request_fault(
 
     Raises
     ------
-    agents.process.NoWorld
+    protocol.discovery.NoWorld
         No world of that run answered within :data:`REPLY_TIMEOUT_S`.
     FaultRequestError
         The world rejected the request (the message says why).
     """
     import zenoh
 
-    from agents.process import NoWorld
+    from protocol.discovery import NoWorld
     from protocol.wire import FaultCtlMsg, ProtocolError, decode_event, encode
 
     keys = RunKeys(run)

@@ -43,8 +43,6 @@ from protocol.faults import PROCESS_KINDS
 from protocol.scenario import Scenario
 from protocol.trajectory import Trajectory
 from tools.children import DIE_WITH_PARENT_ENV
-from tools.reference import fill_true_errors
-from tools.summary import DesignInfo, build_summary
 from tools.zconfig import free_loopback_endpoint
 
 __all__ = ["LaunchError", "LaunchOptions", "launch"]
@@ -436,6 +434,11 @@ def launch(scenario_path: Path, scenario: Scenario, opts: LaunchOptions) -> dict
 
 
 def _summary(launcher: _Launcher) -> dict[str, Any]:
+    # Imported only now: they load the LMI stack (cvxpy), a second or more that would
+    # otherwise delay the world's start (docs/performance.md).
+    from tools.reference import fill_true_errors
+    from tools.summary import DesignInfo, build_summary
+
     out = launcher.opts.out_dir
     report = json.loads((out / "world.json").read_text())
     traj = Trajectory.load(out / "trajectory.npz")

@@ -34,8 +34,8 @@ import msgpack
 import zenoh
 from mcap.writer import CompressionType, Writer
 
-from agents.process import fetch_scenario
 from protocol.bus import Inbox
+from protocol.discovery import fetch_scenario
 from protocol.keys import RunKeys
 from protocol.scenario import Scenario
 from tools.logfile import (

@@ -7,7 +7,7 @@ import math
 import sys
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
@@ -19,13 +19,16 @@ from protocol.trajectory import Trajectory
 from tools.console import wide_console
 from tools.launcher import LaunchOptions
 from tools.launcher import launch as launch_run
-from tools.reference import RunResult, run_in_process
-from tools.summary import DesignInfo, build_summary
+
+if TYPE_CHECKING:
+    from tools.reference import RunResult
 
 __all__ = ["run_scenario", "summarise_in_process", "write_outputs"]
 
 
 def summarise_in_process(result: RunResult) -> dict[str, Any]:
+    from tools.summary import DesignInfo, build_summary
+
     """The summary of an in-process run."""
     designs = {
         rid: DesignInfo(
@@ -174,6 +177,8 @@ def run_scenario(
         write_outputs(scenario, traj, summary, out, plots=plots)
         return _report(summary, out, quiet)
     console = Console(stderr=True)
+    from tools.reference import run_in_process
+
     show_bar = sys.stderr.isatty() and not quiet
     if show_bar:
         with Progress(
