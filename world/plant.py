@@ -59,7 +59,9 @@ def wrap_angle(theta: np.ndarray) -> np.ndarray:
     return np.pi - np.remainder(np.pi - theta, 2.0 * np.pi)
 
 
-def unicycle_rhs(s: np.ndarray, a: np.ndarray, omega: np.ndarray) -> np.ndarray:
+def unicycle_rhs(
+    s: np.ndarray, a: np.ndarray, omega: np.ndarray, out: np.ndarray | None = None
+) -> np.ndarray:
     r"""Right-hand side of the unicycle model, eq. (3) with the misprint fixed.
 
     .. math:: \dot x = v\cos\theta,\quad \dot y = v\sin\theta,\quad
@@ -71,6 +73,8 @@ def unicycle_rhs(s: np.ndarray, a: np.ndarray, omega: np.ndarray) -> np.ndarray:
         States ``(x, y, θ, v)`` of N robots.
     a, omega : ndarray, shape (N,)
         Inputs, held constant over the step.
+    out : ndarray, shape (N, 4), optional
+        Where to write ``ṡ`` (a new array if None).
 
     Returns
     -------
@@ -79,7 +83,15 @@ def unicycle_rhs(s: np.ndarray, a: np.ndarray, omega: np.ndarray) -> np.ndarray:
     """
     theta = s[:, 2]
     v = s[:, 3]
-    return np.stack((v * np.cos(theta), v * np.sin(theta), omega, a), axis=1)
+    # Column by column into one array: the same products as stacking four columns, without
+    # the temporaries (this runs four times per tick; docs/performance.md).
+    if out is None:
+        out = np.empty_like(s)
+    np.multiply(v, np.cos(theta), out=out[:, 0])
+    np.multiply(v, np.sin(theta), out=out[:, 1])
+    out[:, 2] = omega
+    out[:, 3] = a
+    return out
 
 
 class Plant:
@@ -109,6 +121,7 @@ class Plant:
         self._dt = float(dt)
         n = state.shape[0]
         self._sat = np.zeros((n, 3), dtype=np.int64)
+        self._k = np.empty((4, n, 4))  # the RK4 stages, reused every step
 
     @property
     def state(self) -> np.ndarray:
@@ -128,8 +141,9 @@ class Plant:
     def saturate(self, a: np.ndarray, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Clip requested inputs to the limits and count which robots were clipped."""
         lim = self._limits
-        a_sat = np.clip(a, -lim.accel, lim.accel)
-        w_sat = np.clip(omega, -lim.omega, lim.omega)
+        # minimum(maximum(·)) is what clip computes, without np.clip's Python wrapper.
+        a_sat = np.minimum(np.maximum(a, -lim.accel), lim.accel)
+        w_sat = np.minimum(np.maximum(omega, -lim.omega), lim.omega)
         self._sat[:, 0] += a_sat != a
         self._sat[:, 1] += w_sat != omega
         return a_sat, w_sat
@@ -156,14 +170,14 @@ class Plant:
         )
         s = self._state
         h = self._dt
-        k1 = unicycle_rhs(s, a_sat, w_sat)
-        k2 = unicycle_rhs(s + (0.5 * h) * k1, a_sat, w_sat)
-        k3 = unicycle_rhs(s + (0.5 * h) * k2, a_sat, w_sat)
-        k4 = unicycle_rhs(s + h * k3, a_sat, w_sat)
+        k1 = unicycle_rhs(s, a_sat, w_sat, self._k[0])
+        k2 = unicycle_rhs(s + (0.5 * h) * k1, a_sat, w_sat, self._k[1])
+        k3 = unicycle_rhs(s + (0.5 * h) * k2, a_sat, w_sat, self._k[2])
+        k4 = unicycle_rhs(s + h * k3, a_sat, w_sat, self._k[3])
         new = s + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         vmax = self._limits.speed
         v = new[:, 3]
-        clipped = np.clip(v, -vmax, vmax)
+        clipped = np.minimum(np.maximum(v, -vmax), vmax)
         self._sat[:, 2] += clipped != v
         new[:, 3] = clipped
         new[:, 2] = wrap_angle(new[:, 2])
