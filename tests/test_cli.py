@@ -47,6 +47,30 @@ def test_run_in_process_writes_summary_trajectory_and_plots(tmp_path: Path) -> N
         assert (out / "plots" / f"{png}.png").stat().st_size > 5000
 
 
+def test_a_robot_never_under_control_is_named_even_when_the_run_passes(tmp_path: Path) -> None:
+    path = _short_case2(tmp_path)
+    path.write_text(path.read_text() + '\n[[fault]]\nrobot = "f2"\nkind = "kill"\nstart = 0.0\n')
+    res = run_cli(
+        "run", str(path), "--in-process", "-q", "--no-plots", "--out", str(tmp_path / "o")
+    )
+    warnings = [ln for ln in res.stdout.splitlines() if ln.startswith("WARNING:")]
+    assert len(warnings) == 1 and warnings[0].startswith("WARNING: f2 never applied"), res.stdout
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    f2 = summary["robots"]["f2"]
+    assert f2["held_ticks"] + f2["braked_ticks"] == summary["ticks"]
+    # Without the fault, no warning.
+    clean = run_cli(
+        "run",
+        str(_short_case2(tmp_path)),
+        "--in-process",
+        "-q",
+        "--no-plots",
+        "--out",
+        str(tmp_path / "c"),
+    )
+    assert "WARNING" not in clean.stdout
+
+
 def test_run_seed_override_is_recorded(tmp_path: Path) -> None:
     out = tmp_path / "out"
     res = run_cli(

@@ -211,6 +211,19 @@ def _report(summary: dict[str, Any], out: Path, quiet: bool) -> bool:
     n_fail = len(summary["failed_checks"])
     n_na = sum(1 for c in summary["checks"] if c["kind"] == "guarantee" and c["passed"] is None)
     verdict = "PASSED" if summary["passed"] else "FAILED"
+    # A run in which a robot never applied a command of its own can still pass every check
+    # that applies (they are "not applicable"): say so, whatever the verdict.
+    idle = [
+        rid
+        for rid, r in summary["robots"].items()
+        if r["held_ticks"] + r["braked_ticks"] >= summary["ticks"]
+    ]
+    if idle:
+        out_console.print(
+            f"WARNING: {', '.join(idle)} never applied a command of its own (every tick was "
+            "held or braked by the loss policy); see the deadline misses and logs/",
+            highlight=False,
+        )
     out_console.print(
         f"{verdict}: {n_pass} guarantee checks passed, {n_fail} failed, {n_na} not applicable; "
         f"{summary['ticks']} ticks in {summary['wall_time']:.2f} s; wrote {out}/summary.json",
