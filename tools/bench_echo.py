@@ -15,6 +15,7 @@ part of the platoon protocol), or when the world's session goes away.
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 import time
@@ -28,6 +29,7 @@ from protocol.bus import CMD_QOS, MEAS_QOS, Inbox
 from protocol.keys import RunKeys
 from protocol.messages import Command, Measurement
 from protocol.wire import CmdMsg, MeasMsg, decode_cmd, decode_meas, encode
+from tools.children import DIE_WITH_PARENT_ENV, die_with_parent
 from tools.zconfig import client_config, free_loopback_endpoint, hub_config
 
 __all__ = ["EchoResult", "echo_floor"]
@@ -55,6 +57,7 @@ class EchoResult:
 
 
 def _agent(robot: str, connect: str, run: str) -> None:
+    die_with_parent()  # a killed bench leaves no echo agent behind
     keys = RunKeys(run)
     inbox = Inbox()
     with zenoh.open(client_config([connect])) as session:
@@ -91,7 +94,8 @@ def echo_floor(n: int, ticks: int) -> EchoResult:
             for r in robots:
                 argv = [sys.executable, "-m", "tools.bench_echo", "--robot", r]
                 argv += ["--connect", endpoint, "--run", run]
-                procs.append(subprocess.Popen(argv, stdin=subprocess.DEVNULL))
+                env = {**os.environ, DIE_WITH_PARENT_ENV: str(os.getpid())}
+                procs.append(subprocess.Popen(argv, stdin=subprocess.DEVNULL, env=env))
             alive: set[str] = set()
             while len(alive) < n:
                 got = inbox.get(ECHO_TIMEOUT_S)

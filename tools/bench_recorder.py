@@ -14,6 +14,7 @@ flattered. Loss and gaps come from the recorder's own statistics.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import threading
 import time
@@ -25,6 +26,7 @@ import zenoh
 from protocol.bus import DATA_QOS, Inbox
 from protocol.keys import RunKeys
 from protocol.wire import ScenarioMsg, StateMsg, encode
+from tools.children import DIE_WITH_PARENT_ENV
 from tools.recorder import TAIL_S
 from tools.zconfig import free_loopback_endpoint, hub_config
 
@@ -92,12 +94,14 @@ def sustained_rate(messages: int, out: Path) -> dict[str, Any]:
             "--stats",
             str(stats_path),
         )
+        env = {**os.environ, DIE_WITH_PARENT_ENV: str(os.getpid())}
         proc = subprocess.Popen(
             argv,
             stdin=subprocess.DEVNULL,
             stdout=subprocess.PIPE,
             stderr=subprocess.DEVNULL,
             text=True,
+            env=env,
         )
         try:
             stdout = proc.stdout
