@@ -22,6 +22,7 @@ from protocol.wire import (
     FaultCtlMsg,
     GainsMsg,
     MeasMsg,
+    ProtocolError,
     encode,
 )
 
@@ -115,6 +116,19 @@ def _mutations(base: dict[str, Any], rng: random.Random) -> list[Callable[[], by
         lambda: replaced(rng.choice(floats), [0.0] * 100_000),
         lambda: _pack({**base, "pad": "x" * (MAX_PAYLOAD_BYTES + 1)}),
     ]
+
+
+def rejected_by(decode: Callable[..., Any], **context: Any) -> Callable[[bytes], bool]:
+    """A ``keep`` for :func:`malformed`: payloads that ``decode(payload, **context)`` refuses."""
+
+    def rejected(payload: bytes) -> bool:
+        try:
+            decode(payload, **context)
+        except ProtocolError:
+            return True
+        return False
+
+    return rejected
 
 
 def malformed(

@@ -14,6 +14,7 @@ from pathlib import Path
 import msgpack
 from fuzz import (
     malformed,
+    rejected_by,
     stale_cmds,
     valid_cmd,
     valid_event,
@@ -50,38 +51,6 @@ def _cmd_rejected(payload: bytes) -> bool:
         return True
 
 
-def _gains_rejected(payload: bytes) -> bool:
-    try:
-        decode_gains(payload, run=RUN, robot="f2")
-    except ProtocolError:
-        return True
-    return False
-
-
-def _meas_rejected(payload: bytes) -> bool:
-    try:
-        decode_meas(payload, run=RUN, robot="f1")
-    except ProtocolError:
-        return True
-    return False
-
-
-def _fault_ctl_rejected(payload: bytes) -> bool:
-    try:
-        decode_fault_ctl(payload, run=RUN)
-    except ProtocolError:
-        return True
-    return False
-
-
-def _event_rejected(payload: bytes) -> bool:
-    try:
-        decode_event(payload, run=RUN)
-    except ProtocolError:
-        return True
-    return False
-
-
 def test_malformed_messages_on_the_worlds_keys_are_counted_and_change_nothing(
     tmp_path: Path,
 ) -> None:
@@ -93,7 +62,7 @@ def test_malformed_messages_on_the_worlds_keys_are_counted_and_change_nothing(
         + malformed(valid_cmd(RUN, "f2", 5), 1500, seed=1, keep=_cmd_rejected)
         + [(wrong_type_on(RUN, "f2"), "rejected")],
         f"platoon/{RUN}/agent/f2/gains": malformed(
-            valid_gains(RUN, "f2"), 500, seed=2, keep=_gains_rejected
+            valid_gains(RUN, "f2"), 500, seed=2, keep=rejected_by(decode_gains, run=RUN, robot="f2")
         ),
         # Well-formed, but for a robot the scenario does not have.
         f"platoon/{RUN}/cmd/ghost": [
@@ -109,11 +78,17 @@ def test_malformed_messages_on_the_worlds_keys_are_counted_and_change_nothing(
     # The agents' keys too: f1's measurements, and the events every agent reads. They
     # reject these themselves; the world never sees them.
     agent_side = {
-        f"platoon/{RUN}/meas/f1": malformed(valid_meas(RUN, "f1"), 500, 3, keep=_meas_rejected),
-        f"platoon/{RUN}/events": malformed(valid_event(RUN), 500, 4, keep=_event_rejected),
+        f"platoon/{RUN}/meas/f1": malformed(
+            valid_meas(RUN, "f1"), 500, 3, keep=rejected_by(decode_meas, run=RUN, robot="f1")
+        ),
+        f"platoon/{RUN}/events": malformed(
+            valid_event(RUN), 500, 4, keep=rejected_by(decode_event, run=RUN)
+        ),
     }
     # Live-fault requests the world must refuse (a valid one would change the run).
-    requests = malformed(valid_fault_ctl(RUN, "f1"), 200, seed=6, keep=_fault_ctl_rejected)
+    requests = malformed(
+        valid_fault_ctl(RUN, "f1"), 200, seed=6, keep=rejected_by(decode_fault_ctl, run=RUN)
+    )
     sent = sum(len(c) for c in attack.values()) + sum(len(c) for c in agent_side.values())
     sent += len(requests)
     run = Child(

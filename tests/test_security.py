@@ -19,7 +19,7 @@ import pytest
 import zenoh
 from cryptography import x509
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
-from fuzz import malformed, valid_cmd, valid_gains
+from fuzz import malformed, rejected_by, valid_cmd, valid_gains
 from helpers import Child, platoon_argv, run_cli, short_scenario
 
 from protocol.bus import CMD_QOS, DATA_QOS, MEAS_QOS
@@ -27,7 +27,7 @@ from protocol.keys import RunKeys
 from protocol.messages import Command, Measurement
 from protocol.scenario import load_scenario
 from protocol.trajectory import Trajectory
-from protocol.wire import CmdMsg, EventMsg, MeasMsg, ProtocolError, decode_cmd, decode_event, encode
+from protocol.wire import CmdMsg, EventMsg, MeasMsg, decode_cmd, decode_event, encode
 from tools.certs import generate
 from tools.fault_cmd import request_fault
 from tools.reference import run_in_process
@@ -394,14 +394,6 @@ def _far_future_meas(robot: str) -> bytes:
     return encode(MeasMsg(run=RUN, seq=10**12, meas=m))
 
 
-def _cmd_rejected(payload: bytes) -> bool:
-    try:
-        decode_cmd(payload, run=RUN, robot="f1")
-    except ProtocolError:
-        return True
-    return False
-
-
 def test_a_secure_run_is_bit_identical_and_a_forger_with_f1s_credentials_changes_nothing(
     creds: Path, tmp_path: Path
 ) -> None:
@@ -448,7 +440,12 @@ def test_a_secure_run_is_bit_identical_and_a_forger_with_f1s_credentials_changes
     }
     # What it may do: publish on its own command key. These are malformed, so the world
     # rejects each with an event: proof that the forger was connected during the run.
-    control = [p for p, _ in malformed(valid_cmd(RUN, "f1", 5), 40, seed=5, keep=_cmd_rejected)]
+    control = [
+        p
+        for p, _ in malformed(
+            valid_cmd(RUN, "f1", 5), 40, seed=5, keep=rejected_by(decode_cmd, run=RUN, robot="f1")
+        )
+    ]
     try:
         with zenoh.open(client_config([endpoint], secure=creds, identity="f1")) as forger:
             inbox: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()

@@ -30,12 +30,14 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
 import click
+
+from tools.children import platoon_exe
 
 __all__ = ["Plan", "chain_scenario", "command", "run_bench"]
 
@@ -155,8 +157,7 @@ class BenchError(RuntimeError):
 
 
 def _platoon(*args: str) -> list[str]:
-    exe = Path(sys.executable).with_name("platoon")
-    return [str(exe if exe.exists() else "platoon"), *args]
+    return [platoon_exe(), *args]
 
 
 def _run(path: Path, out: Path, *extra: str) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -213,7 +214,7 @@ def _lockstep(plan: Plan, tmp: Path, note: Callable[[str], None]) -> dict[str, A
     return out
 
 
-def _lmi(plan: Plan, note: Callable[[str], None]) -> dict[str, Any]:
+def _lmi(plan: Plan, tmp: Path, note: Callable[[str], None]) -> dict[str, Any]:
     from tools.bench_lmi import METHODS
 
     out = {}
@@ -278,13 +279,14 @@ def _recorder(plan: Plan, tmp: Path, note: Callable[[str], None]) -> dict[str, A
     }
 
 
-FIGURES: dict[str, str] = {
-    "echo": "echo floor",
-    "lockstep": "lockstep with and without recording",
-    "lmi": "LMI solve times",
-    "realtime": "realtime at 100 Hz",
-    "inprocess": "in-process reference",
-    "recorder": "recorder sustained rate",
+#: The figures, in the order they are measured; each takes (plan, scratch dir, note).
+FIGURES: dict[str, Callable[[Plan, Path, Callable[[str], None]], dict[str, Any]]] = {
+    "echo": _echo,
+    "lockstep": _lockstep,
+    "lmi": _lmi,
+    "realtime": _realtime,
+    "inprocess": _inprocess,
+    "recorder": _recorder,
 }
 
 
@@ -293,24 +295,12 @@ def run_bench(
 ) -> dict[str, Any]:
     """Measure every figure of ``plan`` (or those in ``only``) and return the results."""
     chosen = [f for f in FIGURES if not only or f in only]
-    result: dict[str, Any] = {"machine": machine(), "plan": plan.__dict__, "figures": {}}
+    result: dict[str, Any] = {"machine": machine(), "plan": asdict(plan), "figures": {}}
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="platoon-bench-") as d:
         tmp = Path(d)
         for fig in chosen:
-            if fig == "echo":
-                value = _echo(plan, tmp, note)
-            elif fig == "lockstep":
-                value = _lockstep(plan, tmp, note)
-            elif fig == "lmi":
-                value = _lmi(plan, note)
-            elif fig == "realtime":
-                value = _realtime(plan, tmp, note)
-            elif fig == "inprocess":
-                value = _inprocess(plan, tmp, note)
-            else:
-                value = _recorder(plan, tmp, note)
-            result["figures"][fig] = value
+            result["figures"][fig] = FIGURES[fig](plan, tmp, note)
     result["wall_s"] = time.perf_counter() - t0
     result["derived"] = derived(result["figures"])
     return result

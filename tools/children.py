@@ -10,13 +10,20 @@ import ctypes
 import os
 import signal
 import sys
+from pathlib import Path
 from typing import Final
 
-__all__ = ["DIE_WITH_PARENT_ENV", "die_with_parent"]
+__all__ = ["DIE_WITH_PARENT_ENV", "die_with_parent", "platoon_exe"]
 
 #: Environment variable with the launcher's pid, set for every child it starts.
 DIE_WITH_PARENT_ENV: Final[str] = "PLATOON_DIE_WITH_PARENT"
 _PR_SET_PDEATHSIG: Final[int] = 1
+
+
+def platoon_exe() -> str:
+    """The ``platoon`` command of this interpreter's environment (else the one on PATH)."""
+    exe = Path(sys.executable).with_name("platoon")
+    return str(exe) if exe.exists() else "platoon"
 
 
 def die_with_parent() -> None:

@@ -20,7 +20,6 @@ import re
 import secrets
 import signal
 import subprocess
-import sys
 import threading
 import time
 from collections import deque
@@ -42,7 +41,7 @@ from protocol.errors import PlatoonError
 from protocol.faults import PROCESS_KINDS
 from protocol.scenario import Scenario
 from protocol.trajectory import Trajectory
-from tools.children import DIE_WITH_PARENT_ENV
+from tools.children import DIE_WITH_PARENT_ENV, platoon_exe
 from tools.zconfig import free_loopback_endpoint
 
 __all__ = ["LaunchError", "LaunchOptions", "launch"]
@@ -109,11 +108,6 @@ _AGENT_DONE = re.compile(
     r": done: (?P<commands>\d+) commands, (?P<rejected>\d+) rejected, (?P<stale>\d+) stale$"
 )
 _AGENT_COUNTS = ("commands", "rejected", "stale")
-
-
-def _platoon() -> str:
-    exe = Path(sys.executable).with_name("platoon")
-    return str(exe) if exe.exists() else "platoon"
 
 
 def _run_id(scenario: Scenario) -> str:
@@ -274,7 +268,7 @@ class _Launcher:
         o = self.opts
         scen = str(self.scenario_path)
         world_argv = [
-            _platoon(),
+            platoon_exe(),
             "world",
             scen,
             "--listen",
@@ -308,7 +302,7 @@ class _Launcher:
             self.spawn(
                 "recorder",
                 [
-                    _platoon(),
+                    platoon_exe(),
                     "record",
                     "--run",
                     self.run_id,
@@ -326,7 +320,7 @@ class _Launcher:
             self.spawn(
                 f"agent-{robot.id}",
                 [
-                    _platoon(),
+                    platoon_exe(),
                     "agent",
                     "--robot",
                     robot.id,

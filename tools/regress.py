@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import secrets
 import subprocess
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,6 +28,7 @@ from protocol.keys import RunKeys
 from protocol.messages import Command
 from protocol.scenario import Scenario
 from protocol.wire import EventMsg, MeasMsg, ProtocolError, ScenarioMsg, decode_cmd, encode
+from tools.children import platoon_exe
 from tools.logfile import open_log
 from tools.logrun import RecordedRun, load_run
 from tools.zconfig import free_loopback_endpoint, hub_config
@@ -145,9 +145,8 @@ def _regress_on_bus(
     keys = RunKeys(run)
     endpoint = free_loopback_endpoint()
     inbox = Inbox()
-    exe = Path(sys.executable).with_name("platoon")
     argv = [
-        str(exe if exe.exists() else "platoon"),
+        platoon_exe(),
         "agent",
         "--robot",
         robot,
