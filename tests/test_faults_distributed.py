@@ -128,22 +128,17 @@ def test_live_fault_applied_and_cleared_on_a_running_world(tmp_path: Path) -> No
         ]
         world.wait_line(": running", 120)
         common = ("fault", "--run", "live", "--connect", endpoint)
-        # The good and the bad request go together, so the run's 10 s of wall time leave
-        # room for them on a loaded machine; the clear goes through the same client code
-        # from this process, which is faster than starting another `platoon`.
-        good = subprocess.Popen(
-            platoon_argv(*common, "--robot", "f1", "--link", "cmd", "--kind", "drop", "--p", "1"),
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
+        # The bad request first: its process must not compete with the agents for the CPU
+        # while the good one's window is open (a starved agent sends fewer replies than
+        # ticks). The clear goes through the same client code from this process, which is
+        # faster than starting another `platoon`.
         bad = _run(*common, "--robot", "f9", "--link", "cmd", "--kind", "drop", "--p", "0.5")
-        out_good, err_good = good.communicate(timeout=RUN_TIMEOUT_S)
-        assert good.returncode == 0, err_good
-        assert "drop on cmd/f1 from tick" in out_good
-        applied = int(out_good.rsplit("tick", 1)[1])
         assert bad.returncode == 2 and "names no robot" in bad.stderr
         assert len(bad.stderr.strip().splitlines()) == 1
+        good = _run(*common, "--robot", "f1", "--link", "cmd", "--kind", "drop", "--p", "1")
+        assert good.returncode == 0, good.stderr
+        assert "drop on cmd/f1 from tick" in good.stdout
+        applied = int(good.stdout.rsplit("tick", 1)[1])
         # Only f1's command link: a clear of everything would end f2's scheduled delay too.
         detail = request_fault(client_config([endpoint]), "live", "clear", None, "f1", "cmd")
         cleared = int(detail.rsplit("tick", 1)[1])
