@@ -24,6 +24,7 @@ from agents.build import Controller, build_controller
 from protocol.bus import CMD_QOS, DATA_QOS, Inbox
 from protocol.discovery import NoWorld, fetch_scenario
 from protocol.errors import PlatoonError
+from protocol.heap import freeze_startup_heap
 from protocol.keys import RunKeys, check_run_id
 from protocol.scenario import Scenario
 from protocol.wire import (
@@ -278,6 +279,7 @@ def serve(
         controller = build_controller(scenario, opts.robot)
         agent = _Agent(session, run, scenario, controller, time.perf_counter() - t0)
         try:
+            freeze_startup_heap()
             status("ready")
             sent = agent.loop(opts.fetch_timeout_s)
             status(f"done: {sent} commands, {agent.rejected} rejected, {agent.stale} stale")

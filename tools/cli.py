@@ -19,6 +19,7 @@ status (docs/cli.md), never a traceback:
 from __future__ import annotations
 
 import contextlib
+import importlib
 import json
 import logging
 import re
@@ -128,7 +129,42 @@ def _scenario_with_overrides(path: Path, seed: int | None, noise_free: bool) -> 
     return scenario
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+class _LazyGroup(click.Group):
+    """A group that imports a command's module only when that command is used.
+
+    ``platoon agent`` and ``platoon world`` start once per robot and per run: they do not
+    pay for the imports of ``export``, ``replay`` or ``bench`` (docs/performance.md).
+    """
+
+    def __init__(self, *args: Any, lazy: dict[str, str], **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._lazy = lazy
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted({*super().list_commands(ctx), *self._lazy})
+
+    def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
+        if name in self._lazy and name not in self.commands:
+            self.add_command(importlib.import_module(self._lazy[name]).command, name)
+        return super().get_command(ctx, name)
+
+
+# Commands defined in their own modules, by name: one line each.
+_LAZY_COMMANDS = {
+    "replay": "tools.replay_bus",
+    "export": "tools.export",
+    "fault": "tools.fault_cmd",
+    "sweep": "tools.sweep",
+    "certs": "tools.certs_cmd",
+    "bench": "tools.bench",
+}
+
+
+@click.group(
+    cls=_LazyGroup,
+    lazy=_LAZY_COMMANDS,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
 @click.version_option(package_name="platoon")
 def cli() -> None:
     """Simulate and control platoons of wheeled mobile robots (LMI designs)."""
@@ -691,12 +727,3 @@ def main() -> None:
         _fail(str(exc), EXIT_BAD_INPUT)
     except KeyboardInterrupt:
         _fail("interrupted", 130)
-
-
-# Commands defined in their own modules register here, one line each.
-cli.add_command(__import__("tools.replay_bus", fromlist=["command"]).command)
-cli.add_command(__import__("tools.export", fromlist=["command"]).command)
-cli.add_command(__import__("tools.fault_cmd", fromlist=["command"]).command)
-cli.add_command(__import__("tools.sweep", fromlist=["command"]).command)
-cli.add_command(__import__("tools.certs_cmd", fromlist=["command"]).command)
-cli.add_command(__import__("tools.bench", fromlist=["command"]).command)

@@ -36,6 +36,7 @@ from mcap.writer import CompressionType, Writer
 
 from protocol.bus import Inbox
 from protocol.discovery import fetch_scenario
+from protocol.heap import freeze_startup_heap
 from protocol.keys import RunKeys
 from protocol.scenario import Scenario
 from tools.logfile import (
@@ -55,6 +56,10 @@ log = logging.getLogger("platoon.record")
 
 #: Wall seconds to keep recording after the world's token disappears.
 TAIL_S = 0.5
+#: Wall seconds between drains of the data channel.
+POLL_S = 0.005
+#: Samples the data channel holds before Zenoh's receive thread waits for the recorder.
+DATA_CAPACITY = 1 << 16
 _PACKAGES = ("platoon", "eclipse-zenoh", "numpy", "cvxpy", "clarabel", "msgpack", "mcap")
 
 
@@ -210,7 +215,9 @@ def record(
     try:
         with zenoh.open(conf) as session:
             inbox = Inbox()
-            data_sub = session.declare_subscriber(keys.everything, inbox.sink("data"))
+            data_sub = session.declare_subscriber(
+                keys.everything, zenoh.handlers.FifoChannel(DATA_CAPACITY)
+            )
             alive_sub = session.liveliness().declare_subscriber(
                 f"{keys.root}/alive/**", inbox.sink("alive"), history=True
             )
@@ -219,13 +226,17 @@ def record(
             with _named(out), out.open("wb") as stream:
                 rec = _Recorder(stream, run, scenario, inbox)
                 token = session.liveliness().declare_token(keys.alive_recorder)
+                freeze_startup_heap()
                 status("ready")
                 try:
-                    _loop(rec, inbox, keys, session)
+                    _loop(rec, inbox, data_sub, keys, session)
                 finally:
-                    for entity in (token, data_sub, alive_sub):
+                    for entity in (token, alive_sub):
                         entity.undeclare()
-                    # Everything already received is written before the summary.
+                    # Everything already received is written before the summary (a
+                    # channel cannot be read once its subscriber is undeclared).
+                    _drain(rec, data_sub)
+                    data_sub.undeclare()
                     while (got := inbox.get(0.0)) is not None:
                         _take(rec, keys, *got)
                     rec.finish()
@@ -283,7 +294,15 @@ def _take(
     return topic == keys.alive_world and not alive
 
 
-def _loop(rec: _Recorder, inbox: Inbox, keys: RunKeys, session: zenoh.Session) -> None:
+def _drain(rec: _Recorder, data_sub: Any) -> None:
+    """Write every data sample already received."""
+    while (sample := data_sub.try_recv()) is not None:
+        rec.write(str(sample.key_expr), sample.payload.to_bytes())
+
+
+def _loop(
+    rec: _Recorder, inbox: Inbox, data_sub: Any, keys: RunKeys, session: zenoh.Session
+) -> None:
     next_flush = time.monotonic() + FLUSH_INTERVAL_S
     world_gone_at: float | None = None
     while not _StopFlag.requested:
@@ -293,7 +312,8 @@ def _loop(rec: _Recorder, inbox: Inbox, keys: RunKeys, session: zenoh.Session) -
         wait = next_flush - now
         if world_gone_at is not None:
             wait = min(wait, world_gone_at + TAIL_S - now)
-        got = inbox.get(max(0.0, wait))
+        got = inbox.get(max(0.0, min(wait, POLL_S)))
+        _drain(rec, data_sub)
         if got is not None and _take(rec, keys, *got, session=session):
             world_gone_at = time.monotonic()
         if time.monotonic() >= next_flush:

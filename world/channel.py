@@ -248,7 +248,7 @@ class Link:
     def send(self, k: int, item: Item, emit: Callable[[FaultEvent], None]) -> None:
         """Pass a message sent at tick ``k`` through the link's active faults."""
         self.counts["sent"] += 1
-        active = [f for f in self.faults if f.active(k)]
+        active = [f for f in self.faults if f.active(k)] if self.faults else None
         if not active:
             self.inflight.setdefault(k, []).append(item)
             return
@@ -370,9 +370,14 @@ class Channel:
     live_count: int = field(init=False, default=0)
     # (robot, tick) of the biased measurements accepted: commands answering them are tainted.
     _biased: set[tuple[str, int]] = field(init=False, default_factory=set)
+    # The same links by robot, for the per-message calls (no key to format per message).
+    _meas: dict[str, Link] = field(init=False, repr=False)
+    _cmd: dict[str, Link] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.links = {f"{d}/{r}": Link(d, r) for r in self.robots for d in ("meas", "cmd")}
+        self._meas = {r: self.links[f"meas/{r}"] for r in self.robots}
+        self._cmd = {r: self.links[f"cmd/{r}"] for r in self.robots}
 
     @classmethod
     def for_faults(
@@ -452,19 +457,19 @@ class Channel:
 
     def send_meas(self, k: int, m: Measurement) -> None:
         """The world sends the measurement of tick ``k`` to its robot."""
-        self.links[f"meas/{m.robot}"].send(k, Item(m.k, m), self.emit)
+        self._meas[m.robot].send(k, Item(m.k, m), self.emit)
 
     def deliver(self, k: int, robot: str) -> Delivery:
         """The measurement ``robot``'s agent reads at tick ``k``."""
-        return self.links[f"meas/{robot}"].receive(k, self.emit)
+        return self._meas[robot].receive(k, self.emit)
 
     def send_cmd(self, k: int, c: Command) -> None:
         """A command reached the radio at tick ``k`` (its arrival tick at the world)."""
-        self.links[f"cmd/{c.robot}"].send(k, Item(c.k, c), self.emit)
+        self._cmd[c.robot].send(k, Item(c.k, c), self.emit)
 
     def effective(self, k: int, robot: str) -> Delivery:
         """The command that takes effect on ``robot`` at tick ``k``, if a new one does."""
-        return self.links[f"cmd/{robot}"].receive(k, self.emit)
+        return self._cmd[robot].receive(k, self.emit)
 
     def accept(self, direction: str, robot: str, msg_k: int) -> None:
         """The receiver of ``direction`` accepted ``robot``'s message of tick ``msg_k``."""
@@ -474,7 +479,7 @@ class Channel:
         """The agent reads ``item``: validate it, and accept it if valid (True)."""
         if not self.validate(k, "meas", robot, item):
             return False
-        self.accept("meas", robot, item.msg_k)
+        self._meas[robot].accept(item.msg_k)
         if item.corrupted == "bias":
             self._biased.add((robot, item.msg_k))
         return True
@@ -486,7 +491,7 @@ class Channel:
             return _NO_COMMAND
         if not self.validate(k, "cmd", robot, new):
             return _REJECTED
-        self.accept("cmd", robot, new.msg_k)
+        self._cmd[robot].accept(new.msg_k)
         tainted = new.corrupted == "bias" or (robot, new.msg_k) in self._biased
         return Effective(new.payload, new.msg_k, tainted)  # type: ignore[arg-type]
 

@@ -7,11 +7,15 @@ not clamp.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Limits", "Plant", "SaturationCounts", "unicycle_rhs", "wrap_angle"]
+__all__ = ["Limits", "Plant", "SaturationCounts", "unicycle_rhs", "wrap_angle", "wrap_scalar"]
+
+_TWO_PI = 2.0 * math.pi
 
 
 @dataclass(frozen=True, slots=True)
@@ -56,12 +60,16 @@ def wrap_angle(theta: np.ndarray) -> np.ndarray:
 
     ``π − ((π − θ) mod 2π)`` maps ``−π`` to ``π``, which a plain ``remainder`` would not.
     """
-    return np.pi - np.remainder(np.pi - theta, 2.0 * np.pi)
+    return np.pi - np.remainder(np.pi - theta, _TWO_PI)
 
 
-def unicycle_rhs(
-    s: np.ndarray, a: np.ndarray, omega: np.ndarray, out: np.ndarray | None = None
-) -> np.ndarray:
+def wrap_scalar(theta: float) -> float:
+    """:func:`wrap_angle` of one float, bit for bit: Python's float ``%`` is numpy's
+    ``remainder`` (both take ``fmod`` and add the divisor when the signs differ)."""
+    return math.pi - (math.pi - theta) % _TWO_PI
+
+
+def unicycle_rhs(s: Sequence[float], a: float, omega: float) -> tuple[float, float, float, float]:
     r"""Right-hand side of the unicycle model, eq. (3) with the misprint fixed.
 
     .. math:: \dot x = v\cos\theta,\quad \dot y = v\sin\theta,\quad
@@ -69,29 +77,19 @@ def unicycle_rhs(
 
     Parameters
     ----------
-    s : ndarray, shape (N, 4)
-        States ``(x, y, θ, v)`` of N robots.
-    a, omega : ndarray, shape (N,)
-        Inputs, held constant over the step.
-    out : ndarray, shape (N, 4), optional
-        Where to write ``ṡ`` (a new array if None).
+    s : sequence of float
+        One robot's state ``(x, y, θ, v)``.
+    a, omega : float
+        Its inputs, held constant over the step.
 
     Returns
     -------
-    ndarray, shape (N, 4)
-        ``ṡ``.
+    tuple of float
+        ``ṡ``. :meth:`Plant.step` inlines this (tests/test_plant.py checks it against
+        the textbook RK4 built from this function, bit for bit).
     """
-    theta = s[:, 2]
-    v = s[:, 3]
-    # Column by column into one array: the same products as stacking four columns, without
-    # the temporaries (this runs four times per tick; docs/performance.md).
-    if out is None:
-        out = np.empty_like(s)
-    np.multiply(v, np.cos(theta), out=out[:, 0])
-    np.multiply(v, np.sin(theta), out=out[:, 1])
-    out[:, 2] = omega
-    out[:, 3] = a
-    return out
+    _, _, theta, v = s
+    return v * math.cos(theta), v * math.sin(theta), omega, a
 
 
 class Plant:
@@ -121,7 +119,6 @@ class Plant:
         self._dt = float(dt)
         n = state.shape[0]
         self._sat = np.zeros((n, 3), dtype=np.int64)
-        self._k = np.empty((4, n, 4))  # the RK4 stages, reused every step
 
     @property
     def state(self) -> np.ndarray:
@@ -138,17 +135,7 @@ class Plant:
         acc, om, sp = (int(c) for c in self._sat[index])
         return SaturationCounts(accel=acc, omega=om, speed=sp)
 
-    def saturate(self, a: np.ndarray, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Clip requested inputs to the limits and count which robots were clipped."""
-        lim = self._limits
-        # minimum(maximum(·)) is what clip computes, without np.clip's Python wrapper.
-        a_sat = np.minimum(np.maximum(a, -lim.accel), lim.accel)
-        w_sat = np.minimum(np.maximum(omega, -lim.omega), lim.omega)
-        self._sat[:, 0] += a_sat != a
-        self._sat[:, 1] += w_sat != omega
-        return a_sat, w_sat
-
-    def step(self, a: np.ndarray, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def step(self, a: Sequence[float], omega: Sequence[float]) -> tuple[list[float], list[float]]:
         """Advance every robot by one step ``dt``.
 
         The inputs are saturated, held constant over the step (zero-order hold) and
@@ -157,29 +144,61 @@ class Plant:
 
         Parameters
         ----------
-        a, omega : ndarray, shape (N,)
+        a, omega : sequence of float, length N
             Requested inputs. They must be finite; the caller validates commands.
 
         Returns
         -------
-        tuple of ndarray
+        tuple of list of float
             The applied (saturated) ``a`` and ``ω``.
         """
-        a_sat, w_sat = self.saturate(
-            np.asarray(a, dtype=np.float64), np.asarray(omega, dtype=np.float64)
-        )
-        s = self._state
+        lim = self._limits
+        amax, wmax, vmax = lim.accel, lim.omega, lim.speed
         h = self._dt
-        k1 = unicycle_rhs(s, a_sat, w_sat, self._k[0])
-        k2 = unicycle_rhs(s + (0.5 * h) * k1, a_sat, w_sat, self._k[1])
-        k3 = unicycle_rhs(s + (0.5 * h) * k2, a_sat, w_sat, self._k[2])
-        k4 = unicycle_rhs(s + h * k3, a_sat, w_sat, self._k[3])
-        new = s + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        vmax = self._limits.speed
-        v = new[:, 3]
-        clipped = np.minimum(np.maximum(v, -vmax), vmax)
-        self._sat[:, 2] += clipped != v
-        new[:, 3] = clipped
-        new[:, 2] = wrap_angle(new[:, 2])
-        self._state = new
-        return a_sat, w_sat
+        half = 0.5 * h
+        sixth = h / 6.0
+        sat = self._sat
+        a_out: list[float] = []
+        w_out: list[float] = []
+        rows: list[tuple[float, float, float, float]] = []
+        # One robot at a time in floats: on (N, 4) arrays numpy's per-call overhead costs
+        # four times this loop for 3 robots and 1.5 times for 10 (docs/performance.md).
+        for i, (x, y, th, v) in enumerate(self._state.tolist()):
+            ai = float(a[i])
+            wi = float(omega[i])
+            a_sat = min(max(ai, -amax), amax)
+            w_sat = min(max(wi, -wmax), wmax)
+            if a_sat != ai:
+                sat[i, 0] += 1
+            if w_sat != wi:
+                sat[i, 1] += 1
+            # RK4 on eq. (3) (unicycle_rhs). θ̇ = ω and v̇ = a are constant over the step,
+            # so stage j sees θ + c_j ω and v + c_j a with c = (0, h/2, h/2, h), and
+            # stages 2 and 3 coincide. Each operation is the textbook scheme's, in its
+            # order: the result is bit for bit the stage-by-stage one.
+            k1x = v * math.cos(th)
+            k1y = v * math.sin(th)
+            th2 = th + half * w_sat
+            v2 = v + half * a_sat
+            k2x = v2 * math.cos(th2)
+            k2y = v2 * math.sin(th2)
+            th4 = th + h * w_sat
+            v4 = v + h * a_sat
+            k4x = v4 * math.cos(th4)
+            k4y = v4 * math.sin(th4)
+            v_new = v + sixth * (a_sat + 2.0 * a_sat + 2.0 * a_sat + a_sat)
+            v_clip = min(max(v_new, -vmax), vmax)
+            if v_clip != v_new:
+                sat[i, 2] += 1
+            rows.append(
+                (
+                    x + sixth * (k1x + 2.0 * k2x + 2.0 * k2x + k4x),
+                    y + sixth * (k1y + 2.0 * k2y + 2.0 * k2y + k4y),
+                    wrap_scalar(th + sixth * (w_sat + 2.0 * w_sat + 2.0 * w_sat + w_sat)),
+                    v_clip,
+                )
+            )
+            a_out.append(a_sat)
+            w_out.append(w_sat)
+        self._state = np.array(rows)
+        return a_out, w_out

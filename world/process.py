@@ -69,6 +69,7 @@ from protocol.constants import (
 )
 from protocol.errors import PlatoonError, ScenarioError
 from protocol.faults import LINKS, fault_span_ticks, parse_fault
+from protocol.heap import freeze_startup_heap
 from protocol.keys import RunKeys
 from protocol.messages import Command
 from protocol.scenario import Scenario
@@ -900,6 +901,7 @@ def serve(
             server.started = True
             server.event("start", None, f"{len(server.robots)} agents present; clock {opts.clock}")
             status("running")
+            freeze_startup_heap()
             t0 = time.perf_counter()
             if opts.clock == "lockstep":
                 server.run_lockstep()

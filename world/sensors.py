@@ -61,8 +61,11 @@ class NoiseSource:
         self._spec = spec
         self._width = width
         self._rng = rng
-        self._buffer = np.zeros((0, width))
+        # One block of draws as Python floats: indexing a list per tick is cheaper than
+        # slicing and converting a numpy row (the values are the same).
+        self._rows: list[list[float]] = []
         self._next = 0
+        self._zeros = [0.0] * width
         self.active = spec.dist != "none"
         if spec.dist not in ("none", "uniform", "normal"):
             raise ValueError(f"unknown noise distribution {spec.dist!r}")
@@ -71,20 +74,21 @@ class NoiseSource:
         shape = (NOISE_BLOCK_TICKS, self._width)
         spec = self._spec
         if spec.dist == "uniform":
-            self._buffer = self._rng.uniform(spec.low, spec.high, size=shape)  # type: ignore[attr-defined]
+            block = self._rng.uniform(spec.low, spec.high, size=shape)  # type: ignore[attr-defined]
         else:
-            self._buffer = self._rng.normal(spec.mean, spec.std, size=shape)  # type: ignore[attr-defined]
+            block = self._rng.normal(spec.mean, spec.std, size=shape)  # type: ignore[attr-defined]
+        self._rows = block.tolist()
         self._next = 0
 
     def draw(self) -> list[float]:
         """Noise for one tick, as Python floats (zeros when the stream is inactive)."""
         if not self.active:
-            return [0.0] * self._width
-        if self._next >= self._buffer.shape[0]:
+            return self._zeros
+        if self._next >= len(self._rows):
             self._refill()
-        row = self._buffer[self._next]
+        row = self._rows[self._next]
         self._next += 1
-        return row.tolist()
+        return row
 
 
 @dataclass(frozen=True, slots=True)

@@ -82,7 +82,7 @@ class World:
         self.k = 0
         self.status = Status.RUNNING
         self._measured = False
-        self.last_applied: tuple[np.ndarray, np.ndarray] | None = None
+        self.last_applied: tuple[list[float], list[float]] | None = None
 
     @property
     def state(self) -> np.ndarray:
@@ -127,8 +127,8 @@ class World:
         if not self._measured:
             raise StepContractError(f"step() at tick {self.k} before measure()")
         n = len(self.robot_ids)
-        a = np.empty(n)
-        w = np.empty(n)
+        a = [0.0] * n
+        w = [0.0] * n
         for i in self._apply_order:
             rid = self.robot_ids[i]
             cmd = commands.get(rid)
