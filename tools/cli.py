@@ -45,7 +45,12 @@ from protocol.errors import (
 )
 from protocol.scenario import Scenario
 from tools.children import die_with_parent
-from tools.options import connect_option, default_endpoint, secure_option
+from tools.options import (
+    connect_option,
+    connect_timeout_option,
+    default_endpoint,
+    secure_option,
+)
 
 __all__ = ["main"]
 
@@ -429,6 +434,7 @@ def world(
 @click.argument("scenario", type=click.Path(dir_okay=False, path_type=Path), required=False)
 @click.option("--robot", required=True, help="Id of the robot this agent controls.")
 @connect_option
+@connect_timeout_option
 @secure_option
 @click.option("--run", "run_id", default=None, help="Run id [default: the only run that answers].")
 @_override_options
@@ -445,6 +451,7 @@ def agent(
     scenario: Path | None,
     robot: str,
     connect: tuple[str, ...],
+    connect_timeout_s: float,
     secure: Path | None,
     run_id: str | None,
     seed: int | None,
@@ -467,7 +474,10 @@ def agent(
         scen = None if scenario is None else _scenario_with_overrides(scenario, seed, noise_free)
         identity = None if secure is None else robot_identity(robot)
         conf = client_config(
-            list(connect) or [default_endpoint(secure)], secure=secure, identity=identity
+            list(connect) or [default_endpoint(secure)],
+            timeout_s=connect_timeout_s,
+            secure=secure,
+            identity=identity,
         )
         opts = AgentOptions(robot=robot, run=run_id, fetch_timeout_s=fetch_timeout_s)
         serve(conf, opts, scen, status=lambda word: click.echo(f"platoon-agent {robot}: {word}"))
@@ -484,6 +494,7 @@ def agent(
     help="The MCAP file to write.",
 )
 @connect_option
+@connect_timeout_option
 @secure_option
 @click.option(
     "--stats",
@@ -505,6 +516,7 @@ def record(
     run_id: str,
     output: Path,
     connect: tuple[str, ...],
+    connect_timeout_s: float,
     secure: Path | None,
     stats_path: Path | None,
     fetch_timeout_s: float,
@@ -522,7 +534,10 @@ def record(
     with bus_process_errors("record: "):
         check_run_id(run_id)
         conf = client_config(
-            list(connect) or [default_endpoint(secure)], secure=secure, identity=RECORDER
+            list(connect) or [default_endpoint(secure)],
+            timeout_s=connect_timeout_s,
+            secure=secure,
+            identity=RECORDER,
         )
         stats = run_recorder(
             conf,

@@ -48,8 +48,6 @@ __all__ = ["LaunchError", "LaunchOptions", "launch"]
 
 #: Wall time the launcher waits for children to stop after asking them to.
 STOP_GRACE_S = 5.0
-#: Wall time to wait for the world's "ready" line.
-WORLD_READY_TIMEOUT_S = 60.0
 
 
 class LaunchError(PlatoonError, RuntimeError):
@@ -294,10 +292,11 @@ class _Launcher:
             world_argv.append("--expect-recorder")
         if self.proc_faults:
             world_argv.append("--process-faults")
-        world = self.spawn("world", world_argv)
-        self.wait_for(
-            lambda: world.ready_at is not None, WORLD_READY_TIMEOUT_S, "the world to listen"
-        )
+        self.spawn("world", world_argv)
+        # The recorder and the agents start at once, not after the world listens: their
+        # imports (an agent's cvxpy above all) overlap the world's start-up, and each keeps
+        # trying to connect until the world listens (docs/performance.md, "Start-up").
+        wait = ["--connect-timeout", repr(o.startup_timeout_s)]
         if o.record:
             self.spawn(
                 "recorder",
@@ -310,6 +309,7 @@ class _Launcher:
                     str(o.out_dir / "session.mcap"),
                     "--connect",
                     self.endpoint,
+                    *wait,
                     "--stats",
                     str(o.out_dir / "recorder.json"),
                     *self._secure(),
@@ -326,6 +326,7 @@ class _Launcher:
                     robot.id,
                     "--connect",
                     self.endpoint,
+                    *wait,
                     "--run",
                     self.run_id,
                     scen,

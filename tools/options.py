@@ -7,9 +7,11 @@ from pathlib import Path
 import click
 
 __all__ = [
+    "DEFAULT_CONNECT_TIMEOUT_S",
     "DEFAULT_ENDPOINT",
     "DEFAULT_SECURE_ENDPOINT",
     "connect_option",
+    "connect_timeout_option",
     "default_endpoint",
     "secure_option",
 ]
@@ -33,6 +35,20 @@ connect_option = click.option(
     metavar="ENDPOINT",
     help=f"The world's endpoint (repeatable) [default: {DEFAULT_ENDPOINT}, "
     f"or {DEFAULT_SECURE_ENDPOINT} with --secure].",
+)
+
+#: Wall seconds a client keeps trying to reach the world's endpoint before it gives up.
+DEFAULT_CONNECT_TIMEOUT_S = 10.0
+
+#: ``--connect-timeout`` of the agent and the recorder, which may start before the world
+#: listens (``platoon run`` starts them together, so that their imports overlap).
+connect_timeout_option = click.option(
+    "--connect-timeout",
+    "connect_timeout_s",
+    type=click.FloatRange(min=0.0, min_open=True),
+    default=DEFAULT_CONNECT_TIMEOUT_S,
+    show_default=True,
+    help="Wall seconds to keep trying to reach --connect before giving up.",
 )
 
 #: ``--secure DIR`` of every bus command: mutual TLS, user/password and access control.

@@ -18,7 +18,7 @@ import zenoh
 
 from protocol.errors import PlatoonError
 from tools import security
-from tools.options import DEFAULT_ENDPOINT
+from tools.options import DEFAULT_CONNECT_TIMEOUT_S, DEFAULT_ENDPOINT
 
 __all__ = [
     "DEFAULT_ENDPOINT",
@@ -27,6 +27,10 @@ __all__ = [
     "free_loopback_endpoint",
     "hub_config",
 ]
+
+
+#: Milliseconds between a client's attempts to reach an endpoint that does not answer yet.
+CONNECT_RETRY_MS = 50
 
 
 class ConfigError(PlatoonError, ValueError):
@@ -93,7 +97,7 @@ def hub_config(
 def client_config(
     connect: Sequence[str],
     *,
-    timeout_s: float = 10.0,
+    timeout_s: float = DEFAULT_CONNECT_TIMEOUT_S,
     secure: Path | None = None,
     identity: str | None = None,
 ) -> zenoh.Config:
@@ -107,6 +111,10 @@ def client_config(
     conf.insert_json5("connect/endpoints", json.dumps(endpoints))
     conf.insert_json5("connect/timeout_ms", json.dumps(int(timeout_s * 1000)))
     conf.insert_json5("connect/exit_on_failure", "true")
+    # Zenoh's first retry would come after a second: a client started together with the
+    # world (platoon run) connects within CONNECT_RETRY_MS of the world listening.
+    retry = {"period_init_ms": CONNECT_RETRY_MS, "period_max_ms": CONNECT_RETRY_MS}
+    conf.insert_json5("connect/retry", json.dumps({**retry, "period_increase_factor": 1.0}))
     if secure is not None:
         if identity is None:
             raise ConfigError("--secure needs an identity")
