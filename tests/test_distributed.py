@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import signal
+import socket
 import subprocess
 from pathlib import Path
 from typing import Any
@@ -377,3 +378,42 @@ def test_agent_for_a_run_nobody_serves_times_out_with_status_5(tmp_path: Path) -
         agent.kill()
         world.kill()
     assert any("no world answered for run 'other'" in line for line in agent.err), agent.err
+
+
+def test_agents_started_before_their_world_connect_once_it_listens(tmp_path: Path) -> None:
+    # platoon run starts the world and the agents together (docs/performance.md): an agent
+    # that finds nothing listening keeps trying for --connect-timeout. The test holds the
+    # world's port itself until both agents have knocked on it, so each has failed to
+    # connect at least once before the world starts.
+    path = short_scenario(tmp_path, "paper-5.1-formation-case1-printed", 0.5)
+    robots = ("leader", "f1")
+    children: list[Child] = []
+    try:
+        with socket.socket() as port:
+            port.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            port.bind(("127.0.0.1", 0))
+            port.listen()
+            port.settimeout(60.0)
+            ep = f"tcp/127.0.0.1:{port.getsockname()[1]}"
+            for robot in robots:
+                argv = platoon_argv("agent", "--robot", robot, "--connect", ep)
+                children.append(Child([*argv, "--connect-timeout", "120", "--run", "early"]))
+            knocked = 0
+            while knocked < len(robots):
+                conn, _ = port.accept()  # an agent's attempt: refuse it by closing
+                conn.close()
+                knocked += 1
+        world = Child(
+            platoon_argv(
+                "world", str(path), "--listen", ep, "--run", "early", "--out", str(tmp_path)
+            )
+        )
+        children.append(world)
+        world.wait_line(": finished", RUN_TIMEOUT_S)
+        assert world.wait(30) == 0, world.err
+        for agent in children[:-1]:
+            assert agent.wait(30) == 0, agent.err
+            assert any(": done: 50 commands" in line for line in agent.out), agent.out
+    finally:
+        for child in children:
+            child.kill()

@@ -29,6 +29,19 @@ __all__ = [
 ]
 
 
+#: Batches Zenoh may queue per priority and link before a put waits (its default is 2;
+#: 16 is the most it accepts).
+TX_QUEUE_BATCHES = 16
+_PRIORITIES = (
+    "real_time",
+    "interactive_high",
+    "interactive_low",
+    "data_high",
+    "data",
+    "data_low",
+    "background",
+)
+
 #: Milliseconds between a client's attempts to reach an endpoint that does not answer yet.
 CONNECT_RETRY_MS = 50
 
@@ -42,6 +55,13 @@ def _base(mode: str) -> zenoh.Config:
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("scouting/gossip/enabled", "false")
+    # Every express message is a batch of its own, and Zenoh queues two batches per
+    # priority and link by default: the world's third measurement of a tick to the
+    # recorder's link then waited in put() for the link's TX thread (BLOCK congestion
+    # control). A deeper queue removes that wait (docs/performance.md); batches are
+    # allocated lazily, so an idle priority costs nothing.
+    sizes = {p: TX_QUEUE_BATCHES for p in _PRIORITIES}
+    conf.insert_json5("transport/link/tx/queue/size", json.dumps({"control": 2, **sizes}))
     return conf
 
 
