@@ -61,9 +61,7 @@ class NoiseSource:
         self._spec = spec
         self._width = width
         self._rng = rng
-        # One block of draws as Python floats: indexing a list per tick is cheaper than
-        # slicing and converting a numpy row (the values are the same).
-        self._rows: list[list[float]] = []
+        self._buffer = np.zeros((0, width))
         self._next = 0
         self._zeros = [0.0] * width
         self.active = spec.dist != "none"
@@ -74,21 +72,22 @@ class NoiseSource:
         shape = (NOISE_BLOCK_TICKS, self._width)
         spec = self._spec
         if spec.dist == "uniform":
-            block = self._rng.uniform(spec.low, spec.high, size=shape)  # type: ignore[attr-defined]
+            self._buffer = self._rng.uniform(spec.low, spec.high, size=shape)  # type: ignore[attr-defined]
         else:
-            block = self._rng.normal(spec.mean, spec.std, size=shape)  # type: ignore[attr-defined]
-        self._rows = block.tolist()
+            self._buffer = self._rng.normal(spec.mean, spec.std, size=shape)  # type: ignore[attr-defined]
         self._next = 0
 
     def draw(self) -> list[float]:
         """Noise for one tick, as Python floats (zeros when the stream is inactive)."""
         if not self.active:
             return self._zeros
-        if self._next >= len(self._rows):
+        if self._next >= self._buffer.shape[0]:
             self._refill()
-        row = self._rows[self._next]
+        # Row by row, not the whole block at refill: converting every robot's blocks at
+        # once took one realtime tick past its 10 ms deadline every NOISE_BLOCK_TICKS.
+        row = self._buffer[self._next]
         self._next += 1
-        return row
+        return row.tolist()
 
 
 @dataclass(frozen=True, slots=True)
