@@ -16,8 +16,8 @@ import gc
 __all__ = ["freeze_startup_heap"]
 
 
-def freeze_startup_heap() -> int:
-    """Move every object alive now out of the collector's reach; return how many.
+def freeze_startup_heap() -> None:
+    """Move every object alive now out of the collector's reach.
 
     Call it once, at the end of a process's start-up, just before its loop. The objects
     are still freed by reference counting when released; only reference cycles among
@@ -26,4 +26,3 @@ def freeze_startup_heap() -> int:
     cost tens of milliseconds of start-up in every agent).
     """
     gc.freeze()
-    return gc.get_freeze_count()

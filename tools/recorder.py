@@ -270,16 +270,14 @@ def _named(path: Path) -> Iterator[None]:
 def _take(
     rec: _Recorder, keys: RunKeys, tag: str, item: Any, session: zenoh.Session | None = None
 ) -> bool:
-    """Write one sample; True if it was the world's token disappearing."""
+    """Write one inbox item (a gains reply or a liveliness change); True if it was the
+    world's token disappearing. Data samples come through the FIFO channel (_drain)."""
     if tag == "gains_reply":
         sample = item.ok
         if sample is not None and str(sample.key_expr) not in rec.channels:
             rec.write(str(sample.key_expr), sample.payload.to_bytes())
         return False
     topic = str(item.key_expr)
-    if tag == "data":
-        rec.write(topic, item.payload.to_bytes())
-        return False
     alive = item.kind == zenoh.SampleKind.PUT
     rec.stats.liveliness.append({"key": topic, "alive": alive, "log_time": rec.last_log_time})
     rec.write(topic, liveliness_payload(rec.run, topic, alive), synthetic=True)

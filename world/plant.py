@@ -161,8 +161,9 @@ class Plant:
         a_out: list[float] = []
         w_out: list[float] = []
         rows: list[tuple[float, float, float, float]] = []
-        # One robot at a time in floats: on (N, 4) arrays numpy's per-call overhead costs
-        # four times this loop for 3 robots and 1.5 times for 10 (docs/performance.md).
+        # One robot at a time in floats: on (N, 4) arrays numpy's per-call overhead made
+        # the step 5 to 7 times slower for 3 robots and about 1.3 times for 10; with 32
+        # the arrays were twice as fast, a small part of a tick (docs/performance.md).
         for i, (x, y, th, v) in enumerate(self._state.tolist()):
             ai = float(a[i])
             wi = float(omega[i])

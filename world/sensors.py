@@ -63,7 +63,6 @@ class NoiseSource:
         self._rng = rng
         self._buffer = np.zeros((0, width))
         self._next = 0
-        self._zeros = [0.0] * width
         self.active = spec.dist != "none"
         if spec.dist not in ("none", "uniform", "normal"):
             raise ValueError(f"unknown noise distribution {spec.dist!r}")
@@ -80,7 +79,7 @@ class NoiseSource:
     def draw(self) -> list[float]:
         """Noise for one tick, as Python floats (zeros when the stream is inactive)."""
         if not self.active:
-            return self._zeros
+            return [0.0] * self._width
         if self._next >= self._buffer.shape[0]:
             self._refill()
         # Row by row, not the whole block at refill: converting every robot's blocks at
