@@ -9,12 +9,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from agents.control import FollowerLaw, LeaderLaw
-from agents.lmi import GainResult, design_from_spec, follower_noise_bound
-from agents.offsets import make_offset
-from agents.references import make_reference
-from protocol.errors import DesignError
-from protocol.scenario import Scenario
+from platoon.agents.control import FollowerLaw, LeaderLaw
+from platoon.agents.lmi import GainResult, design_from_spec, follower_noise_bound
+from platoon.agents.offsets import make_offset
+from platoon.agents.references import make_reference
+from platoon.protocol.errors import DesignError
+from platoon.protocol.scenario import Scenario
 
 __all__ = ["Controller", "build_controller"]
 

@@ -17,8 +17,8 @@ from typing import Protocol
 
 import numpy as np
 
-from protocol.errors import PlatoonDimensionError
-from protocol.messages import Command, Measurement
+from platoon.protocol.errors import PlatoonDimensionError
+from platoon.protocol.messages import Command, Measurement
 
 __all__ = [
     "FollowerLaw",

@@ -78,8 +78,8 @@ import cvxpy as cp
 import numpy as np
 import scipy.linalg
 
-from protocol.constants import DEFAULT_LMI_MARGIN, LMI_CHECK_TOLERANCE
-from protocol.errors import (
+from platoon.protocol.constants import DEFAULT_LMI_MARGIN, LMI_CHECK_TOLERANCE
+from platoon.protocol.errors import (
     DesignError,
     DesignParameterError,
     InfeasibleDesignError,

@@ -23,8 +23,8 @@ import math
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
-from agents.references import Sample, Vec2, _as_positive, _as_vec2, _spec_attr
-from protocol.errors import ScenarioError
+from platoon.agents.references import Sample, Vec2, _as_positive, _as_vec2, _spec_attr
+from platoon.protocol.errors import ScenarioError
 
 __all__ = ["Constant", "Exponential", "Offset", "make_offset"]
 

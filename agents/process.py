@@ -20,14 +20,14 @@ from typing import Any
 
 import zenoh
 
-from agents.build import Controller, build_controller
-from protocol.bus import CMD_QOS, DATA_QOS, Inbox
-from protocol.discovery import NoWorld, fetch_scenario
-from protocol.errors import PlatoonError
-from protocol.heap import freeze_startup_heap
-from protocol.keys import RunKeys, check_run_id
-from protocol.scenario import Scenario
-from protocol.wire import (
+from platoon.agents.build import Controller, build_controller
+from platoon.protocol.bus import CMD_QOS, DATA_QOS, Inbox
+from platoon.protocol.discovery import NoWorld, fetch_scenario
+from platoon.protocol.errors import PlatoonError
+from platoon.protocol.heap import freeze_startup_heap
+from platoon.protocol.keys import RunKeys, check_run_id
+from platoon.protocol.scenario import Scenario
+from platoon.protocol.wire import (
     MAX_DETAIL_CHARS,
     CmdMsg,
     EventMsg,

@@ -35,7 +35,7 @@ from typing import Protocol, TypeAlias, runtime_checkable
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from protocol.errors import PlatoonDimensionError, ScenarioError
+from platoon.protocol.errors import PlatoonDimensionError, ScenarioError
 
 __all__ = [
     "Circle",

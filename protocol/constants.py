@@ -46,7 +46,16 @@ DEFAULT_DEADLINE_S: Final[float] = 5.0  # lockstep: wall seconds to wait for a t
 DEFAULT_STARTUP_TIMEOUT_S: Final[float] = 60.0  # wall seconds to wait for every agent
 DEFAULT_HOLD_S: Final[float] = 0.5  # sim seconds to hold a lost robot's last command
 DEFAULT_POLICY: Final[str] = "hold-brake"
+#: What a robot without a fresh command gets (``hold-brake`` holds, then brakes to a stop;
+#: ``abort`` ends the run as failed): see :mod:`platoon.world.actuator`.
+POLICIES: Final[tuple[str, ...]] = ("hold-brake", "abort")
+#: The world's clocks: ``lockstep`` waits for every command, ``realtime`` ticks every dt.
+CLOCKS: Final[tuple[str, ...]] = ("lockstep", "realtime")
 
 #: Longest time a fault field (start, end, delay, jitter, lag, restart_after) may give, s:
 #: about a year of sim time, far beyond any run, and small enough to count in ticks.
 MAX_FAULT_TIME_S: Final[float] = 3.2e7
+
+#: The project's distribution name on the package index (the import name is ``platoon``;
+#: the index's ``platoon`` is another project). Versions are looked up under this name.
+DISTRIBUTION: Final[str] = "wmr-platoon"

@@ -11,10 +11,10 @@ import time
 
 import zenoh
 
-from protocol.errors import PlatoonError
-from protocol.keys import SCENARIO_ANY_RUN, RunKeys
-from protocol.scenario import Scenario, parse_scenario
-from protocol.wire import ProtocolError, decode_scenario
+from platoon.protocol.errors import PlatoonError
+from platoon.protocol.keys import SCENARIO_ANY_RUN, RunKeys
+from platoon.protocol.scenario import Scenario, parse_scenario
+from platoon.protocol.wire import ProtocolError, decode_scenario
 
 __all__ = ["DiscoveryError", "NoWorld", "fetch_scenario"]
 

@@ -11,6 +11,7 @@ rounded up to whole ticks (:func:`tick_of`); ``end`` omitted means to the end of
 
 Examples
 --------
+>>> from platoon.protocol.scenario import parse_fault
 >>> f = parse_fault({"link": "cmd", "robot": "f1", "kind": "drop", "p": 0.3})
 >>> f.kind, f.p, f.start, f.end
 ('drop', 0.3, 0.0, None)
@@ -21,12 +22,11 @@ from __future__ import annotations
 import math
 from typing import Annotated, Any, Literal, Self
 
-from pydantic import Field, Strict, TypeAdapter, ValidationError, model_validator
+from pydantic import Field, Strict, model_validator
 
-from protocol.constants import MAX_FAULT_TIME_S
-from protocol.errors import ScenarioError
-from protocol.keys import SEGMENT_PATTERN
-from protocol.schema_base import FieldError, FiniteFloat, SchemaModel
+from platoon.protocol.constants import MAX_FAULT_TIME_S
+from platoon.protocol.keys import SEGMENT_PATTERN
+from platoon.protocol.schema_base import FieldError, FiniteFloat, SchemaModel
 
 __all__ = [
     "ALL_ROBOTS",
@@ -46,7 +46,6 @@ __all__ = [
     "ProcessFault",
     "ReorderFault",
     "fault_span_ticks",
-    "parse_fault",
     "tick_of",
     "ticks_of",
 ]
@@ -240,21 +239,3 @@ LINK_KINDS: tuple[str, ...] = (
     "corrupt",
 )
 PROCESS_KINDS: tuple[str, ...] = ("kill", "freeze")
-
-_ADAPTER: TypeAdapter[Any] = TypeAdapter(Fault)
-
-
-def parse_fault(data: dict[str, Any], source: str = "fault") -> LinkFault | ProcessFault:
-    """Validate one fault given as a mapping (a live fault, or a test's).
-
-    Raises
-    ------
-    ScenarioError
-        One line naming the field and what is wrong.
-    """
-    from protocol.scenario import describe_validation_error
-
-    try:
-        return _ADAPTER.validate_python(data)
-    except ValidationError as exc:
-        raise ScenarioError(describe_validation_error(source, exc, data)) from None

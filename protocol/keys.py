@@ -31,7 +31,7 @@ import re
 from dataclasses import dataclass
 from typing import Final
 
-from protocol.errors import PlatoonError
+from platoon.protocol.errors import PlatoonError
 
 __all__ = [
     "PREFIX",

@@ -46,13 +46,14 @@ from pydantic import (
     BaseModel,
     Field,
     Strict,
+    TypeAdapter,
     ValidationError,
     ValidationInfo,
     field_validator,
     model_validator,
 )
 
-from protocol.constants import (
+from platoon.protocol.constants import (
     DEFAULT_ACCEL_LIMIT,
     DEFAULT_LMI_MARGIN,
     DEFAULT_OMEGA_LIMIT,
@@ -62,27 +63,29 @@ from protocol.constants import (
     NORMAL_NOISE_SIGMAS,
     SCENARIO_SCHEMA_VERSION,
 )
-from protocol.errors import ScenarioError
-from protocol.faults import (
+from platoon.protocol.errors import ScenarioError
+from platoon.protocol.faults import (
     ALL_ROBOTS,
     LINK_KINDS,
     PROCESS_KINDS,
     Fault,
+    LinkFault,
+    ProcessFault,
     fault_span_ticks,
     tick_of,
 )
-from protocol.keys import SEGMENT_PATTERN
-from protocol.schema_base import CONTEXT_TOML as _CONTEXT_TOML
-from protocol.schema_base import FieldError as _FieldError
-from protocol.schema_base import (
+from platoon.protocol.keys import SEGMENT_PATTERN
+from platoon.protocol.schema_base import CONTEXT_TOML as _CONTEXT_TOML
+from platoon.protocol.schema_base import FieldError as _FieldError
+from platoon.protocol.schema_base import (
     FiniteFloat,
     NonNegativeFloat,
     PositiveFloat,
     Row4,
     Vec2,
 )
-from protocol.schema_base import SchemaModel as _Model
-from protocol.schema_base import reject_python_names as _reject_python_names
+from platoon.protocol.schema_base import SchemaModel as _Model
+from platoon.protocol.schema_base import reject_python_names as _reject_python_names
 
 __all__ = [
     "ROBOT_ID_PATTERN",
@@ -111,6 +114,8 @@ __all__ = [
     "WaypointsRef",
     "describe_validation_error",
     "load_scenario",
+    "parse_design",
+    "parse_fault",
     "parse_scenario",
 ]
 
@@ -1053,7 +1058,9 @@ def _format_loc(loc: tuple[int | str, ...], data: object) -> str:
     prev: int | str | None = None
     node: object = data
     for item in loc:
-        if isinstance(item, str) and item in _UNION_TAGS and prev in _UNION_FIELDS:
+        # A design or fault validated on its own (parse_design) starts with its tag.
+        top = prev is None and not parts
+        if isinstance(item, str) and item in _UNION_TAGS and (prev in _UNION_FIELDS or top):
             prev = item
             continue  # the tag of a discriminated union, not a key of the file
         in_fault = prev is None or (isinstance(prev, int) and parts[:1] == [f"fault[{prev}]"])
@@ -1159,6 +1166,41 @@ def describe_validation_error(source: str, exc: ValidationError, data: object) -
     if more:
         line += f" (and {more} more error{'s' if more > 1 else ''})"
     return line.replace("\n", " ")
+
+
+_FAULT_ADAPTER: TypeAdapter[Any] = TypeAdapter(Fault)
+
+
+def parse_fault(data: dict[str, Any], source: str = "fault") -> LinkFault | ProcessFault:
+    """Validate one fault given as a mapping (a live fault, or a test's).
+
+    Raises
+    ------
+    ScenarioError
+        One line naming the field and what is wrong.
+    """
+    try:
+        return _FAULT_ADAPTER.validate_python(data)
+    except ValidationError as exc:
+        raise ScenarioError(describe_validation_error(source, exc, data)) from None
+
+
+_DESIGN_ADAPTER: TypeAdapter[Any] = TypeAdapter(Design)
+
+
+def parse_design(data: dict[str, Any], source: str = "design") -> Design:
+    """Validate one design spec given as a mapping, as a robot's ``design`` table is.
+
+    Raises
+    ------
+    ScenarioError
+        One line naming the field and what is wrong.
+    """
+    try:
+        design: Design = _DESIGN_ADAPTER.validate_python(data)
+    except ValidationError as exc:
+        raise ScenarioError(describe_validation_error(source, exc, data)) from None
+    return design
 
 
 def parse_scenario(text: str, source: str = "<string>") -> Scenario:

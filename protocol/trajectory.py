@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from protocol.scenario import Scenario
+from platoon.protocol.scenario import Scenario
 
 __all__ = ["Trajectory"]
 

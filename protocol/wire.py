@@ -22,8 +22,8 @@ from typing import Any, Final
 
 import msgpack
 
-from protocol.errors import PlatoonError
-from protocol.messages import Command, Measurement
+from platoon.protocol.errors import PlatoonError
+from platoon.protocol.messages import Command, Measurement
 
 __all__ = [
     "MAX_DETAIL_CHARS",

@@ -14,8 +14,8 @@ from typing import Any
 
 import msgpack
 
-from protocol.messages import Command, Measurement
-from protocol.wire import (
+from platoon.protocol.messages import Command, Measurement
+from platoon.protocol.wire import (
     MAX_PAYLOAD_BYTES,
     CmdMsg,
     EventMsg,

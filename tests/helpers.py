@@ -6,7 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from protocol.scenario import Scenario, load_scenario
+from platoon.protocol.scenario import Scenario, load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = ROOT / "scenarios"
@@ -126,9 +126,9 @@ class BusProbe:
     def __init__(self, endpoint: str, run: str) -> None:
         import zenoh
 
-        from protocol.bus import Inbox
-        from protocol.keys import RunKeys
-        from tools.zconfig import client_config
+        from platoon.protocol.bus import Inbox
+        from platoon.protocol.keys import RunKeys
+        from platoon.tools.bus.config import client_config
 
         self.keys = RunKeys(run)
         self.run = run
@@ -155,7 +155,7 @@ class BusProbe:
         """Wait until ``predicate(tag, decoded)`` is true for some message; return it."""
         import time
 
-        from protocol.wire import ProtocolError, decode_event, decode_state
+        from platoon.protocol.wire import ProtocolError, decode_event, decode_state
 
         deadline = time.monotonic() + timeout
         while True:

@@ -11,8 +11,9 @@ from pathlib import Path
 
 from helpers import run_cli
 
-from protocol.scenario import load_scenario
-from tools.bench import QUICK, chain_scenario
+from platoon.protocol.scenario import load_scenario
+from platoon.tools.bench.chain import chain_scenario
+from platoon.tools.bench.runner import QUICK
 
 
 def test_the_bench_chain_is_a_chain_of_n_robots(tmp_path: Path) -> None:

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 from helpers import scenario
 
-from protocol.scenario import Scenario
-from tools.reference import RunResult, run_in_process
-from tools.run_cmd import summarise_in_process
-from tools.summary import DesignInfo, checks_for_robot
+from platoon.protocol.scenario import Scenario
+from platoon.tools.inprocess import RunResult, run_in_process
+from platoon.tools.report.summary import DesignInfo, checks_for_robot
+from platoon.tools.runner import summarise_in_process
 
 
 def _short(scn: Scenario, duration: float) -> Scenario:

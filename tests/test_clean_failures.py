@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 from helpers import Child, platoon_argv, run_cli, short_scenario
 
-from tools.zconfig import free_loopback_endpoint
+from platoon.tools.bus.config import free_loopback_endpoint
 
 CASE2 = "paper-5.2-formation-case2-printed"
 ROBOTS = ("leader", "f1", "f2")

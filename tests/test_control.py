@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from agents.control import FollowerLaw, LeaderLaw, cartesian_to_unicycle, effective_speed
-from agents.offsets import Constant
-from agents.references import Ramp
-from protocol.errors import PlatoonDimensionError
-from protocol.messages import Measurement
+from platoon.agents.control import FollowerLaw, LeaderLaw, cartesian_to_unicycle, effective_speed
+from platoon.agents.offsets import Constant
+from platoon.agents.references import Ramp
+from platoon.protocol.errors import PlatoonDimensionError
+from platoon.protocol.messages import Measurement
 
 K = np.array([[-1.0, 0.0, -1.5, 0.0], [0.0, -1.0, 0.0, -1.5]])
 

@@ -14,11 +14,11 @@ import psutil
 import pytest
 from helpers import BusProbe, Child, platoon_argv, short_scenario
 
-from protocol.scenario import load_scenario
-from protocol.trajectory import Trajectory
-from tools.reference import run_in_process
-from tools.run_cmd import summarise_in_process
-from tools.zconfig import free_loopback_endpoint
+from platoon.protocol.scenario import load_scenario
+from platoon.protocol.trajectory import Trajectory
+from platoon.tools.bus.config import free_loopback_endpoint
+from platoon.tools.inprocess import run_in_process
+from platoon.tools.runner import summarise_in_process
 
 #: Bound on one distributed run in these tests.
 RUN_TIMEOUT_S = 240
@@ -301,7 +301,7 @@ def endpoint_when_up(launcher: Child, endpoint: str) -> str:
 
     import zenoh
 
-    from tools.zconfig import client_config
+    from platoon.tools.bus.config import client_config
 
     deadline = time.monotonic() + 60
     while True:

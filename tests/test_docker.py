@@ -7,6 +7,7 @@ world's endpoint, and the recorder must write into the volume.
 
 from __future__ import annotations
 
+import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -15,8 +16,8 @@ import pytest
 import yaml
 from helpers import ROOT, run_cli
 
-from protocol.scenario import load_scenario
-from tools.cli import cli
+from platoon.protocol.scenario import load_scenario
+from platoon.tools.cli import cli
 
 COMPOSE = ROOT / "docker" / "compose.yaml"
 DOCKERFILE = ROOT / "docker" / "Dockerfile"
@@ -96,7 +97,11 @@ def test_the_recorder_and_the_world_write_into_the_volume(
 def test_the_dockerfile_installs_the_project_and_runs_platoon() -> None:
     text = DOCKERFILE.read_text()
     assert 'ENTRYPOINT ["platoon"]' in text
-    for package in ("protocol/", "world/", "agents/", "tools/", "scenarios/"):
-        assert f"COPY {package} {package}" in text
+    # Every folder the package is built from (pyproject's package-dir), and the scenarios.
+    package_dir = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"][
+        "package-dir"
+    ]
+    for folder in (*package_dir.values(), "scenarios"):
+        assert f"COPY {folder}/ {folder}/" in text, folder
     assert "pip install ." in text
     assert "VOLUME /data" in text

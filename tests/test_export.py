@@ -23,10 +23,11 @@ from helpers import platoon_argv, short_scenario
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from protocol import wire
-from protocol.trajectory import Trajectory
-from tools import export
-from tools.logfile import LogFile, open_log
+from platoon.protocol import wire
+from platoon.protocol.trajectory import Trajectory
+from platoon.tools.commands.export import command as export_command
+from platoon.tools.log import export
+from platoon.tools.log.reader import LogFile, open_log
 
 RUN_TIMEOUT_S = 240
 ROBOTS = ("leader", "f1", "f2")
@@ -203,7 +204,7 @@ def test_json_mcap_validates_and_carries_poses(
     recording: Path, log: LogFile, traj: Trajectory
 ) -> None:
     out = recording / "session-json.mcap"
-    res = CliRunner().invoke(export.command, [str(recording / "session.mcap"), "--format", "json"])
+    res = CliRunner().invoke(export_command, [str(recording / "session.mcap"), "--format", "json"])
     assert res.exit_code == 0, res.output
     assert res.stderr == ""
     assert f"{traj.ticks + 1} ticks of poses" in _one_line(res.stdout)
@@ -403,7 +404,7 @@ def test_salvaged_file_exports_with_a_note(recording: Path, tmp_path: Path) -> N
     assert not salvaged.complete and len(salvaged.messages) > 1000
     counts = Counter(m.topic for m in salvaged.messages)
 
-    res = CliRunner().invoke(export.command, [str(cut), "--format", "csv"])
+    res = CliRunner().invoke(export_command, [str(cut), "--format", "csv"])
     assert res.exit_code == 0, res.output
     assert "salvaged" in _one_line(res.stderr) and res.stderr.startswith("platoon: note:")
     _one_line(res.stdout)
@@ -411,7 +412,7 @@ def test_salvaged_file_exports_with_a_note(recording: Path, tmp_path: Path) -> N
         _, rows = _read_csv(tmp_path / "cut-csv" / (_rel(topic).replace("/", "__") + ".csv"))
         assert len(rows) == n
 
-    res = CliRunner().invoke(export.command, [str(cut), "--format", "json"])
+    res = CliRunner().invoke(export_command, [str(cut), "--format", "json"])
     assert res.exit_code == 0, res.output
     assert "salvaged" in _one_line(res.stderr)
     with (tmp_path / "cut-json.mcap").open("rb") as f:
@@ -428,7 +429,7 @@ def test_any_cut_exports_or_fails_in_one_line(recording: Path, tmp_path: Path) -
     cut = tmp_path / "cut.mcap"
     for i, size in enumerate(range(3, len(data), max(1, len(data) // 9))):
         cut.write_bytes(data[:size])
-        res = CliRunner().invoke(export.command, [str(cut), "--format", "csv", "--force"])
+        res = CliRunner().invoke(export_command, [str(cut), "--format", "csv", "--force"])
         assert res.exit_code in (0, 2), (size, res.exception)
         if res.exit_code == 2:
             assert _one_line(res.stderr).startswith("platoon: error: export:"), size
@@ -466,7 +467,7 @@ def test_bad_input_is_one_line_and_exit_2(recording: Path, tmp_path: Path) -> No
         w.finish()
     for bad in (text, short, corrupt, foreign, tmp_path):
         for fmt in ("csv", "json"):
-            res = CliRunner().invoke(export.command, [str(bad), "--format", fmt])
+            res = CliRunner().invoke(export_command, [str(bad), "--format", fmt])
             assert res.exit_code == 2, (bad, res.output, res.exception)
             assert _one_line(res.stderr).startswith("platoon: error: export: "), bad
             assert res.stdout == ""
@@ -475,18 +476,18 @@ def test_bad_input_is_one_line_and_exit_2(recording: Path, tmp_path: Path) -> No
     src = recording / "session.mcap"
     out = tmp_path / "o.mcap"
     out.write_bytes(b"old")
-    res = CliRunner().invoke(export.command, [str(src), "--format", "json", "-o", str(out)])
+    res = CliRunner().invoke(export_command, [str(src), "--format", "json", "-o", str(out)])
     assert res.exit_code == 2 and "--force" in _one_line(res.stderr)
     res = CliRunner().invoke(
-        export.command, [str(src), "--format", "json", "-o", str(src), "--force"]
+        export_command, [str(src), "--format", "json", "-o", str(src), "--force"]
     )
     assert res.exit_code == 2 and "input" in _one_line(res.stderr)
     assert src.read_bytes()[:8] == b"\x89MCAP0\r\n"
-    res = CliRunner().invoke(export.command, [str(src), "--format", "csv", "-o", f"{src}/x/y"])
+    res = CliRunner().invoke(export_command, [str(src), "--format", "csv", "-o", f"{src}/x/y"])
     assert res.exit_code == 2 and "is not a directory" in _one_line(res.stderr)
     # An output that cannot be written (even by root): exit 4, one line.
     args = [str(src), "--format", "json", "-o", "/proc/self/platoon-export.mcap"]
-    res = CliRunner().invoke(export.command, args)
+    res = CliRunner().invoke(export_command, args)
     assert res.exit_code == 4 and _one_line(res.stderr).startswith("platoon: error: export: ")
 
 
@@ -516,7 +517,7 @@ def test_undecodable_payloads_are_kept(log: LogFile, tmp_path: Path) -> None:
             w.add_message(channel_id=ids[topic], log_time=i, publish_time=100 + i, data=data)
         w.finish()
 
-    res = CliRunner().invoke(export.command, [str(path), "--format", "csv"])
+    res = CliRunner().invoke(export_command, [str(path), "--format", "csv"])
     assert res.exit_code == 0, res.output
     assert f"1 of {1 + len(bad_payloads)} messages" in res.stdout
     _, rows = _read_csv(tmp_path / "crafted-csv" / "undecodable.csv")
@@ -527,7 +528,7 @@ def test_undecodable_payloads_are_kept(log: LogFile, tmp_path: Path) -> None:
     _, states = _read_csv(tmp_path / "crafted-csv" / "state__leader.csv")
     assert len(states) == 1
 
-    res = CliRunner().invoke(export.command, [str(path), "--format", "json"])
+    res = CliRunner().invoke(export_command, [str(path), "--format", "json"])
     assert res.exit_code == 0, res.output
     with (tmp_path / "crafted-json.mcap").open("rb") as f:
         found = []

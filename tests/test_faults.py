@@ -16,15 +16,15 @@ import numpy as np
 import pytest
 from helpers import SCENARIOS, short_scenario
 
-from protocol.errors import ScenarioError
-from protocol.faults import parse_fault, tick_of, ticks_of
-from protocol.messages import Command, Measurement
-from protocol.scenario import load_scenario, parse_scenario
-from protocol.trajectory import FALLBACK_BRAKE, FALLBACK_HOLD, FALLBACK_NONE
-from tools.reference import run_in_process
-from world.actuator import Actuator, PolicyAbort
-from world.channel import Channel, FaultEvent
-from world.schedule import process_actions
+from platoon.protocol.errors import ScenarioError
+from platoon.protocol.faults import tick_of, ticks_of
+from platoon.protocol.messages import Command, Measurement
+from platoon.protocol.scenario import load_scenario, parse_fault, parse_scenario
+from platoon.protocol.trajectory import FALLBACK_BRAKE, FALLBACK_HOLD, FALLBACK_NONE
+from platoon.tools.inprocess import run_in_process
+from platoon.world.actuator import Actuator, PolicyAbort
+from platoon.world.channel import Channel, FaultEvent
+from platoon.world.schedule import process_actions
 
 DT = 0.01
 ROBOTS = ("leader", "f1", "f2")

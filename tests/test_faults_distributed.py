@@ -16,14 +16,14 @@ from helpers import Child, platoon_argv, short_scenario
 from test_distributed import _strip_timing
 from test_faults import ALL_LINK_FAULTS
 
-from protocol.scenario import load_scenario
-from protocol.trajectory import FALLBACK_BRAKE, Trajectory
-from tools.fault_cmd import request_fault
-from tools.logfile import open_log
-from tools.logrun import load_run
-from tools.reference import run_in_process
-from tools.run_cmd import summarise_in_process
-from tools.zconfig import client_config, free_loopback_endpoint
+from platoon.protocol.scenario import load_scenario
+from platoon.protocol.trajectory import FALLBACK_BRAKE, Trajectory
+from platoon.tools.bus.config import client_config, free_loopback_endpoint
+from platoon.tools.bus.live_faults import request_fault
+from platoon.tools.inprocess import run_in_process
+from platoon.tools.log.reader import open_log
+from platoon.tools.log.session import load_run
+from platoon.tools.runner import summarise_in_process
 
 RUN_TIMEOUT_S = 240
 

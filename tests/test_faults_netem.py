@@ -32,9 +32,9 @@ import pytest
 from helpers import Child, platoon_argv, short_scenario
 from netns import TwoHosts, make_two_hosts, unavailable_reason
 
-from protocol.scenario import load_scenario
-from protocol.trajectory import Trajectory
-from tools.reference import fill_true_errors
+from platoon.protocol.scenario import load_scenario
+from platoon.protocol.trajectory import Trajectory
+from platoon.tools.inprocess import fill_true_errors
 
 _REASON = unavailable_reason()
 pytestmark = pytest.mark.skipif(

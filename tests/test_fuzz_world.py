@@ -25,10 +25,10 @@ from fuzz import (
 )
 from helpers import BusProbe, Child, platoon_argv, short_scenario
 
-from protocol.bus import DATA_QOS
-from protocol.scenario import load_scenario
-from protocol.trajectory import Trajectory
-from protocol.wire import (
+from platoon.protocol.bus import DATA_QOS
+from platoon.protocol.scenario import load_scenario
+from platoon.protocol.trajectory import Trajectory
+from platoon.protocol.wire import (
     ProtocolError,
     decode_cmd,
     decode_event,
@@ -36,8 +36,8 @@ from protocol.wire import (
     decode_gains,
     decode_meas,
 )
-from tools.reference import run_in_process
-from tools.zconfig import free_loopback_endpoint
+from platoon.tools.bus.config import free_loopback_endpoint
+from platoon.tools.inprocess import run_in_process
 
 RUN = "fuzz"
 FUTURE = 10**15

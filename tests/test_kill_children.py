@@ -16,7 +16,7 @@ import pytest
 from helpers import BusProbe, Child, platoon_argv, short_scenario
 from test_distributed import endpoint_when_up
 
-from tools.zconfig import free_loopback_endpoint
+from platoon.tools.bus.config import free_loopback_endpoint
 
 #: What `platoon run` must end with when that child dies mid-run (docs/cli.md).
 CASES = {

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from agents import lmi
-from agents.lmi import (
+from platoon.agents import lmi
+from platoon.agents.lmi import (
     Certificate,
     GainResult,
     as_matrix,
@@ -30,7 +30,7 @@ from agents.lmi import (
     gain_from_lyapunov,
     verify_gain,
 )
-from protocol.errors import DesignError, InfeasibleDesignError, PlatoonDimensionError
+from platoon.protocol.errors import DesignError, InfeasibleDesignError, PlatoonDimensionError
 
 # Model written out again, independently of the module under test (theory.md §3).
 A = np.array([[0, 0, 1, 0], [0, 0, 0, 1], [0, 0, 0, 0], [0, 0, 0, 0]], dtype=float)

@@ -7,11 +7,11 @@ from pathlib import Path
 import pytest
 from helpers import scenario
 
-from protocol.bus import Inbox
-from protocol.messages import Measurement
-from protocol.wire import MeasMsg, encode
-from tools.logfile import LogError, open_log
-from tools.recorder import _Recorder
+from platoon.protocol.bus import Inbox
+from platoon.protocol.messages import Measurement
+from platoon.protocol.wire import MeasMsg, encode
+from platoon.tools.log.reader import LogError, open_log
+from platoon.tools.log.recorder import _Recorder
 
 
 def _write_log(path: Path, ticks: int, flush_every: int) -> None:

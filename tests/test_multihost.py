@@ -10,9 +10,9 @@ import pytest
 from helpers import Child, platoon_argv, short_scenario
 from netns import TwoHosts, make_two_hosts, unavailable_reason
 
-from protocol.scenario import load_scenario
-from protocol.trajectory import Trajectory
-from tools.reference import run_in_process
+from platoon.protocol.scenario import load_scenario
+from platoon.protocol.trajectory import Trajectory
+from platoon.tools.inprocess import run_in_process
 
 _REASON = unavailable_reason()
 pytestmark = pytest.mark.skipif(_REASON is not None, reason=f"multi-host test skipped: {_REASON}")

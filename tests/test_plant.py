@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from world.plant import Limits, Plant, unicycle_rhs, wrap_angle, wrap_scalar
+from platoon.world.plant import Limits, Plant, unicycle_rhs, wrap_angle, wrap_scalar
 
 WIDE = Limits(accel=10.0, omega=10.0, speed=10.0)
 

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
-from protocol.trajectory import Trajectory
-from tools import plots
-from tools.plots import make_plots
+from platoon.protocol.trajectory import Trajectory
+from platoon.tools.report import plots
+from platoon.tools.report.plots import make_plots
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 ALL_FILES = (

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 from helpers import BusProbe, Child, platoon_argv, short_scenario
 
-from protocol.trajectory import Trajectory
-from tools.logfile import open_log
-from tools.logrun import load_run
-from tools.regress import regress
-from tools.zconfig import free_loopback_endpoint
+from platoon.protocol.trajectory import Trajectory
+from platoon.tools.bus.config import free_loopback_endpoint
+from platoon.tools.log.reader import open_log
+from platoon.tools.log.regression import regress
+from platoon.tools.log.session import load_run
 
 RUN_TIMEOUT_S = 240
 
@@ -108,7 +108,7 @@ def test_regression_replay_matches_and_catches_a_changed_gain(
     log = open_log(mcap)
     changed = tmp_path / "changed.toml"
     changed.write_text(log.scenario_text.replace("-1.6724", "-1.6725"))
-    from protocol.scenario import load_scenario
+    from platoon.protocol.scenario import load_scenario
 
     scn = load_scenario(changed)
     for in_process in (True, False):

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from helpers import scenario
 
-from protocol.scenario import Scenario
-from tools.reference import run_in_process
-from tools.run_cmd import summarise_in_process
+from platoon.protocol.scenario import Scenario
+from platoon.tools.inprocess import run_in_process
+from platoon.tools.runner import summarise_in_process
 
 
 def _summary(scn: Scenario) -> dict[str, Any]:

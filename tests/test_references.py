@@ -15,8 +15,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from agents.offsets import Constant, Exponential, Offset, make_offset
-from agents.references import (
+from platoon.agents.offsets import Constant, Exponential, Offset, make_offset
+from platoon.agents.references import (
     Circle,
     Lemniscate,
     Ramp,
@@ -24,7 +24,7 @@ from agents.references import (
     Waypoints,
     make_reference,
 )
-from protocol.errors import PlatoonDimensionError, ScenarioError
+from platoon.protocol.errors import PlatoonDimensionError, ScenarioError
 
 # Central-difference step. The truncation error is about H²/6·|p'''| (≲ 1e-7 for the
 # curves below) and the round-off about 1e-16·|p|/H (≲ 1e-10).

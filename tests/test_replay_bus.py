@@ -23,10 +23,10 @@ import pytest
 import zenoh
 from helpers import Child, platoon_argv, short_scenario
 
-from protocol.bus import Inbox
-from protocol.wire import decode_event, decode_state
-from tools.logfile import open_log
-from tools.zconfig import client_config, free_loopback_endpoint, hub_config
+from platoon.protocol.bus import Inbox
+from platoon.protocol.wire import decode_event, decode_state
+from platoon.tools.bus.config import client_config, free_loopback_endpoint, hub_config
+from platoon.tools.log.reader import open_log
 
 #: Bound on the recording run.
 RECORD_TIMEOUT_S = 120

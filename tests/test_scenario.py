@@ -9,17 +9,17 @@ from pathlib import Path
 import pydantic
 import pytest
 
-from agents.offsets import make_offset
-from agents.references import make_reference
-from protocol.constants import (
+from platoon.agents.offsets import make_offset
+from platoon.agents.references import make_reference
+from platoon.protocol.constants import (
     DEFAULT_ACCEL_LIMIT,
     DEFAULT_LMI_MARGIN,
     DEFAULT_RHO,
     DEFAULT_V_MIN,
     NORMAL_NOISE_SIGMAS,
 )
-from protocol.errors import PlatoonError, ScenarioError
-from protocol.scenario import (
+from platoon.protocol.errors import PlatoonError, ScenarioError
+from platoon.protocol.scenario import (
     CircleRef,
     ConstantOffset,
     ExponentialOffset,

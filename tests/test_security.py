@@ -22,16 +22,16 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 from fuzz import malformed, rejected_by, valid_cmd, valid_gains
 from helpers import Child, platoon_argv, run_cli, short_scenario
 
-from protocol.bus import CMD_QOS, DATA_QOS, MEAS_QOS
-from protocol.keys import RunKeys
-from protocol.messages import Command, Measurement
-from protocol.scenario import load_scenario
-from protocol.trajectory import Trajectory
-from protocol.wire import CmdMsg, EventMsg, MeasMsg, decode_cmd, decode_event, encode
-from tools.certs import generate
-from tools.fault_cmd import request_fault
-from tools.reference import run_in_process
-from tools.security import (
+from platoon.protocol.bus import CMD_QOS, DATA_QOS, MEAS_QOS
+from platoon.protocol.keys import RunKeys
+from platoon.protocol.messages import Command, Measurement
+from platoon.protocol.scenario import load_scenario
+from platoon.protocol.trajectory import Trajectory
+from platoon.protocol.wire import CmdMsg, EventMsg, MeasMsg, decode_cmd, decode_event, encode
+from platoon.tools.bus.certs import generate
+from platoon.tools.bus.config import ConfigError, client_config, free_loopback_endpoint, hub_config
+from platoon.tools.bus.live_faults import request_fault
+from platoon.tools.bus.security import (
     CA_CERT,
     CERT,
     KEY,
@@ -44,7 +44,7 @@ from tools.security import (
     acl_rules,
     load_identity,
 )
-from tools.zconfig import ConfigError, client_config, free_loopback_endpoint, hub_config
+from platoon.tools.inprocess import run_in_process
 
 ROBOTS = ("leader", "f1", "f2")
 RUN = "sec"

@@ -20,8 +20,8 @@ import msgpack
 import pytest
 import zenoh
 
-from protocol.errors import PlatoonError
-from protocol.keys import (
+from platoon.protocol.errors import PlatoonError
+from platoon.protocol.keys import (
     PREFIX,
     RUN_ID_PATTERN,
     SCENARIO_ANY_RUN,
@@ -29,8 +29,8 @@ from protocol.keys import (
     RunKeys,
     check_run_id,
 )
-from protocol.messages import Command, Measurement
-from protocol.wire import (
+from platoon.protocol.messages import Command, Measurement
+from platoon.protocol.wire import (
     MAX_PAYLOAD_BYTES,
     WIRE_SCHEMA,
     CmdMsg,

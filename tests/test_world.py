@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from protocol.errors import StepContractError
-from protocol.messages import Command
-from protocol.scenario import Scenario, load_scenario
-from world.world import Status, World
+from platoon.protocol.errors import StepContractError
+from platoon.protocol.messages import Command
+from platoon.protocol.scenario import Scenario, load_scenario
+from platoon.world.world import Status, World
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 
@@ -128,7 +128,7 @@ offset = { kind = "constant", value = [0.0, -1.0] }
 design = { method = "gain", K = [[-1.0, 0.0, -1.5, 0.0], [0.0, -1.0, 0.0, -1.5]] }
 """
     )
-    from protocol.scenario import parse_scenario
+    from platoon.protocol.scenario import parse_scenario
 
     bigger = parse_scenario(text, "bigger.toml")
     a = _noise(case2, 30)

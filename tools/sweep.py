@@ -18,7 +18,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 import statistics
 from collections.abc import Iterable
 from concurrent.futures import ProcessPoolExecutor
@@ -28,12 +27,23 @@ from pathlib import Path
 from typing import Any
 
 import click
+from rich.table import Table
 
-from protocol.errors import PlatoonError, ScenarioError
-from protocol.faults import LINK_KINDS, LINKS
-from protocol.scenario import Scenario, load_scenario, parse_scenario
+from platoon.protocol.scenario import Scenario, load_scenario, parse_scenario
+from platoon.tools.console import wide_console
+from platoon.tools.runner import json_safe
 
-__all__ = ["SWEPT_PARAMETER", "SweepPoint", "command", "run_sweep", "summarise"]
+__all__ = [
+    "DEFAULT_TOLERANCE",
+    "SWEPT_PARAMETER",
+    "SweepPoint",
+    "parse_set",
+    "parse_values",
+    "print_sweep",
+    "run_sweep",
+    "summarise",
+    "write_sweep",
+]
 
 #: The parameter a sweep varies by default, per fault kind.
 SWEPT_PARAMETER = {
@@ -106,7 +116,7 @@ _WORKER: dict[str, Any] = {}
 
 
 def _init_worker(path: str) -> None:
-    from agents.build import build_controller
+    from platoon.agents.build import build_controller
 
     base = load_scenario(path)
     _WORKER["base"] = base
@@ -114,8 +124,8 @@ def _init_worker(path: str) -> None:
 
 
 def _run_one(fault: dict[str, Any], value: float, seed: int, tol: float) -> SweepPoint:
-    from tools.reference import run_in_process
-    from tools.run_cmd import summarise_in_process
+    from platoon.tools.inprocess import run_in_process
+    from platoon.tools.runner import summarise_in_process
 
     scn = swept_scenario(_WORKER["base"], fault, seed)
     result = run_in_process(scn, controllers=_WORKER["controllers"])
@@ -174,7 +184,7 @@ def _run_distributed(
     tol: float,
     out: Path,
 ) -> SweepPoint:
-    from tools.launcher import LaunchOptions, launch
+    from platoon.tools.launch.launcher import LaunchOptions, launch
 
     run_dir = out / "runs" / f"{value:g}-seed{seed}"
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -250,7 +260,7 @@ def plot_sweep(
     fig.savefig(path)
 
 
-def _parse_values(text: str) -> list[float]:
+def parse_values(text: str) -> list[float]:
     try:
         values = [float(v) for v in text.split(",") if v.strip()]
     except ValueError:
@@ -260,7 +270,7 @@ def _parse_values(text: str) -> list[float]:
     return values
 
 
-def _parse_set(items: tuple[str, ...]) -> dict[str, Any]:
+def parse_set(items: tuple[str, ...]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for item in items:
         key, sep, raw = item.partition("=")
@@ -273,86 +283,23 @@ def _parse_set(items: tuple[str, ...]) -> dict[str, Any]:
     return out
 
 
-@click.command("sweep")
-@click.argument("scenario", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--link", type=click.Choice(LINKS), required=True, help="Which direction.")
-@click.option(
-    "--kind", type=click.Choice([k for k in LINK_KINDS if k in SWEPT_PARAMETER]), required=True
-)
-@click.option("--values", "values_text", required=True, help="Comma-separated fault strengths.")
-@click.option("--param", default=None, help="The parameter swept [default: p, or delay].")
-@click.option("--robot", default="*", show_default=True, help="Robot id, or '*' for all.")
-@click.option("--set", "fixed", multiple=True, metavar="KEY=VALUE", help="Other fault fields.")
-@click.option("--seeds", type=click.IntRange(min=1), default=5, show_default=True)
-@click.option(
-    "--tolerance",
-    type=click.FloatRange(min=0.0, min_open=True),
-    default=DEFAULT_TOLERANCE,
-    show_default=True,
-    help="Converged: steady-state formation error at most this, m.",
-)
-@click.option("--jobs", type=click.IntRange(min=1), default=None, help="Worker processes.")
-@click.option("--distributed", is_flag=True, help="Run each point with `platoon run`.")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None)
-@click.option("--no-plots", is_flag=True, help="Skip sweep.png.")
-def command(
-    scenario: Path,
-    link: str,
-    kind: str,
-    values_text: str,
-    param: str | None,
-    robot: str,
-    fixed: tuple[str, ...],
-    seeds: int,
+def write_sweep(
+    base: Scenario,
+    fault: dict[str, Any],
+    param: str,
+    values: list[float],
+    seed_list: list[int],
+    points: list[SweepPoint],
+    out: Path,
+    *,
     tolerance: float,
-    jobs: int | None,
     distributed: bool,
-    out_dir: Path | None,
-    no_plots: bool,
-) -> None:
-    """Run SCENARIO over a grid of fault strengths and seeds; tabulate and plot the error.
+    plots: bool,
+) -> list[dict[str, Any]]:
+    """Write ``sweep.json``, ``sweep.csv`` and (with ``plots``) ``sweep.png`` to ``out``.
 
-    \b
-    Examples:
-      platoon sweep scenarios/paper-5.2-formation-case2-printed.toml \\
-          --link cmd --kind drop --values 0,0.1,0.2,0.4 --seeds 5
-      platoon sweep S.toml --link cmd --kind delay --values 0,0.05,0.1 --set jitter=0.01
+    Returns the per-value rows of :func:`summarise`.
     """
-    from rich.table import Table
-
-    from tools import cli as _cli
-    from tools.console import wide_console
-    from tools.run_cmd import json_safe
-
-    try:
-        values = _parse_values(values_text)
-        extra = _parse_set(fixed)
-    except click.BadParameter as exc:
-        _cli._fail(f"sweep: {exc.message}", _cli.EXIT_BAD_INPUT)
-    param = param or SWEPT_PARAMETER[kind]
-    fault = {"link": link, "robot": robot, "kind": kind, **extra}
-    from tools.launcher import LaunchError
-
-    try:
-        base = load_scenario(scenario)
-        seed_list = [base.sim.seed + i for i in range(seeds)]
-        out = out_dir or Path("out") / f"sweep-{base.name}-{link}-{kind}"
-        points = run_sweep(
-            scenario,
-            fault,
-            param,
-            values,
-            seed_list,
-            tolerance=tolerance,
-            jobs=jobs or min(2, os.cpu_count() or 1),
-            distributed_out=out if distributed else None,
-        )
-    except ScenarioError as exc:
-        _cli._fail(f"sweep: {exc}", _cli.EXIT_BAD_INPUT)
-    except LaunchError as exc:
-        _cli._fail(f"sweep: {exc}", exc.status)
-    except PlatoonError as exc:
-        _cli._fail(f"sweep: {exc}", _cli._exit_status(exc))
     out.mkdir(parents=True, exist_ok=True)
     rows = summarise(points)
     result = {
@@ -372,7 +319,8 @@ def command(
         writer.writeheader()
         for p in points:
             writer.writerow(p.__dict__)
-    if not no_plots:
+    if plots:
+        kind, link, robot = fault["kind"], fault["link"], fault["robot"]
         plot_sweep(
             rows,
             points,
@@ -381,6 +329,22 @@ def command(
             xlabel=f"{kind} {param}",
             tolerance=tolerance,
         )
+    return rows
+
+
+def print_sweep(
+    base: Scenario,
+    fault: dict[str, Any],
+    param: str,
+    rows: list[dict[str, Any]],
+    out: Path,
+    *,
+    seeds: int,
+    tolerance: float,
+    plots: bool,
+) -> None:
+    """Print the sweep's table and where its files went."""
+    kind, link, robot = fault["kind"], fault["link"], fault["robot"]
     table = Table(title=f"{base.name}: {kind} {param} on {link}/{robot}, {seeds} seeds")
     for col in (
         param,
@@ -411,5 +375,5 @@ def command(
     console = wide_console()
     console.print(table)
     console.print(
-        f"wrote {out}/sweep.json, sweep.csv" + ("" if no_plots else ", sweep.png"), highlight=False
+        f"wrote {out}/sweep.json, sweep.csv" + ("" if not plots else ", sweep.png"), highlight=False
     )

@@ -12,14 +12,14 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from protocol.errors import PlatoonError
-from protocol.messages import Command
-from protocol.trajectory import FALLBACK_BRAKE, FALLBACK_HOLD, FALLBACK_NONE
+from platoon.protocol.constants import POLICIES
+from platoon.protocol.errors import PlatoonError
+from platoon.protocol.messages import Command
+from platoon.protocol.trajectory import FALLBACK_BRAKE, FALLBACK_HOLD, FALLBACK_NONE
 
-__all__ = ["POLICIES", "Actuator", "Applied", "PolicyAbort"]
+__all__ = ["Actuator", "Applied", "PolicyAbort"]
 
 #: The loss policies.
-POLICIES: tuple[str, ...] = ("hold-brake", "abort")
 
 
 class PolicyAbort(PlatoonError, RuntimeError):

@@ -34,7 +34,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
-from protocol.faults import (
+from platoon.protocol.faults import (
     ALL_ROBOTS,
     BlackoutFault,
     BurstFault,
@@ -47,9 +47,9 @@ from protocol.faults import (
     tick_of,
     ticks_of,
 )
-from protocol.messages import Command, Measurement
-from protocol.wire import CmdMsg, MeasMsg, ProtocolError, decode_cmd, decode_meas, encode
-from world.rng import named_stream
+from platoon.protocol.messages import Command, Measurement
+from platoon.protocol.wire import CmdMsg, MeasMsg, ProtocolError, decode_cmd, decode_meas, encode
+from platoon.world.rng import named_stream
 
 __all__ = [
     "ACTIONS",

@@ -60,21 +60,23 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from protocol.bus import DATA_QOS, MEAS_QOS, Inbox
-from protocol.constants import (
+from platoon.protocol.bus import DATA_QOS, MEAS_QOS, Inbox
+from platoon.protocol.constants import (
+    CLOCKS,
     DEFAULT_DEADLINE_S,
     DEFAULT_HOLD_S,
     DEFAULT_POLICY,
     DEFAULT_STARTUP_TIMEOUT_S,
+    POLICIES,
 )
-from protocol.errors import PlatoonError, ScenarioError
-from protocol.faults import LINKS, fault_span_ticks, parse_fault
-from protocol.heap import freeze_startup_heap
-from protocol.keys import RunKeys
-from protocol.messages import Command
-from protocol.scenario import Scenario
-from protocol.trajectory import FALLBACK_BRAKE, FALLBACK_HOLD, Trajectory
-from protocol.wire import (
+from platoon.protocol.errors import PlatoonError, ScenarioError, StepContractError
+from platoon.protocol.faults import LINKS, fault_span_ticks
+from platoon.protocol.heap import freeze_startup_heap
+from platoon.protocol.keys import RunKeys
+from platoon.protocol.messages import Command
+from platoon.protocol.scenario import Scenario, parse_fault
+from platoon.protocol.trajectory import FALLBACK_BRAKE, FALLBACK_HOLD
+from platoon.protocol.wire import (
     MAX_DETAIL_CHARS,
     EventMsg,
     FaultMsg,
@@ -88,18 +90,18 @@ from protocol.wire import (
     decode_gains,
     encode,
 )
-from world.actuator import POLICIES, Actuator, PolicyAbort
-from world.channel import Channel, FaultEvent, Item
-from world.schedule import ProcessAction, process_actions
-from world.world import Status, World
+from platoon.world.actuator import PolicyAbort
+from platoon.world.channel import FaultEvent, Item
+from platoon.world.schedule import ProcessAction
+from platoon.world.ticker import Resolved, Ticker
+from platoon.world.world import Status
 
-__all__ = ["POLICIES", "WorldFailure", "WorldOptions", "serve"]
+__all__ = ["StartupTimeout", "WorldFailure", "WorldOptions", "serve"]
 
 log = logging.getLogger("platoon.world")
 
 #: Wall seconds the world waits, after ``stop``, for the agents to leave.
 LEAVE_TIMEOUT_S = 5.0
-CLOCKS = ("lockstep", "realtime")
 
 
 class WorldFailure(PlatoonError, RuntimeError):
@@ -220,7 +222,10 @@ class _WorldServer:
         self.opts = opts
         self.status = status
         self.keys = RunKeys(opts.run)
-        self.world = World(scenario)
+        self.ticker = Ticker(
+            scenario, policy=opts.policy, hold_s=opts.hold_s, on_fault=self.fault_event
+        )
+        self.world = self.ticker.world
         self.robots = self.world.robot_ids
         self.dt = scenario.sim.dt
         self.inbox = Inbox()
@@ -237,14 +242,7 @@ class _WorldServer:
         self.round_trip_ns: list[int] = []
         self.recorder_present = False
 
-        # Hold time in whole ticks, so the comparison is exact.
-        self.actuator = Actuator(
-            opts.policy, round(opts.hold_s / self.dt), scenario.limits.accel, self.dt
-        )
-        self.channel = Channel.for_faults(
-            self.robots, scenario.sim.seed, self.dt, scenario.faults, self.fault_event
-        )
-        self.actions = process_actions(scenario.faults, self.dt, scenario.ticks)
+        self.channel = self.ticker.channel
         self.frozen: set[str] = set()
         # This tick's valid deliveries (robot -> measurement tick) and the awaited subset.
         self.delivered: dict[str, int] = {}
@@ -255,7 +253,7 @@ class _WorldServer:
         self.ctl_queue: list[zenoh.Query] = []
 
         self.bus = _WorldBus(session, self.keys, self.robots, self.inbox)
-        self.traj = Trajectory.for_scenario(scenario)
+        self.traj = self.ticker.trajectory
         if opts.process_faults:
             threading.Thread(target=self._read_acks, daemon=True).start()
 
@@ -352,7 +350,7 @@ class _WorldServer:
                 self.newest_cmd[robot] = msg.k
                 if msg.k == self.delivered.get(robot):
                     self.fresh[robot] = msg.cmd
-                self.channel.send_cmd(k, msg.cmd)
+                self.ticker.send_command(msg.cmd)
             else:
                 self.stats.stale[robot] += 1
             return
@@ -472,24 +470,18 @@ class _WorldServer:
 
     def publish_meas(self) -> None:
         """Send this tick's measurements over the links; publish what arrives now."""
-        k = self.world.k
-        self.channel.begin_tick(k)
-        for m in self.world.measure():
-            self.channel.send_meas(k, m)
         self.delivered = {}
         self.awaited = set()
-        for robot in self.robots:
-            got = self.channel.deliver(k, robot)
-            if got.newest is None or robot not in self.alive:
-                continue  # nothing new, or no agent to receive it
-            valid = self.channel.accept_meas(k, robot, got.newest)
-            self._publish_meas(robot, got.newest)
-            if not valid:
+        # What arrives for a robot without an agent (lost or killed) is dropped unread.
+        for reading in self.ticker.measure(self.alive.__contains__):
+            robot = reading.robot
+            self._publish_meas(robot, reading.item)
+            if not reading.valid:
                 continue  # the agent's validation rejects it: no reply is due
-            self.delivered[robot] = got.newest.msg_k
+            self.delivered[robot] = reading.item.msg_k
             if robot in self.responsive and robot not in self.frozen:
                 self.awaited.add(robot)
-            for extra in got.extra:
+            for extra in reading.extra:
                 # Duplicates and overtaken messages: the agent must discard them.
                 self._publish_meas(robot, extra)
 
@@ -504,49 +496,39 @@ class _WorldServer:
     def apply(self) -> None:
         """Resolve each robot's command for this tick, integrate, publish the states."""
         k = self.world.k
-        traj = self.traj
-        commands: dict[str, Command] = {}
-        for col, robot in enumerate(self.robots):
-            new = self.channel.take_command(k, robot)
-            if new.rejected:
-                self.reject(self.keys.cmd(robot), "corrupted by the channel: not finite")
-            try:
-                v = float(self.world.plant._state[col, 3])
-                applied = self.actuator.apply(k, robot, new.cmd, new.msg_k, new.tainted, v)
-            except PolicyAbort as exc:
-                raise WorldFailure(str(exc)) from None
-            if applied.mode == FALLBACK_HOLD:
-                self.stats.held_ticks[robot] += 1
-            elif applied.mode == FALLBACK_BRAKE:
-                self.stats.braked_ticks[robot] += 1
-            # Single held ticks are routine under random loss (and counted); the events
-            # mark braking and the recovery from it.
-            if applied.transition == "brake" or (
-                applied.transition == "resumed" and self.braking.pop(robot, False)
-            ):
-                self.braking[robot] = applied.transition == "brake"
-                what = (
-                    f"control resumed at tick {k}"
-                    if applied.transition == "resumed"
-                    else f"{applied.transition} from tick {k}"
-                )
-                self.event("policy", robot, what)
-            commands[robot] = applied.cmd
-            traj.record_command(k, col, applied.cmd, applied.mode, applied.age, applied.tainted)
-        traj.state[k] = self.world.plant._state
-        status = self.world.step(commands)
-        if status.status is Status.FAILED:
-            raise WorldFailure(status.message)
-        a_applied, w_applied = self.world.last_applied  # type: ignore[misc]
-        traj.cmd[k, :, 0] = a_applied
-        traj.cmd[k, :, 1] = w_applied
+        try:
+            self.ticker.apply(self._on_resolved)
+        except (PolicyAbort, StepContractError) as exc:
+            raise WorldFailure(str(exc)) from None
         self.publish_states(k)
+
+    def _on_resolved(self, r: Resolved) -> None:
+        """Count and announce what the loss policy did to one robot at this tick."""
+        robot, applied = r.robot, r.applied
+        if r.rejected:
+            self.reject(self.keys.cmd(robot), "corrupted by the channel: not finite")
+        if applied.mode == FALLBACK_HOLD:
+            self.stats.held_ticks[robot] += 1
+        elif applied.mode == FALLBACK_BRAKE:
+            self.stats.braked_ticks[robot] += 1
+        # Single held ticks are routine under random loss (and counted); the events mark
+        # braking and the recovery from it.
+        if applied.transition == "brake" or (
+            applied.transition == "resumed" and self.braking.pop(robot, False)
+        ):
+            self.braking[robot] = applied.transition == "brake"
+            what = (
+                f"control resumed at tick {self.world.k}"
+                if applied.transition == "resumed"
+                else f"{applied.transition} from tick {self.world.k}"
+            )
+            self.event("policy", robot, what)
 
     # ------------------------------------------------------------------ process faults
 
     def process_faults(self) -> None:
         """Carry out the process faults scheduled for this tick (see the module doc)."""
-        for act in self.actions.get(self.world.k, ()):
+        for act in self.ticker.process_actions():
             self._process_fault(act)
 
     def _process_fault(self, act: ProcessAction) -> None:
@@ -735,11 +717,10 @@ class _WorldServer:
                     )
                 break
         self.round_trip_ns.append(time.perf_counter_ns() - sent)
-        k = self.world.k
         for robot in self.robots:
             cmd = self.fresh.get(robot)
             if cmd is not None:
-                self.channel.send_cmd(k, cmd)
+                self.ticker.send_command(cmd)
         self.apply()
 
     def run_lockstep(self) -> None:
@@ -908,7 +889,7 @@ def serve(
             else:
                 server.run_realtime()
             wall = time.perf_counter() - t0
-            server.traj.state[server.world.k] = server.world.plant._state
+            server.ticker.record_final_state()
             server.publish_states(server.world.k)
             server.event("stop", None, f"finished after {server.world.k} ticks")
             server.wait_for_agents_to_leave()

@@ -9,7 +9,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
-from protocol.faults import FreezeFault, KillFault, tick_of
+from platoon.protocol.faults import FreezeFault, KillFault, tick_of
 
 __all__ = ["ProcessAction", "process_actions"]
 

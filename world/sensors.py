@@ -21,8 +21,8 @@ from typing import Protocol
 
 import numpy as np
 
-from protocol.messages import Measurement
-from world.rng import named_stream
+from platoon.protocol.messages import Measurement
+from platoon.world.rng import named_stream
 
 __all__ = ["NOISE_BLOCK_TICKS", "NoiseSource", "SensorModel"]
 

@@ -21,11 +21,11 @@ from enum import StrEnum
 
 import numpy as np
 
-from protocol.errors import StepContractError
-from protocol.messages import Command, Measurement
-from protocol.scenario import Scenario
-from world.plant import Limits, Plant, SaturationCounts
-from world.sensors import SensorModel
+from platoon.protocol.errors import StepContractError
+from platoon.protocol.messages import Command, Measurement
+from platoon.protocol.scenario import Scenario
+from platoon.world.plant import Limits, Plant, SaturationCounts
+from platoon.world.sensors import SensorModel
 
 __all__ = ["Status", "StepStatus", "World"]
 

@@ -1,0 +1,110 @@
+"""The distribution: one top-level import name, ``platoon``, in the wheel and once installed.
+
+Builds the wheel from a copy of the tracked files (so the build leaves nothing in the work
+tree), installs it without dependencies into a fresh virtual environment, and imports from
+there. ``import platoon`` needs only the standard library (the API loads on first use), so
+no dependency has to be installed to see what the wheel puts on ``sys.path``.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+import venv
+import zipfile
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+#: Wall seconds for the wheel build (pip fetches the build backend) and the install.
+BUILD_TIMEOUT_S = 240
+
+
+def _source_copy(dest: Path) -> Path:
+    """Copy the work tree's files that git does not ignore (else all but caches) to ``dest``."""
+    try:
+        listed = subprocess.run(
+            ["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"],
+            cwd=ROOT,
+            capture_output=True,
+            check=True,
+            timeout=30,
+        ).stdout.decode()
+        files = [f for f in listed.split("\0") if f]
+    except (OSError, subprocess.CalledProcessError):
+        files = [
+            str(p.relative_to(ROOT))
+            for p in ROOT.rglob("*")
+            if p.is_file() and not {".git", ".venv", "__pycache__", "out"} & set(p.parts)
+        ]
+    for name in files:
+        src = ROOT / name
+        if src.is_file():
+            target = dest / name
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, target)
+    return dest
+
+
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    tmp = tmp_path_factory.mktemp("wheel")
+    src = _source_copy(tmp / "src")
+    out = tmp / "dist"
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(out), str(src)],
+        check=True,
+        timeout=BUILD_TIMEOUT_S,
+    )
+    (built,) = out.glob("*.whl")
+    return built
+
+
+def test_wheel_holds_one_top_level_name(wheel: Path) -> None:
+    assert wheel.name.startswith("wmr_platoon-")
+    with zipfile.ZipFile(wheel) as z:
+        tops = {name.split("/", 1)[0] for name in z.namelist()}
+        entry_points = next(n for n in z.namelist() if n.endswith("entry_points.txt"))
+        scripts = z.read(entry_points).decode()
+    dist_info = {t for t in tops if t.endswith(".dist-info")}
+    assert tops - dist_info == {"platoon"}
+    assert "platoon = platoon.tools.cli:main" in scripts
+    # Every subpackage and its data came along.
+    with zipfile.ZipFile(wheel) as z:
+        names = set(z.namelist())
+    for pkg in ("protocol", "world", "agents", "tools", "tools/commands", "tools/log"):
+        assert f"platoon/{pkg}/__init__.py" in names, pkg
+    assert "platoon/py.typed" in names
+
+
+def test_installed_wheel_imports_only_platoon(wheel: Path, tmp_path: Path) -> None:
+    env_dir = tmp_path / "venv"
+    venv.create(env_dir, with_pip=True)
+    python = env_dir / "bin" / "python"
+    subprocess.run(
+        [str(python), "-m", "pip", "install", "--no-deps", "-q", str(wheel)],
+        check=True,
+        timeout=BUILD_TIMEOUT_S,
+    )
+    probe = (
+        "import importlib.util as u, platoon\n"
+        "print(platoon.__file__)\n"
+        "for name in ('agents', 'tools', 'protocol', 'world'):\n"
+        "    assert u.find_spec(name) is None, name\n"
+    )
+    done = subprocess.run(
+        [str(python), "-c", probe], cwd=tmp_path, capture_output=True, text=True, timeout=60
+    )
+    assert done.returncode == 0, done.stderr
+    assert str(env_dir) in done.stdout  # the installed copy, not the work tree
+    failed = subprocess.run(
+        [str(python), "-c", "import agents"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert failed.returncode != 0
+    assert "No module named 'agents'" in failed.stderr

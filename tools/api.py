@@ -1,0 +1,315 @@
+"""The Python API: what ``import platoon`` offers a script or a notebook.
+
+>>> import platoon
+>>> scenario = platoon.load_scenario("scenarios/paper-5.2-formation-case2-printed.toml")
+>>> result = platoon.run(scenario, in_process=True, out="out/case2")  # doctest: +SKIP
+>>> result.summary.robots["f1"].final_position_error  # doctest: +SKIP
+
+``docs/api.md`` walks through a session; its examples are run by the tests.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import msgspec
+
+from platoon.agents.lmi import GainResult, design_from_spec
+from platoon.protocol.constants import DEFAULT_HOLD_S, DEFAULT_POLICY
+from platoon.protocol.errors import ScenarioError
+from platoon.protocol.scenario import Scenario, load_scenario, parse_design, parse_scenario
+from platoon.protocol.trajectory import Trajectory
+from platoon.tools.launch.launcher import LaunchOptions
+from platoon.tools.log.reader import LogFile
+from platoon.tools.log.reader import open_log as _open_log
+from platoon.tools.log.session import RecordedRun, load_run
+from platoon.tools.runner import execute
+
+__all__ = [
+    "Check",
+    "LogSession",
+    "RobotSummary",
+    "RunResult",
+    "Summary",
+    "design",
+    "load_scenario",
+    "open_log",
+    "run",
+]
+
+PathLike = str | os.PathLike[str]
+
+
+class Check(msgspec.Struct, frozen=True, kw_only=True):
+    """One check of the theory's guarantees or assumptions (docs/outputs.md)."""
+
+    name: str
+    robot: str | None
+    kind: str
+    passed: bool | None
+    value: float | None
+    limit: float | None
+    note: str
+
+
+class RobotSummary(msgspec.Struct, frozen=True, kw_only=True):
+    """One robot's results: its design and its error and input metrics (docs/outputs.md)."""
+
+    role: str
+    follows: str | None
+    K: list[list[float]]
+    P: list[list[float]]
+    design: dict[str, Any]
+    final_position_error: float | None
+    final_velocity_error: float | None
+    steady_state_position_error: float | None
+    peak_position_error: float | None
+    steady_state_error: float | None
+    max_feedback_norm: float | None
+    max_applied_feedback_norm: float | None
+    max_u_norm: float | None
+    max_accel_norm: float | None
+    eta: float | None
+    noise_bound: float | None
+    saturations: dict[str, int]
+    held_ticks: int
+    braked_ticks: int
+    max_command_age_ticks: int
+
+
+class Summary(msgspec.Struct, frozen=True, kw_only=True):
+    """``summary.json`` as typed fields; :attr:`data` keeps the whole document.
+
+    The fields are the ones every run writes; a distributed run adds more (the bus
+    counters, the agents' start-up, exit codes), which are in :attr:`data`.
+    """
+
+    scenario: str
+    scenario_file: str
+    seed: int
+    mode: str
+    dt: float
+    ticks: int
+    sim_time: float
+    wall_time: float
+    noise_free: bool
+    passed: bool
+    robots: dict[str, RobotSummary]
+    checks: list[Check]
+    failed_checks: list[Any]
+    data: dict[str, Any] = msgspec.field(default_factory=dict)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Summary:
+        """Type a ``summary.json`` document (as :func:`json.load` returns it)."""
+        typed: Summary = msgspec.convert({**data, "data": dict(data)}, cls, strict=False)
+        return typed
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """What :func:`run` produced.
+
+    Attributes
+    ----------
+    summary : Summary
+        The run's results and checks (``summary.json``).
+    trajectory : Trajectory
+        States, commands and errors per tick (``trajectory.npz``).
+    out_dir : Path
+        Where the run wrote its files.
+    files : list of Path
+        Every file written at the top of ``out_dir`` and its ``plots/``.
+    """
+
+    summary: Summary
+    trajectory: Trajectory
+    out_dir: Path
+    files: list[Path]
+
+    @property
+    def passed(self) -> bool:
+        """Whether every guarantee check that applied held."""
+        return self.summary.passed
+
+    @property
+    def log(self) -> Path | None:
+        """The session log of a recorded distributed run, else None."""
+        path = self.out_dir / "session.mcap"
+        return path if path.exists() else None
+
+
+def run(
+    scenario: Scenario | PathLike,
+    *,
+    in_process: bool = False,
+    out: PathLike | None = None,
+    seed: int | None = None,
+    noise_free: bool = False,
+    plots: bool = False,
+    record: bool = True,
+    clock: str = "lockstep",
+    policy: str = DEFAULT_POLICY,
+    hold_s: float = DEFAULT_HOLD_S,
+) -> RunResult:
+    """Run a scenario, as ``platoon run`` does, and return its results.
+
+    Parameters
+    ----------
+    scenario : Scenario or path
+        A scenario file, or a loaded :class:`Scenario`. A distributed run starts its
+        processes from a file: a loaded scenario is run from its file if it is unchanged,
+        else from its TOML text written to ``out/scenario.toml``.
+    in_process : bool
+        Run the reference loop in this process instead of a world and one agent process
+        per robot on a Zenoh bus (the two are bit-identical in lockstep).
+    out : path, optional
+        Output directory [default: ``out/<scenario name>``].
+    seed : int, optional
+        Override the scenario's seed.
+    noise_free : bool
+        Turn every sensor's noise off.
+    plots : bool
+        Also draw the figures into ``out/plots/``.
+    record : bool
+        Distributed: record the bus to ``out/session.mcap``.
+    clock : {"lockstep", "realtime"}
+        Distributed: the world's clock.
+    policy, hold_s
+        What a robot without a fresh command gets, and for how long it holds.
+
+    Returns
+    -------
+    RunResult
+
+    Raises
+    ------
+    platoon.protocol.errors.ScenarioError
+        The scenario is invalid (the message names the field).
+    platoon.protocol.errors.PlatoonError
+        The run failed (a design, the step contract, a child process); the subclasses
+        are listed in docs/cli.md with the exit status the command line gives them.
+    """
+    out_dir = None if out is None else Path(out)
+    path = _scenario_path(scenario, out_dir)
+    launch = None
+    if not in_process:
+        launch = LaunchOptions(
+            out_dir=Path("."),
+            clock=clock,
+            seed=seed,
+            noise_free=noise_free,
+            policy=policy,
+            hold_s=hold_s,
+            record=record,
+        )
+    outputs = execute(
+        path,
+        out_dir=out_dir,
+        seed=seed,
+        noise_free=noise_free,
+        plots=plots,
+        launch=launch,
+        policy=policy,
+        hold_s=hold_s,
+    )
+    return RunResult(
+        summary=Summary.from_dict(outputs.summary),
+        trajectory=outputs.trajectory,
+        out_dir=outputs.out_dir,
+        files=outputs.files,
+    )
+
+
+def _scenario_path(scenario: Scenario | PathLike, out_dir: Path | None) -> Path:
+    """The file to run ``scenario`` from (see :func:`run`)."""
+    if not isinstance(scenario, Scenario):
+        return Path(scenario)
+    source = Path(scenario.source)
+    if source.is_file() and load_scenario(source) == scenario:
+        return source
+    if parse_scenario(scenario.text, str(source)) != scenario:
+        raise ScenarioError(
+            f"{source}: this Scenario was changed in memory and its TOML text no longer says "
+            "what it is; write the TOML to a file, or pass seed= and noise_free= to run()"
+        )
+    target = (out_dir if out_dir is not None else Path("out") / scenario.name) / "scenario.toml"
+    target.parent.mkdir(parents=True, exist_ok=True)
+    target.write_text(scenario.text)
+    return target
+
+
+def design(method: str, *, delta_e: float | None = None, **params: Any) -> GainResult:
+    """Solve one LMI design, or certify a gain, as a robot's ``design`` table would.
+
+    Parameters
+    ----------
+    method : {"decay", "input-bound", "noise", "gain"}
+        The design (theory.md §3); ``"gain"`` takes ``K`` and certifies it.
+    delta_e : float, optional
+        ``Δ_e = max ‖δ‖²`` of the noise, for the steady-state bound of a noise design.
+    **params
+        The design table's other fields (``alpha``, ``eta``, ``mu1``, ``mu2``, ``b``,
+        ``margin``, ``K``), validated exactly as in a scenario file.
+
+    Returns
+    -------
+    platoon.agents.lmi.GainResult
+        ``K``, ``P`` and the certificate.
+
+    Raises
+    ------
+    platoon.protocol.errors.ScenarioError
+        A parameter is missing, unknown or out of range (the message names it).
+    platoon.protocol.errors.DesignError
+        The LMIs are infeasible or the solver failed.
+    """
+    spec = parse_design({"method": method, **params})
+    return design_from_spec(spec, delta_e=delta_e)
+
+
+@dataclass(frozen=True)
+class LogSession:
+    """A recorded session (``session.mcap``), as :func:`open_log` reads it.
+
+    Attributes
+    ----------
+    file : LogFile
+        The file's records: metadata, attachments and every message.
+    recorded : RecordedRun
+        The decoded run: its scenario, and per robot its measurements, commands, states
+        and gains, and the run's events and faults.
+    """
+
+    file: LogFile
+    recorded: RecordedRun
+
+    @property
+    def scenario(self) -> Scenario:
+        """The scenario the session ran."""
+        return self.recorded.scenario
+
+    @property
+    def complete(self) -> bool:
+        """False for a file its recorder did not finish (salvaged up to its last record)."""
+        return self.file.complete
+
+    def trajectory(self) -> Trajectory:
+        """The true states and the applied and requested commands, per tick."""
+        return self.recorded.trajectory()
+
+
+def open_log(path: PathLike) -> LogSession:
+    """Open a session log written by ``platoon record`` (or ``platoon run``).
+
+    Raises
+    ------
+    platoon.tools.log.reader.LogError
+        The file is missing, not MCAP, or not a platoon log.
+    """
+    log = _open_log(Path(path))
+    return LogSession(file=log, recorded=load_run(log))

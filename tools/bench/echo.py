@@ -1,0 +1,150 @@
+"""The echo platoon of ``platoon bench``: the bus's own lockstep limit.
+
+An echo agent answers each measurement at once with a command of the same tick, and the
+echo world publishes one measurement per robot per tick and waits for every reply: no
+physics, no control, no channel model, no recording. Both use the project's own session
+setup (:mod:`tools.zconfig`), QoS (:mod:`protocol.bus`), inbox hand-off and message
+encodings (:mod:`protocol.wire`), so the only difference from a real lockstep run is the
+work the real world and agents do per tick.
+
+Run an agent as ``python -m tools.bench_echo --robot R --connect EP --run RUN``; it exits
+when the world sends an empty payload on its measurement key (the bench's own stop, not
+part of the platoon protocol), or when the world's session goes away.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import zenoh
+
+from platoon.protocol.bus import CMD_QOS, MEAS_QOS, Inbox
+from platoon.protocol.keys import RunKeys
+from platoon.protocol.messages import Command, Measurement
+from platoon.protocol.wire import CmdMsg, MeasMsg, decode_cmd, decode_meas, encode
+from platoon.tools.bus.config import client_config, free_loopback_endpoint, hub_config
+from platoon.tools.launch.children import DIE_WITH_PARENT_ENV, die_with_parent
+
+__all__ = ["EchoResult", "echo_floor"]
+
+#: Wall seconds an echo world waits for its agents, and for any one tick's replies.
+ECHO_TIMEOUT_S = 60.0
+
+
+class EchoError(RuntimeError):
+    """The echo platoon did not come up or stopped answering."""
+
+
+@dataclass(frozen=True)
+class EchoResult:
+    """One echo run: ``ticks`` lockstep ticks of ``n`` robots."""
+
+    n: int
+    ticks: int
+    wall_s: float
+    tick_ns: np.ndarray  # per tick: first measurement published → last reply received
+
+    @property
+    def ticks_per_s(self) -> float:
+        return self.ticks / self.wall_s
+
+
+def _agent(robot: str, connect: str, run: str) -> None:
+    die_with_parent()  # a killed bench leaves no echo agent behind
+    keys = RunKeys(run)
+    inbox = Inbox()
+    with zenoh.open(client_config([connect])) as session:
+        pub = session.declare_publisher(keys.cmd(robot), **CMD_QOS)
+        session.declare_subscriber(keys.meas(robot), inbox.sink("meas"))
+        session.liveliness().declare_token(keys.alive_agent(robot))
+        seq = 0
+        while True:
+            got = inbox.get(ECHO_TIMEOUT_S)
+            if got is None:
+                return  # the world is gone
+            payload = got[1].payload.to_bytes()
+            if not payload:
+                return
+            m = decode_meas(payload, run=run, robot=robot).meas
+            cmd = Command(k=m.k, robot=robot, a=0.0, omega=0.0, u=(0.0, 0.0), u_fb=(0.0, 0.0))
+            pub.put(encode(CmdMsg(run=run, seq=seq, cmd=cmd)))
+            seq += 1
+
+
+def echo_floor(n: int, ticks: int) -> EchoResult:
+    """Run an echo platoon of ``n`` agent processes for ``ticks`` lockstep ticks."""
+    run = f"echo{n}"
+    keys = RunKeys(run)
+    robots = [f"r{i}" for i in range(n)]
+    endpoint = free_loopback_endpoint()
+    inbox = Inbox()
+    procs: list[subprocess.Popen[bytes]] = []
+    with zenoh.open(hub_config([endpoint])) as session:
+        pubs = {r: session.declare_publisher(keys.meas(r), **MEAS_QOS) for r in robots}
+        session.declare_subscriber(keys.cmd_all, inbox.sink("cmd"))
+        session.liveliness().declare_subscriber(keys.alive_agents, inbox.sink("alive"))
+        try:
+            for r in robots:
+                argv = [sys.executable, "-m", "platoon.tools.bench.echo", "--robot", r]
+                argv += ["--connect", endpoint, "--run", run]
+                env = {**os.environ, DIE_WITH_PARENT_ENV: str(os.getpid())}
+                procs.append(subprocess.Popen(argv, stdin=subprocess.DEVNULL, env=env))
+            alive: set[str] = set()
+            while len(alive) < n:
+                got = inbox.get(ECHO_TIMEOUT_S)
+                if got is None:
+                    raise EchoError(f"only {len(alive)} of {n} echo agents came up")
+                if got[0] == "alive" and got[1].kind == zenoh.SampleKind.PUT:
+                    alive.add(keys.last_segment(str(got[1].key_expr)))
+            tick_ns = np.empty(ticks, dtype=np.int64)
+            t0 = time.perf_counter()
+            for k in range(ticks):
+                start = time.perf_counter_ns()
+                for i, r in enumerate(robots):
+                    m = Measurement(
+                        k=k, robot=r, pos=(0.1 * i, 0.2), vel=(0.3, 0.4), theta=0.5, v=0.6
+                    )
+                    pubs[r].put(encode(MeasMsg(run=run, seq=k, meas=m)))
+                waiting = set(robots)
+                while waiting:
+                    got = inbox.get(ECHO_TIMEOUT_S)
+                    if got is None:
+                        raise EchoError(f"no echo from {sorted(waiting)} at tick {k}")
+                    if got[0] != "cmd":
+                        continue
+                    robot = keys.last_segment(str(got[1].key_expr))
+                    msg = decode_cmd(got[1].payload.to_bytes(), run=run, robot=robot)
+                    if msg.k == k:
+                        waiting.discard(robot)
+                tick_ns[k] = time.perf_counter_ns() - start
+            wall = time.perf_counter() - t0
+            for pub in pubs.values():
+                pub.put(b"")
+            for p in procs:
+                p.wait(timeout=ECHO_TIMEOUT_S)
+        finally:
+            for p in procs:
+                if p.poll() is None:
+                    p.kill()
+                    p.wait()
+    return EchoResult(n=n, ticks=ticks, wall_s=wall, tick_ns=tick_ns)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m tools.bench_echo")
+    parser.add_argument("--robot", required=True)
+    parser.add_argument("--connect", required=True)
+    parser.add_argument("--run", required=True)
+    args = parser.parse_args(argv)
+    _agent(args.robot, args.connect, args.run)
+
+
+if __name__ == "__main__":
+    main()

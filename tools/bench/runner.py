@@ -1,0 +1,369 @@
+"""``platoon bench``: how fast the stack runs, against the bus's own limit, on this machine.
+
+Every figure is measured in the same invocation, side by side, as the median of several
+repetitions with their spread (min–max):
+
+- **echo floor**: lockstep ticks/s of the echo platoon (:mod:`tools.bench_echo`), N agent
+  processes over the same sessions, QoS, inbox and encodings, with no physics, control,
+  channel model or recording;
+- **lockstep**: ticks/s of a real ``platoon run`` of a chain of N robots (a leader and
+  N-1 followers), recording on, and again with ``--no-record``; the world's per-tick round
+  trip (``world.json`` ``lockstep``), and start-up to tick 0 (the summary's);
+- **LMI solve**: each design method, cold and warm, in a fresh process
+  (:mod:`tools.bench_lmi`);
+- **realtime** at 100 Hz: deadline misses and tick jitter (``world.json`` ``realtime``);
+- **in-process reference** ticks/s (:func:`tools.reference.run_in_process`);
+- **recorder**: the rate a recorder sustains from a synthetic publisher, and its gaps.
+
+The harness asserts nothing about time: these machines are shared and noisy. Targets are
+compared in ``docs/performance.md``, by reading a run's output.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from importlib.metadata import version
+from pathlib import Path
+from typing import Any
+
+from platoon.tools.bench.chain import chain_scenario, platoon_argv
+
+__all__ = ["FIGURES", "FULL", "QUICK", "BenchError", "Plan", "render", "run_bench"]
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What to measure, and how much."""
+
+    ns: tuple[int, ...]
+    ticks: int
+    reps: int
+    realtime_s: float
+    realtime_ns: tuple[int, ...]
+    inprocess_ns: tuple[int, ...]
+    inprocess_ticks: int
+    lmi_reps: int
+    recorder_messages: int
+
+
+FULL = Plan(
+    ns=(1, 3, 10, 32),
+    ticks=2000,
+    reps=3,
+    realtime_s=30.0,
+    realtime_ns=(3, 10),
+    inprocess_ns=(3, 10),
+    inprocess_ticks=6000,
+    lmi_reps=5,
+    recorder_messages=60000,
+)
+QUICK = Plan(
+    ns=(1, 3),
+    ticks=300,
+    reps=1,
+    realtime_s=2.0,
+    realtime_ns=(3,),
+    inprocess_ns=(3,),
+    inprocess_ticks=1000,
+    lmi_reps=1,
+    recorder_messages=3000,
+)
+
+
+def _stat(samples: Sequence[float]) -> dict[str, Any]:
+    return {
+        "median": statistics.median(samples),
+        "min": min(samples),
+        "max": max(samples),
+        "samples": list(samples),
+    }
+
+
+def machine() -> dict[str, Any]:
+    """The machine and the versions the figures were measured with."""
+    model = platform.processor() or "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {
+        "cores": os.cpu_count(),
+        "cpu": model,
+        "python": platform.python_version(),
+        "zenoh": version("eclipse-zenoh"),
+        "numpy": version("numpy"),
+        "platform": platform.platform(),
+    }
+
+
+class BenchError(RuntimeError):
+    """A measurement could not be taken; the message says which and why."""
+
+
+def _run(path: Path, out: Path, *extra: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    argv = platoon_argv("run", str(path), "--out", str(out), "--no-plots", "-q")
+    argv += ["--allow-failed-checks", *extra]
+    done = subprocess.run(argv, capture_output=True, text=True, check=False)
+    if done.returncode != 0:
+        lines = done.stderr.strip().splitlines()
+        raise BenchError(f"platoon run {path.name} {' '.join(extra)}: {lines[-1] if lines else ''}")
+    world = json.loads((out / "world.json").read_text())
+    summary = json.loads((out / "summary.json").read_text())
+    return world, summary
+
+
+def _echo(plan: Plan, tmp: Path, note: Callable[[str], None]) -> dict[str, Any]:
+    from platoon.tools.bench.echo import echo_floor
+
+    out = {}
+    for n in plan.ns:
+        note(f"echo floor, N = {n}")
+        runs = [echo_floor(n, plan.ticks) for _ in range(plan.reps)]
+        out[str(n)] = {
+            "ticks_per_s": _stat([r.ticks_per_s for r in runs]),
+            "round_trip_p50_us": _stat([float(statistics.median(r.tick_ns)) / 1e3 for r in runs]),
+        }
+    return out
+
+
+def _lockstep(plan: Plan, tmp: Path, note: Callable[[str], None]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    duration = plan.ticks * 0.01
+    for n in plan.ns:
+        path = chain_scenario(tmp / f"chain-{n}.toml", n, duration)
+        rows: dict[str, list[float]] = {}
+        for rep in range(plan.reps):
+            for record in (True, False):
+                note(f"lockstep, N = {n}, {'recording' if record else 'no recording'}")
+                flags = () if record else ("--no-record",)
+                world, summary = _run(path, tmp / f"run-{n}-{rep}-{record}", *flags)
+                tag = "rec" if record else "norec"
+                rows.setdefault(f"ticks_per_s_{tag}", []).append(plan.ticks / world["wall_time"])
+                rows.setdefault(f"round_trip_p50_us_{tag}", []).append(
+                    world["lockstep"]["round_trip_p50_us"]
+                )
+                rows.setdefault(f"round_trip_p99_us_{tag}", []).append(
+                    world["lockstep"]["round_trip_p99_us"]
+                )
+                rows.setdefault(f"startup_s_{tag}", []).append(summary["startup_to_tick0_s"])
+                if record:
+                    rows.setdefault("recorded_gaps", []).append(
+                        summary["bus"]["recorded"]["total_gaps"]
+                    )
+        out[str(n)] = {name: _stat(v) for name, v in rows.items()}
+    return out
+
+
+def _lmi(plan: Plan, tmp: Path, note: Callable[[str], None]) -> dict[str, Any]:
+    from platoon.tools.bench.lmi import METHODS
+
+    out = {}
+    for method in METHODS:
+        note(f"LMI solve, {method}")
+        samples = []
+        for _ in range(plan.reps):
+            argv = [sys.executable, "-m", "platoon.tools.bench.lmi", method, str(plan.lmi_reps)]
+            done = subprocess.run(argv, capture_output=True, text=True, check=False)
+            if done.returncode != 0:
+                raise BenchError(f"LMI solve {method}: {done.stderr.strip()[-300:]}")
+            samples.append(json.loads(done.stdout))
+        out[method] = {
+            "import_s": _stat([s["import_s"] for s in samples]),
+            "cold_s": _stat([s["cold_s"] for s in samples]),
+            "warm_s": _stat([w for s in samples for w in s["warm_s"]]),
+        }
+    return out
+
+
+def _realtime(plan: Plan, tmp: Path, note: Callable[[str], None]) -> dict[str, Any]:
+    out = {}
+    for n in plan.realtime_ns:
+        path = chain_scenario(tmp / f"rt-{n}.toml", n, plan.realtime_s)
+        misses, p99, worst = [], [], []
+        for rep in range(plan.reps):
+            note(f"realtime 100 Hz, N = {n}, {plan.realtime_s:g} s")
+            world, _ = _run(path, tmp / f"rt-{n}-{rep}", "--clock", "realtime", "--no-record")
+            misses.append(float(sum(world["bus"]["deadline_misses"].values())))
+            p99.append(world["realtime"]["jitter_p99_s"] * 1e3)
+            worst.append(world["realtime"]["jitter_max_s"] * 1e3)
+        out[str(n)] = {
+            "deadline_misses": _stat(misses),
+            "jitter_p99_ms": _stat(p99),
+            "jitter_max_ms": _stat(worst),
+        }
+    return out
+
+
+def _inprocess(plan: Plan, tmp: Path, note: Callable[[str], None]) -> dict[str, Any]:
+    from platoon.protocol.scenario import load_scenario
+    from platoon.tools.inprocess import run_in_process
+
+    out = {}
+    for n in plan.inprocess_ns:
+        scen = load_scenario(chain_scenario(tmp / f"ip-{n}.toml", n, plan.inprocess_ticks * 0.01))
+        note(f"in-process reference, N = {n}")
+        rates = [scen.ticks / run_in_process(scen).wall_time for _ in range(plan.reps)]
+        out[str(n)] = {"ticks_per_s": _stat(rates)}
+    return out
+
+
+def _recorder(plan: Plan, tmp: Path, note: Callable[[str], None]) -> dict[str, Any]:
+    from platoon.tools.bench.recorder import sustained_rate
+
+    note(f"recorder, {plan.recorder_messages} messages")
+    runs = [sustained_rate(plan.recorder_messages, tmp / f"rec-{i}") for i in range(plan.reps)]
+    return {
+        "messages_per_s": _stat([r["messages_per_s"] for r in runs]),
+        "gaps": _stat([float(r["gaps"]) for r in runs]),
+        "lost": _stat([float(r["lost"]) for r in runs]),
+    }
+
+
+#: The figures, in the order they are measured; each takes (plan, scratch dir, note).
+FIGURES: dict[str, Callable[[Plan, Path, Callable[[str], None]], dict[str, Any]]] = {
+    "echo": _echo,
+    "lockstep": _lockstep,
+    "lmi": _lmi,
+    "realtime": _realtime,
+    "inprocess": _inprocess,
+    "recorder": _recorder,
+}
+
+
+def run_bench(
+    plan: Plan, only: Sequence[str] = (), note: Callable[[str], None] = lambda s: None
+) -> dict[str, Any]:
+    """Measure every figure of ``plan`` (or those in ``only``) and return the results."""
+    chosen = [f for f in FIGURES if not only or f in only]
+    result: dict[str, Any] = {"machine": machine(), "plan": asdict(plan), "figures": {}}
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="platoon-bench-") as d:
+        tmp = Path(d)
+        for fig in chosen:
+            result["figures"][fig] = FIGURES[fig](plan, tmp, note)
+    result["wall_s"] = time.perf_counter() - t0
+    result["derived"] = derived(result["figures"])
+    return result
+
+
+def derived(figs: dict[str, Any]) -> dict[str, Any]:
+    """Ratios: lockstep to the echo floor, recording overhead, cost per robot-tick."""
+    out: dict[str, Any] = {}
+    echo, lock = figs.get("echo", {}), figs.get("lockstep", {})
+    for n, row in lock.items():
+        rec = row["ticks_per_s_rec"]["median"]
+        norec = row["ticks_per_s_norec"]["median"]
+        d = {
+            "recording_overhead": 1.0 - rec / norec,
+            "us_per_robot_tick": 1e6 / (rec * int(n)),
+        }
+        if n in echo:
+            d["ratio_to_floor"] = rec / echo[n]["ticks_per_s"]["median"]
+        out[n] = d
+    return out
+
+
+def _fmt(stat: dict[str, Any], scale: float = 1.0, digits: int = 0) -> str:
+    med, lo, hi = (stat[k] * scale for k in ("median", "min", "max"))
+    if lo == hi:
+        return f"{med:.{digits}f}"
+    return f"{med:.{digits}f} ({lo:.{digits}f}–{hi:.{digits}f})"
+
+
+def render(result: dict[str, Any]) -> None:
+    """Print the tables."""
+    from rich.console import Console
+    from rich.table import Table
+
+    # Wide enough for the lockstep table even when piped (rich assumes 80 columns then).
+    console = Console(width=max(Console().width, 120))
+    m = result["machine"]
+    console.print(
+        f"[bold]platoon bench[/bold]: {m['cores']} cores, {m['cpu']}; Python {m['python']}, "
+        f"zenoh {m['zenoh']}, numpy {m['numpy']}; {result['wall_s']:.0f} s. Medians "
+        f"(min–max) of {result['plan']['reps']} repetition(s)."
+    )
+    figs, der = result["figures"], result["derived"]
+    if "echo" in figs or "lockstep" in figs:
+        t = Table(title="Lockstep (ticks/s), chain of N robots")
+        for col in (
+            "N",
+            "echo floor",
+            "rec",
+            "no rec",
+            "ratio",
+            "rec cost",
+            "µs/robot·tick",
+            "round trip p50/p99 µs",
+            "start-up s",
+        ):
+            t.add_column(col, justify="right")
+        ns = sorted({*figs.get("echo", {}), *figs.get("lockstep", {})}, key=int)
+        for n in ns:
+            e = figs.get("echo", {}).get(n)
+            lk = figs.get("lockstep", {}).get(n)
+            d = der.get(n, {})
+            t.add_row(
+                n,
+                _fmt(e["ticks_per_s"]) if e else "—",
+                _fmt(lk["ticks_per_s_rec"]) if lk else "—",
+                _fmt(lk["ticks_per_s_norec"]) if lk else "—",
+                f"{d['ratio_to_floor']:.2f}" if "ratio_to_floor" in d else "—",
+                f"{100 * d['recording_overhead']:.0f} %" if lk else "—",
+                f"{d['us_per_robot_tick']:.0f}" if lk else "—",
+                f"{lk['round_trip_p50_us_rec']['median']:.0f} / "
+                f"{lk['round_trip_p99_us_rec']['median']:.0f}"
+                if lk
+                else "—",
+                _fmt(lk["startup_s_rec"], digits=1) if lk else "—",
+            )
+        console.print(t)
+    if "lmi" in figs:
+        t = Table(title="LMI solve (s), fresh process per repetition")
+        for col in ("method", "import", "cold", "warm"):
+            t.add_column(col, justify="right")
+        for method, row in figs["lmi"].items():
+            t.add_row(
+                method,
+                _fmt(row["import_s"], digits=2),
+                _fmt(row["cold_s"], digits=3),
+                _fmt(row["warm_s"], digits=3),
+            )
+        console.print(t)
+    if "realtime" in figs:
+        t = Table(title=f"Realtime at 100 Hz for {result['plan']['realtime_s']:g} s")
+        for col in ("N", "deadline misses", "jitter p99 ms", "jitter max ms"):
+            t.add_column(col, justify="right")
+        for n, row in figs["realtime"].items():
+            t.add_row(
+                n,
+                _fmt(row["deadline_misses"]),
+                _fmt(row["jitter_p99_ms"], digits=2),
+                _fmt(row["jitter_max_ms"], digits=2),
+            )
+        console.print(t)
+    if "inprocess" in figs:
+        t = Table(title="In-process reference")
+        t.add_column("N", justify="right")
+        t.add_column("ticks/s", justify="right")
+        for n, row in figs["inprocess"].items():
+            t.add_row(n, _fmt(row["ticks_per_s"]))
+        console.print(t)
+    if "recorder" in figs:
+        r = figs["recorder"]
+        console.print(
+            f"Recorder: {_fmt(r['messages_per_s'])} messages/s sustained from one publisher; "
+            f"gaps {_fmt(r['gaps'])}, lost {_fmt(r['lost'])}."
+        )

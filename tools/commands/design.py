@@ -1,0 +1,166 @@
+"""``platoon design``: solve or certify one gain from the command line."""
+
+from __future__ import annotations
+
+import json
+import sys
+from types import SimpleNamespace
+from typing import Any
+
+import click
+from rich.table import Table
+
+from platoon.agents.lmi import GainResult, design_from_spec
+from platoon.protocol.constants import DEFAULT_LMI_MARGIN
+from platoon.protocol.errors import DesignParameterError
+from platoon.tools.commands.options import json_option
+from platoon.tools.console import wide_console
+from platoon.tools.exits import EXIT_CHECKS_FAILED, exit_on_error
+
+__all__ = ["command", "parse_gain", "print_design", "run_design"]
+
+
+def run_design(
+    *,
+    method: str | None,
+    K: list[list[float]] | None,
+    alpha: float | None,
+    eta: float | None,
+    mu1: float | None,
+    mu2: float | None,
+    b: float | None,
+    delta_e: float | None,
+    margin: float | None,
+) -> GainResult:
+    """Run the design or verification the flags ask for.
+
+    The flags form a design spec exactly like a scenario's ``design`` table, so the CLI
+    and scenario files accept and reject the same parameter sets
+    (:func:`agents.lmi.design_from_spec`).
+    """
+    if K is not None and method is not None:
+        raise DesignParameterError("give either --method or --verify-gain, not both")
+    if K is None and method is None:
+        raise DesignParameterError("give --method decay|input-bound|noise, or --verify-gain KP,KV")
+    if K is not None and alpha is None:
+        raise DesignParameterError("--verify-gain needs --alpha (the LMIs to verify contain it)")
+    if delta_e is not None and b is None:
+        raise DesignParameterError(
+            "--delta-e needs --b (it feeds the noise bound of the noise LMI)"
+        )
+    spec = SimpleNamespace(
+        method="gain" if K is not None else method,
+        K=K,
+        alpha=alpha,
+        eta=eta,
+        mu1=mu1,
+        mu2=mu2,
+        b=b,
+        margin=DEFAULT_LMI_MARGIN if margin is None else margin,
+    )
+    return design_from_spec(spec, delta_e=delta_e)
+
+
+def print_design(data: dict[str, Any]) -> None:
+    """Print K, P and the certificate of a design as tables."""
+    console = wide_console()
+    cert = data["certificate"]
+    console.print(f"[bold]method[/]: {data['method']}   [bold]certified[/]: {cert['certified']}")
+    for name in ("K", "P"):
+        table = Table(title=name, show_header=False)
+        for row in data[name]:
+            table.add_row(*("—" if x is None else f"{x: .6g}" for x in row))
+        console.print(table)
+    table = Table(title="certificate", show_header=False)
+    for key, value in cert.items():
+        if key == "lmi_margins":
+            value = ", ".join(f"{k}={v:.3g}" for k, v in value.items())
+        elif key == "closed_loop_eigenvalues":
+            value = ", ".join(f"{re:.4g}{im:+.4g}j" for re, im in value)
+        table.add_row(key, str(value))
+    console.print(table)
+
+
+def parse_gain(text: str) -> list[list[float]]:
+    """``KP,KV`` → the paper's structured K, or 8 numbers → K row by row."""
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise DesignParameterError(
+            f"--verify-gain: {text!r} is not a comma-separated list of numbers"
+        ) from None
+    if len(values) == 2:
+        kp, kv = values
+        return [[kp, 0.0, kv, 0.0], [0.0, kp, 0.0, kv]]
+    if len(values) == 8:
+        return [values[:4], values[4:]]
+    raise DesignParameterError(
+        "--verify-gain: expected KP,KV (2 numbers) or the 8 entries of K row by row, "
+        f"got {len(values)}"
+    )
+
+
+@click.command("design")
+@click.option(
+    "--method",
+    type=click.Choice(["decay", "input-bound", "noise"]),
+    default=None,
+    help="Design method (theory.md §3).",
+)
+@click.option(
+    "--verify-gain",
+    "verify",
+    default=None,
+    metavar="KP,KV",
+    help="Certify an explicit gain instead: KP,KV or the 8 entries of K.",
+)
+@click.option(
+    "--alpha",
+    type=float,
+    default=None,
+    help="Decay rate of V (Theorem 1); ||e|| decays at alpha/2.",
+)
+@click.option("--eta", type=float, default=None, help="Bound on ||K e|| (Theorem 2).")
+@click.option("--mu1", type=float, default=None, help="Position-error box half-width (Theorem 2).")
+@click.option("--mu2", type=float, default=None, help="Velocity-error box half-width (Theorem 2).")
+@click.option("--b", "b", type=float, default=None, help="Noise weight b of Lemma 1.")
+@click.option(
+    "--delta-e",
+    type=float,
+    default=None,
+    help="Noise bound Delta_e = max ||delta||^2, for the error bound.",
+)
+@click.option("--margin", type=float, default=None, help="Strictness margin of the LMIs.")
+@json_option
+def command(
+    method: str | None,
+    verify: str | None,
+    alpha: float | None,
+    eta: float | None,
+    mu1: float | None,
+    mu2: float | None,
+    b: float | None,
+    delta_e: float | None,
+    margin: float | None,
+    as_json: bool,
+) -> None:
+    """Solve an LMI design, or certify a gain, and print K, P and the certificate."""
+    with exit_on_error():
+        result = run_design(
+            method=method,
+            K=parse_gain(verify) if verify is not None else None,
+            alpha=alpha,
+            eta=eta,
+            mu1=mu1,
+            mu2=mu2,
+            b=b,
+            delta_e=delta_e,
+            margin=margin,
+        )
+    data: dict[str, Any] = result.to_dict()
+    if as_json:
+        click.echo(json.dumps(data))
+    else:
+        print_design(data)
+    if verify is not None and not data["certificate"]["certified"]:
+        sys.exit(EXIT_CHECKS_FAILED)

@@ -1,0 +1,28 @@
+"""``platoon info FILE``: what a session log holds."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+from platoon.tools.commands.options import json_option
+from platoon.tools.exits import exit_on_error
+
+__all__ = ["command"]
+
+
+@click.command("info")
+@click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
+@json_option
+def command(file: Path, as_json: bool) -> None:
+    """Describe a session log: run, scenario, channels (count, rate, gaps), events."""
+    from platoon.tools.log.info import describe, print_info
+
+    with exit_on_error():
+        data = describe(file)
+    if as_json:
+        click.echo(json.dumps(data))
+    else:
+        print_info(data)

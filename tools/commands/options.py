@@ -1,0 +1,175 @@
+"""Command-line options shared by several commands (light: no Zenoh import at start-up).
+
+One convention on every verb: ``-o/--out`` is where the result goes, ``--json`` prints the
+result as one JSON object, ``-q`` prints only the final line, ``-v`` logs to stderr.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from pathlib import Path
+from typing import Any
+
+import click
+
+from platoon.protocol.constants import (
+    CLOCKS,
+    DEFAULT_DEADLINE_S,
+    DEFAULT_HOLD_S,
+    DEFAULT_POLICY,
+    DEFAULT_STARTUP_TIMEOUT_S,
+    POLICIES,
+)
+from platoon.protocol.scenario import Scenario, load_scenario
+from platoon.tools.bus.endpoints import (
+    DEFAULT_CONNECT_TIMEOUT_S,
+    DEFAULT_ENDPOINT,
+    DEFAULT_SECURE_ENDPOINT,
+)
+
+__all__ = [
+    "connect_option",
+    "connect_timeout_option",
+    "json_option",
+    "out_option",
+    "override_options",
+    "quiet_option",
+    "runtime_options",
+    "scenario_with_overrides",
+    "secure_option",
+    "setup_logging",
+    "verbose_option",
+]
+
+#: The ``--connect ENDPOINT`` option of every client command (agent, record, fault).
+connect_option = click.option(
+    "--connect",
+    "connect",
+    multiple=True,
+    metavar="ENDPOINT",
+    help=f"The world's endpoint (repeatable) [default: {DEFAULT_ENDPOINT}, "
+    f"or {DEFAULT_SECURE_ENDPOINT} with --secure].",
+)
+
+#: ``--connect-timeout`` of the agent and the recorder, which may start before the world
+#: listens (``platoon run`` starts them together, so that their imports overlap).
+connect_timeout_option = click.option(
+    "--connect-timeout",
+    "connect_timeout_s",
+    type=click.FloatRange(min=0.0, min_open=True),
+    default=DEFAULT_CONNECT_TIMEOUT_S,
+    show_default=True,
+    help="Wall seconds to keep trying to reach --connect before giving up.",
+)
+
+#: ``--secure DIR`` of every bus command: mutual TLS, user/password and access control.
+secure_option = click.option(
+    "--secure",
+    "secure",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    metavar="DIR",
+    help="Mutual TLS, user/password and access control with the credentials in DIR "
+    "(made by `platoon certs`; see docs/security.md). Endpoints must be tls/HOST:PORT.",
+)
+
+
+# --------------------------------------------------------------------------- shared flags
+
+
+#: ``-o/--out``: where a command writes its result (a directory or a file, per command).
+def out_option(help_text: str, *, file: bool = False, required: bool = False) -> Any:
+    """The ``-o/--out PATH`` option: the same name and meaning on every verb."""
+    return click.option(
+        "-o",
+        "--out",
+        "out",
+        required=required,
+        default=None,
+        type=click.Path(dir_okay=not file, file_okay=file, path_type=Path),
+        help=help_text,
+    )
+
+
+#: ``--json``: print the result as one JSON object instead of tables.
+json_option = click.option(
+    "--json", "as_json", is_flag=True, help="Print one JSON object instead of tables."
+)
+
+#: ``-q/--quiet``: print only the final line (and errors).
+quiet_option = click.option("--quiet", "-q", is_flag=True, help="Print only the final line.")
+
+#: ``-v/--verbose``: log to stderr.
+verbose_option = click.option("--verbose", "-v", is_flag=True, help="Log every event to stderr.")
+
+
+def setup_logging(verbose: bool) -> None:
+    """INFO to stderr with ``-v``, WARNING otherwise."""
+    logging.basicConfig(
+        level=logging.INFO if verbose else logging.WARNING,
+        format="%(name)s: %(levelname)s: %(message)s",
+        stream=sys.stderr,
+    )
+
+
+def override_options(f: Any) -> Any:
+    """``--seed`` and ``--noise-free``: overrides applied to the scenario on loading."""
+    f = click.option(
+        "--noise-free",
+        is_flag=True,
+        help="Turn every sensor's noise off (enables the decay checks).",
+    )(f)
+    return click.option(
+        "--seed", type=click.IntRange(min=0), default=None, help="Override the scenario's seed."
+    )(f)
+
+
+def runtime_options(f: Any) -> Any:
+    """Options shared by ``run`` (distributed) and ``world``: clock, deadline, policy."""
+    f = click.option(
+        "--hold",
+        "hold_s",
+        type=click.FloatRange(min=0.0),
+        default=DEFAULT_HOLD_S,
+        show_default=True,
+        help="Sim seconds a robot without commands holds its last one before braking.",
+    )(f)
+    f = click.option(
+        "--policy",
+        type=click.Choice(POLICIES),
+        default=DEFAULT_POLICY,
+        show_default=True,
+        help="What a robot gets when its agent is lost or late.",
+    )(f)
+    f = click.option(
+        "--startup-timeout",
+        "startup_timeout_s",
+        type=click.FloatRange(min=0.0, min_open=True),
+        default=DEFAULT_STARTUP_TIMEOUT_S,
+        show_default=True,
+        help="Wall seconds to wait for every agent.",
+    )(f)
+    f = click.option(
+        "--deadline",
+        "deadline_s",
+        type=click.FloatRange(min=0.0, min_open=True),
+        default=DEFAULT_DEADLINE_S,
+        show_default=True,
+        help="Lockstep: wall seconds to wait for a tick's commands.",
+    )(f)
+    return click.option(
+        "--clock",
+        type=click.Choice(CLOCKS),
+        default=CLOCKS[0],
+        show_default=True,
+        help="Lockstep or realtime.",
+    )(f)
+
+
+def scenario_with_overrides(path: Path, seed: int | None, noise_free: bool) -> Scenario:
+    """Load the scenario at ``path`` and apply ``--seed`` and ``--noise-free``."""
+    scenario = load_scenario(path)
+    if seed is not None or noise_free:
+        scenario = scenario.with_overrides(seed=seed, noise_free=noise_free)
+    return scenario

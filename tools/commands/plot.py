@@ -1,0 +1,31 @@
+"""``platoon plot FILE -o DIR``: a run's figures from its log alone."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from platoon.tools.commands.options import out_option
+from platoon.tools.exits import exit_on_error
+
+__all__ = ["command"]
+
+
+@click.command("plot")
+@click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
+@out_option("Directory for the PNG figures.", required=True)
+def command(file: Path, out: Path) -> None:
+    """Draw the run's figures (as `platoon run` does) from a session log alone."""
+    from platoon.tools.log.reader import open_log
+    from platoon.tools.log.session import load_run
+    from platoon.tools.report.plots import make_plots
+
+    with exit_on_error("plot: "):
+        rec = load_run(open_log(file))
+        traj = rec.trajectory()
+        eta = {r: g.certificate.get("eta") for r, g in rec.gains.items()}
+        sigma = {r.id: r.sigma for r in rec.scenario.robots if not r.is_leader}
+        written = make_plots(traj, out, title=rec.scenario.name, eta=eta, sigma=sigma)
+    note = "" if rec.log.complete else " (from a salvaged file)"
+    click.echo(f"wrote {len(written)} figures to {out}{note}")

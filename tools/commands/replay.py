@@ -1,0 +1,362 @@
+"""``platoon replay FILE``: publish a recorded session onto the bus, or regression-replay
+one robot's controller (``--agent``). The replay itself is :mod:`platoon.tools.log.replay`.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from pathlib import Path
+from typing import Any
+
+import click
+
+from platoon.tools.commands.options import setup_logging, verbose_option
+from platoon.tools.exits import (
+    EXIT_BAD_INPUT,
+    EXIT_CHECKS_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_TIMEOUT,
+    exit_on_error,
+    fail,
+)
+from platoon.tools.launch.children import die_with_parent
+from platoon.tools.log.replay import (
+    Control,
+    Progress,
+    ReplayResult,
+    fresh_run_id,
+    plan_replay,
+    play,
+    qos_for,
+    summary_line,
+    wait_for_subscribers,
+)
+
+log = logging.getLogger("platoon.replay")
+
+__all__ = ["command"]
+
+
+@click.command("replay")
+@click.argument("file", type=click.Path(path_type=Path))
+@click.option(
+    "--rate",
+    type=float,
+    metavar="R",
+    default=1.0,
+    show_default=True,
+    help="Time scale: 2 plays twice as fast as recorded, 0.5 half as fast (> 0).",
+)
+@click.option("--loop", is_flag=True, help="Start again after the last message, until stopped.")
+@click.option(
+    "--start",
+    "start_s",
+    type=float,
+    default=None,
+    metavar="S",
+    help="First sim second to replay (t >= S).",
+)
+@click.option(
+    "--end",
+    "end_s",
+    type=float,
+    default=None,
+    metavar="E",
+    help="Last sim second to replay (t <= E).",
+)
+@click.option(
+    "--keys",
+    "include",
+    multiple=True,
+    metavar="GLOB",
+    help="Replay only keys (after platoon/<run>/) matching GLOB, e.g. 'state/*' (repeatable).",
+)
+@click.option(
+    "--exclude",
+    "exclude",
+    multiple=True,
+    metavar="GLOB",
+    help="Do not replay keys matching GLOB (repeatable).",
+)
+@click.option(
+    "--run",
+    "run_id",
+    default=None,
+    metavar="NEWID",
+    help="Run id to publish under; 'same' keeps the recorded one [default: replay-<6 hex>].",
+)
+@click.option(
+    "--connect",
+    "connect",
+    multiple=True,
+    metavar="ENDPOINT",
+    help="Publish as a client of the hub at ENDPOINT (repeatable).",
+)
+@click.option(
+    "--listen",
+    "listen",
+    multiple=True,
+    metavar="ENDPOINT",
+    help="Be the hub: listen on ENDPOINT (repeatable) [default: tcp/127.0.0.1:7447].",
+)
+@click.option(
+    "--wait-subscribers",
+    "wait_subscribers",
+    type=int,
+    default=0,
+    show_default=True,
+    metavar="N",
+    help="Start only once a subscriber matches (and, for N > 1, N sessions are connected).",
+)
+@click.option(
+    "--wait-timeout",
+    "wait_timeout_s",
+    type=float,
+    metavar="SECONDS",
+    default=30.0,
+    show_default=True,
+    help="Wall seconds to wait for --wait-subscribers.",
+)
+@click.option(
+    "--agent",
+    "agent",
+    default=None,
+    metavar="ID",
+    help="Regression replay: feed robot ID's recorded measurements to a fresh controller and "
+    "compare its commands with the recorded ones, bit for bit.",
+)
+@click.option(
+    "--in-process",
+    "in_process",
+    is_flag=True,
+    help="With --agent: call the control law in this process instead of a platoon agent.",
+)
+@click.option(
+    "--scenario",
+    "scenario_file",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="With --agent: build the controller from this scenario instead of the recorded one.",
+)
+@verbose_option
+def command(
+    file: Path,
+    rate: float,
+    loop: bool,
+    start_s: float | None,
+    end_s: float | None,
+    include: tuple[str, ...],
+    exclude: tuple[str, ...],
+    run_id: str | None,
+    connect: tuple[str, ...],
+    listen: tuple[str, ...],
+    wait_subscribers: int,
+    wait_timeout_s: float,
+    agent: str | None,
+    in_process: bool,
+    scenario_file: Path | None,
+    verbose: bool,
+) -> None:
+    """Publish the messages recorded in FILE (an MCAP log) onto the bus, with their timing.
+
+    Messages are spaced by their recorded sim-time gaps divided by --rate. By default the
+    replay listens on tcp/127.0.0.1:7447 (viewers connect to it) and publishes under a
+    fresh run id replay-<6 hex>. Liveliness records are not replayed.
+    Ctrl-C pauses (Enter resumes) when stdin is a terminal; a second Ctrl-C stops.
+
+    With --agent ID: a regression replay of robot ID's controller (exit 0 when every
+    command matches the recording bit for bit, 1 at the first mismatch).
+    """
+
+    if agent is not None:
+        _regression(file, agent, in_process, scenario_file)
+        return
+    if in_process or scenario_file is not None:
+        fail("replay: --in-process and --scenario need --agent ID", EXIT_BAD_INPUT)
+
+    def bad(message: str) -> None:
+        fail(f"replay: {message}", EXIT_BAD_INPUT)
+
+    if not rate > 0 or rate != rate or rate == float("inf"):
+        bad(f"--rate must be a finite number > 0, got {rate:g}")
+    for name, value in (("--start", start_s), ("--end", end_s)):
+        if value is not None and not (0 <= value < float("inf")):
+            bad(f"{name} must be a finite number of sim seconds >= 0, got {value:g}")
+    if start_s is not None and end_s is not None and start_s > end_s:
+        bad(f"--start {start_s:g} is after --end {end_s:g}")
+    if wait_subscribers < 0:
+        bad(f"--wait-subscribers must be >= 0, got {wait_subscribers}")
+    if not wait_timeout_s > 0:
+        bad(f"--wait-timeout must be > 0, got {wait_timeout_s:g}")
+    if connect and listen:
+        bad("use --connect (join a hub) or --listen (be the hub), not both")
+    if connect and wait_subscribers > 1:
+        bad("--wait-subscribers > 1 needs --listen: a client sees only its hub's session")
+
+    die_with_parent()
+    setup_logging(verbose)
+    # From here on SIGINT/SIGTERM only set a flag (checked between the steps below and
+    # between messages), so every exit goes through the finally clauses.
+    ctl = Control(interactive=sys.stdin is not None and sys.stdin.isatty())
+    ctl.install()
+    try:
+        _command(
+            ctl,
+            file,
+            rate,
+            loop,
+            start_s,
+            end_s,
+            include,
+            exclude,
+            run_id,
+            connect,
+            listen,
+            wait_subscribers,
+            wait_timeout_s,
+        )
+    finally:
+        ctl.restore()
+
+
+def _regression(file: Path, agent: str, in_process: bool, scenario_file: Path | None) -> None:
+    """``replay --agent``: run :func:`tools.regress.regress` and report the first mismatch."""
+    from platoon.protocol.scenario import load_scenario
+    from platoon.tools.log.regression import regress
+
+    with exit_on_error("replay: "):
+        scenario = None if scenario_file is None else load_scenario(scenario_file)
+        result = regress(
+            file, agent, in_process=in_process, scenario=scenario, scenario_file=scenario_file
+        )
+    where = "in-process" if in_process else "agent process"
+    if result.identical:
+        click.echo(
+            f"identical: {result.compared} commands of {agent} ({where}) match the recording "
+            "bit for bit"
+        )
+        return
+    m = result.mismatch
+    if m is None:
+        click.echo(f"no command of {agent} could be compared")
+    else:
+        click.echo(
+            f"MISMATCH at tick {m.k} (after {result.compared - 1} identical commands of {agent}, "
+            f"{where}):"
+        )
+        click.echo(f"  expected {m.expected}")
+        click.echo(f"  got      {m.got if m.got is not None else 'no reply'}")
+    sys.exit(EXIT_CHECKS_FAILED)
+
+
+def _command(
+    ctl: Control,
+    file: Path,
+    rate: float,
+    loop: bool,
+    start_s: float | None,
+    end_s: float | None,
+    include: tuple[str, ...],
+    exclude: tuple[str, ...],
+    run_id: str | None,
+    connect: tuple[str, ...],
+    listen: tuple[str, ...],
+    wait_subscribers: int,
+    wait_timeout_s: float,
+) -> None:
+    import zenoh
+
+    from platoon.protocol.errors import PlatoonError
+    from platoon.protocol.keys import check_run_id
+    from platoon.tools.bus.config import client_config, hub_config
+    from platoon.tools.bus.endpoints import DEFAULT_ENDPOINT
+    from platoon.tools.log.reader import open_log
+
+    def bad(message: str) -> None:
+        fail(f"replay: {message}", EXIT_BAD_INPUT)
+
+    def check_stop() -> None:
+        if ctl.stop:
+            fail("replay: interrupted before the first message", EXIT_INTERRUPTED)
+
+    try:
+        if run_id is None:
+            run: str | None = fresh_run_id()
+        elif run_id == "same":
+            run = None
+        else:
+            run = check_run_id(run_id)
+        if connect:
+            conf = client_config(list(connect))
+            where = f"connected to {', '.join(connect)}"
+        else:
+            endpoints = list(listen) or [DEFAULT_ENDPOINT]
+            conf = hub_config(endpoints)
+            where = f"listening on {', '.join(endpoints)}"
+        recording = open_log(file)
+        check_stop()
+        plan = plan_replay(
+            recording.messages,
+            run=run,
+            start_ns=None if start_s is None else round(start_s * 1e9),
+            end_ns=None if end_s is None else round(end_s * 1e9),
+            include=include,
+            exclude=exclude,
+        )
+    except PlatoonError as exc:
+        bad(str(exc))
+    if not plan.items:
+        bad(
+            f"{file}: nothing to replay: no recorded message matches the selection "
+            f"({len(recording.messages)} messages, {plan.skipped_alive} liveliness records)"
+        )
+    check_stop()
+    log.info(
+        "%d messages on %d keys from run(s) %s; skipped %d liveliness records, %d others",
+        len(plan.items),
+        len(plan.keys),
+        ", ".join(plan.recorded_runs),
+        plan.skipped_alive,
+        plan.skipped_other,
+    )
+
+    result: ReplayResult | None = None
+    with exit_on_error("replay: "), zenoh.open(conf) as session:
+        publishers: dict[str, Any] = {}
+        try:
+            for key in plan.keys:
+                key_class = key.split("/", 3)[2]
+                publishers[key] = session.declare_publisher(key, **qos_for(key_class))
+            if wait_subscribers > 0:
+                s = "" if wait_subscribers == 1 else "s"
+                click.echo(
+                    f"platoon-replay {plan.run}: {where}, waiting for "
+                    f"{wait_subscribers} subscriber{s}"
+                )
+                ok, missing = wait_for_subscribers(
+                    session, publishers, wait_subscribers, wait_timeout_s, ctl
+                )
+                if not ok:
+                    if ctl.stop:
+                        result = ReplayResult(stopped=True)
+                    else:
+                        fail(
+                            f"replay: no start after {wait_timeout_s:g} s: {missing}",
+                            EXIT_TIMEOUT,
+                        )
+            if result is None:
+                progress = Progress(sys.stderr.isatty(), len(plan.items))
+                try:
+                    result = play(
+                        publishers, plan, rate=rate, loop=loop, ctl=ctl, progress=progress
+                    )
+                finally:
+                    progress.close()
+        finally:
+            for pub in publishers.values():
+                pub.undeclare()
+    assert result is not None  # every other way out of the block above exits
+    click.echo(summary_line(plan.run, plan, result, rate))
+    if result.stopped:
+        sys.exit(EXIT_INTERRUPTED)

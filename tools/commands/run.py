@@ -1,0 +1,110 @@
+"""``platoon run SCENARIO``: the main job, distributed or in-process."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from platoon.tools.commands.options import (
+    out_option,
+    override_options,
+    quiet_option,
+    runtime_options,
+    secure_option,
+)
+from platoon.tools.exits import EXIT_BAD_INPUT, EXIT_CHECKS_FAILED, exit_on_error
+
+__all__ = ["command"]
+
+
+@click.command("run")
+@click.argument("scenario", type=click.Path(dir_okay=False, path_type=Path))
+@click.option(
+    "--in-process",
+    "in_process",
+    is_flag=True,
+    help="Run world and agents in this process (the reference run).",
+)
+@out_option("Output directory [default: out/<scenario name>].")
+@override_options
+@runtime_options
+@click.option(
+    "--run", "run_id", default=None, help="Run id for the bus keys [default: <name>-<random>]."
+)
+@click.option(
+    "--listen",
+    default=None,
+    metavar="ENDPOINT",
+    help="Where the world listens [default: a free port on 127.0.0.1].",
+)
+@click.option(
+    "--no-record", is_flag=True, help="Distributed: do not record the bus to DIR/session.mcap."
+)
+@secure_option
+@click.option("--no-plots", is_flag=True, help="Skip the PNG figures.")
+@click.option(
+    "--allow-failed-checks", is_flag=True, help="Exit 0 even when a guarantee check fails."
+)
+@quiet_option
+def command(
+    scenario: Path,
+    in_process: bool,
+    out: Path | None,
+    seed: int | None,
+    noise_free: bool,
+    clock: str,
+    deadline_s: float,
+    startup_timeout_s: float,
+    policy: str,
+    hold_s: float,
+    run_id: str | None,
+    listen: str | None,
+    no_record: bool,
+    secure: Path | None,
+    no_plots: bool,
+    allow_failed_checks: bool,
+    quiet: bool,
+) -> None:
+    """Run SCENARIO and write summary.json, trajectory.npz and plots to --out.
+
+    By default the world and one agent per robot run as separate processes on a Zenoh
+    bus; --in-process runs the reference loop in this process instead.
+    """
+    from platoon.tools.exits import fail
+    from platoon.tools.launch.launcher import LaunchOptions
+    from platoon.tools.runner import run_scenario
+
+    if in_process and secure is not None:
+        fail("--secure secures the bus, and --in-process has none", EXIT_BAD_INPUT)
+    launch = None
+    if not in_process:
+        launch = LaunchOptions(
+            out_dir=Path("."),
+            clock=clock,
+            run_id=run_id,
+            listen=listen,
+            seed=seed,
+            noise_free=noise_free,
+            deadline_s=deadline_s,
+            startup_timeout_s=startup_timeout_s,
+            policy=policy,
+            hold_s=hold_s,
+            record=not no_record,
+            secure=secure,
+        )
+    with exit_on_error(interrupted="interrupted; every child process was stopped"):
+        passed = run_scenario(
+            scenario,
+            out_dir=out,
+            seed=seed,
+            noise_free=noise_free,
+            plots=not no_plots,
+            quiet=quiet,
+            launch=launch,
+            policy=policy,
+            hold_s=hold_s,
+        )
+    if not passed and not allow_failed_checks:
+        sys.exit(EXIT_CHECKS_FAILED)

@@ -1,0 +1,177 @@
+"""The in-process reference run: the world and every robot's law in one process.
+
+No bus is involved. This is the ground truth that the distributed runtime must
+reproduce bit for bit: the same tick (:class:`platoon.world.ticker.Ticker`: the world, the
+channel model and the loss policy) as the world process, and the same
+:mod:`platoon.agents.control` laws, exchanging the same :mod:`platoon.protocol.messages`
+records; only the transport differs (a function call instead of Zenoh).
+
+Process faults are modelled by their effect: a killed agent answers nothing until its
+restart, a frozen one nothing until it is thawed. Stateless laws make a restarted agent
+identical to the one it replaces.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from platoon.agents.build import Controller, build_controller
+from platoon.agents.offsets import make_offset
+from platoon.agents.references import make_reference
+from platoon.protocol.constants import DEFAULT_HOLD_S, DEFAULT_POLICY
+from platoon.protocol.scenario import Scenario
+from platoon.protocol.trajectory import Trajectory
+from platoon.world.ticker import Ticker
+from platoon.world.world import World
+
+__all__ = ["RunResult", "fill_true_errors", "run_in_process"]
+
+#: Called with (ticks done, ticks total) about once per percent of the run.
+ProgressFn = Callable[[int, int], None]
+
+
+@dataclass
+class RunResult:
+    """Everything a run produced, for the summary, the files and the plots."""
+
+    scenario: Scenario
+    world: World
+    controllers: dict[str, Controller]
+    trajectory: Trajectory
+    wall_time: float
+    design_time: float
+    faults: dict[str, dict[str, int]] = field(default_factory=dict)
+
+
+def fill_true_errors(scenario: Scenario, traj: Trajectory) -> None:
+    """Compute the true errors, targets, offsets and Cartesian accelerations of a run.
+
+    The error is the one the robot's law regulates (theory.md §3, §4), evaluated on
+    the true states rather than the noisy measurements. For a follower with offset
+    feed-forward the velocity error subtracts ``ḋ``, as its law does.
+    """
+    state = traj.state
+    x, y, th, v = state[..., 0], state[..., 1], state[..., 2], state[..., 3]
+    vx = v * np.cos(th)
+    vy = v * np.sin(th)
+    for i, robot in enumerate(scenario.robots):
+        if robot.is_leader:
+            ref = make_reference(robot.reference)
+            samples = [ref.sample(float(t)) for t in traj.t]
+            p = np.array([s[0] for s in samples])
+            pd = np.array([s[1] for s in samples])
+            traj.target[:, i] = p
+            traj.error[:, i, 0] = x[:, i] - p[:, 0]
+            traj.error[:, i, 1] = y[:, i] - p[:, 1]
+            traj.error[:, i, 2] = vx[:, i] - pd[:, 0]
+            traj.error[:, i, 3] = vy[:, i] - pd[:, 1]
+        else:
+            j = traj.column(robot.follows)
+            off = make_offset(robot.offset)
+            samples = [off.sample(float(t)) for t in traj.t]
+            d = np.array([s[0] for s in samples])
+            dd = np.array([s[1] for s in samples]) if robot.feedforward else np.zeros_like(d)
+            traj.offset[:, i] = d
+            traj.target[:, i, 0] = x[:, j] + d[:, 0]
+            traj.target[:, i, 1] = y[:, j] + d[:, 1]
+            traj.error[:, i, 0] = x[:, i] - x[:, j] - d[:, 0]
+            traj.error[:, i, 1] = y[:, i] - y[:, j] - d[:, 1]
+            traj.error[:, i, 2] = vx[:, i] - vx[:, j] - dd[:, 0]
+            traj.error[:, i, 3] = vy[:, i] - vy[:, j] - dd[:, 1]
+    a = traj.cmd[..., 0]
+    w = traj.cmd[..., 1]
+    thk = th[:-1]
+    vk = v[:-1]
+    traj.accel[..., 0] = a * np.cos(thk) - vk * w * np.sin(thk)
+    traj.accel[..., 1] = a * np.sin(thk) + vk * w * np.cos(thk)
+
+
+def run_in_process(
+    scenario: Scenario,
+    progress: ProgressFn | None = None,
+    *,
+    policy: str = DEFAULT_POLICY,
+    hold_s: float = DEFAULT_HOLD_S,
+    controllers: dict[str, Controller] | None = None,
+) -> RunResult:
+    """Run ``scenario`` to the end in this process.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Validated scenario (apply seed overrides before calling).
+    progress : callable, optional
+        ``progress(done, total)``, called about once per percent.
+    policy, hold_s
+        The loss policy and hold time, as for the world process.
+    controllers : dict, optional
+        Controllers already built for this scenario (a sweep reuses them: the design
+        does not depend on the seed or the faults).
+
+    Returns
+    -------
+    RunResult
+
+    Raises
+    ------
+    protocol.errors.DesignError
+        If a robot's design fails (the message names the robot).
+    protocol.errors.StepContractError
+        If the world rejects a step.
+    world.actuator.PolicyAbort
+        The ``abort`` policy met a robot without a new command.
+    """
+    t0 = time.perf_counter()
+    if controllers is None:
+        controllers = {r.id: build_controller(scenario, r.id) for r in scenario.robots}
+    design_time = time.perf_counter() - t0
+    ticker = Ticker(scenario, policy=policy, hold_s=hold_s)
+    ticks = scenario.ticks
+    laws = {rid: controllers[rid].law for rid in ticker.robots}
+    killed: set[str] = set()
+    frozen: set[str] = set()
+    every = max(1, ticks // 100)
+    t_loop = time.perf_counter()
+    while ticker.running:
+        for act in ticker.process_actions():
+            _model_process_action(act.action, act.robot, killed, frozen)
+        answered = [
+            laws[r.robot].step(r.item.payload)  # type: ignore[arg-type]
+            for r in ticker.measure(lambda robot: robot not in killed)
+            if r.valid and r.robot not in frozen
+        ]
+        for cmd in answered:
+            ticker.send_command(cmd)
+        ticker.apply()
+        k = ticker.k
+        if progress is not None and k % every == 0:
+            progress(k, ticks)
+    ticker.record_final_state()
+    wall = time.perf_counter() - t_loop
+    fill_true_errors(scenario, ticker.trajectory)
+    return RunResult(
+        scenario=scenario,
+        world=ticker.world,
+        controllers=controllers,
+        trajectory=ticker.trajectory,
+        wall_time=wall,
+        design_time=design_time,
+        faults=ticker.channel.counts(),
+    )
+
+
+def _model_process_action(action: str, robot: str, killed: set[str], frozen: set[str]) -> None:
+    """The effect of a process fault on who answers (the reference has no processes)."""
+    if action == "kill":
+        killed.add(robot)
+        frozen.discard(robot)
+    elif action == "restart":
+        killed.discard(robot)
+    elif action == "freeze":
+        frozen.add(robot)
+    elif action == "thaw":
+        frozen.discard(robot)

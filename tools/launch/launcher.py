@@ -1,0 +1,497 @@
+"""``platoon run`` in distributed mode: launch the world and one agent process per robot.
+
+Each child is started with the command a user would type (``platoon world …``,
+``platoon agent --robot ID …``), so ``ps`` shows who is who. The launcher follows them by
+events, not by polling: a reader thread per child pipe turns status lines and end-of-file
+into items of one queue, and the main thread waits on that queue.
+
+No process is left behind: on every exit path (success, a child failing to start, Ctrl-C,
+SIGTERM) the launcher terminates the remaining children, waits for them, and kills the
+ones that do not stop. Children also ask the kernel to signal them if the launcher dies
+(``PR_SET_PDEATHSIG``, see :func:`tools.children.die_with_parent`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import re
+import secrets
+import signal
+import subprocess
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import IO, Any
+
+import numpy as np
+import psutil
+
+from platoon.protocol.constants import (
+    DEFAULT_DEADLINE_S,
+    DEFAULT_HOLD_S,
+    DEFAULT_POLICY,
+    DEFAULT_STARTUP_TIMEOUT_S,
+)
+from platoon.protocol.errors import PlatoonError
+from platoon.protocol.faults import PROCESS_KINDS
+from platoon.protocol.scenario import Scenario
+from platoon.protocol.trajectory import Trajectory
+from platoon.tools.bus.config import free_loopback_endpoint
+from platoon.tools.launch.children import DIE_WITH_PARENT_ENV, platoon_exe
+
+__all__ = ["LaunchError", "LaunchOptions", "launch"]
+
+#: Wall time the launcher waits for children to stop after asking them to.
+STOP_GRACE_S = 5.0
+
+
+class LaunchError(PlatoonError, RuntimeError):
+    """A child failed; ``status`` is the exit status ``platoon run`` should return."""
+
+    def __init__(self, message: str, status: int) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+@dataclass(frozen=True)
+class LaunchOptions:
+    """What ``platoon run`` was asked for (distributed mode)."""
+
+    out_dir: Path
+    clock: str = "lockstep"
+    run_id: str | None = None
+    listen: str | None = None
+    seed: int | None = None
+    noise_free: bool = False
+    deadline_s: float = DEFAULT_DEADLINE_S
+    startup_timeout_s: float = DEFAULT_STARTUP_TIMEOUT_S
+    policy: str = DEFAULT_POLICY
+    hold_s: float = DEFAULT_HOLD_S
+    record: bool = True
+    secure: Path | None = None
+
+
+@dataclass
+class _Child:
+    name: str
+    argv: list[str]
+    proc: subprocess.Popen[str]
+    started: float
+    log: IO[str]
+    tail: deque[str] = field(default_factory=lambda: deque(maxlen=20))
+    ready_at: float | None = None
+    returncode: int | None = None
+    eofs: int = 0  # pipes (stdout, stderr) read to their end
+
+    def last_error(self) -> str:
+        for line in reversed(self.tail):
+            if "error:" in line:
+                return line.split("error:", 1)[1].strip()
+        rc = self.returncode
+        if rc is not None and rc < 0:
+            try:
+                return f"killed by {signal.Signals(-rc).name}"
+            except ValueError:
+                return f"killed by signal {-rc}"
+        return self.tail[-1] if self.tail else f"exited with status {rc}"
+
+
+#: An agent's last status line (agents/process.py): what it sent and what it refused.
+_AGENT_DONE = re.compile(
+    r": done: (?P<commands>\d+) commands, (?P<rejected>\d+) rejected, (?P<stale>\d+) stale$"
+)
+_AGENT_COUNTS = ("commands", "rejected", "stale")
+
+
+def _run_id(scenario: Scenario) -> str:
+    base = re.sub(r"[^A-Za-z0-9_-]", "-", scenario.name)[:48] or "run"
+    return f"{base}-{secrets.token_hex(3)}"
+
+
+class _Launcher:
+    def __init__(self, scenario_path: Path, scenario: Scenario, opts: LaunchOptions) -> None:
+        self.scenario_path = scenario_path
+        self.scenario = scenario
+        self.opts = opts
+        self.run_id = opts.run_id or _run_id(scenario)
+        self.endpoint = opts.listen or free_loopback_endpoint("tls" if opts.secure else "tcp")
+        self.events: queue.SimpleQueue[tuple[str, _Child, str]] = queue.SimpleQueue()
+        self.children: dict[str, _Child] = {}
+        self.logs = opts.out_dir / "logs"
+        self.t0 = time.perf_counter()
+        self.world_running_at: float | None = None
+        self.proc_faults = any(f.kind in PROCESS_KINDS for f in scenario.faults)
+        self.frozen: set[str] = set()
+        self.restarts: dict[str, int] = {}
+        self.replaced: list[_Child] = []  # agents killed and restarted: logs closed at the end
+        # What each agent refused, from its last status line (summed over restarts).
+        self.agent_counts: dict[str, dict[str, int]] = {}
+
+    def _secure(self) -> list[str]:
+        return [] if self.opts.secure is None else ["--secure", str(self.opts.secure)]
+
+    def _overrides(self) -> list[str]:
+        args = []
+        if self.opts.seed is not None:
+            args += ["--seed", str(self.opts.seed)]
+        if self.opts.noise_free:
+            args.append("--noise-free")
+        return args
+
+    def spawn(self, name: str, argv: list[str], log_name: str | None = None) -> _Child:
+        env = dict(os.environ, **{DIE_WITH_PARENT_ENV: str(os.getpid())})
+        log = (self.logs / f"{log_name or name}.log").open("w")
+        proc = subprocess.Popen(
+            argv,
+            stdin=subprocess.PIPE if name == "world" and self.proc_faults else subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            bufsize=1,
+            env=env,
+        )
+        child = _Child(name=name, argv=argv, proc=proc, started=time.perf_counter(), log=log)
+        self.children[name] = child
+        for stream, kind in ((proc.stdout, "out"), (proc.stderr, "err")):
+            threading.Thread(target=self._pump, args=(child, stream, kind), daemon=True).start()
+        return child
+
+    def _pump(self, child: _Child, stream: IO[str], kind: str) -> None:
+        for line in stream:
+            line = line.rstrip("\n")
+            self.events.put((kind, child, line))
+        self.events.put(("eof-" + kind, child, ""))
+
+    def next_event(self, timeout: float | None) -> tuple[str, _Child, str] | None:
+        try:
+            return self.events.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+    def _note(self, kind: str, child: _Child, line: str) -> None:
+        if kind in ("out", "err"):
+            child.log.write(line + "\n")
+            child.log.flush()
+            child.tail.append(line)
+            if kind == "out" and line.endswith(": ready") and child.ready_at is None:
+                child.ready_at = time.perf_counter()
+            if child.name == "world" and kind == "out" and line.endswith(": running"):
+                self.world_running_at = time.perf_counter()
+            if kind == "out" and child.name.startswith("agent-"):
+                self._agent_done(child.name.removeprefix("agent-"), line)
+            if child.name == "world" and kind == "out" and ": fault " in line:
+                words = line.rsplit(": fault ", 1)[1].split()
+                if len(words) == 2:
+                    self._process_fault(child, *words)
+        else:
+            child.eofs += 1
+            if kind == "eof-err":
+                child.returncode = child.proc.wait()
+
+    def _agent_done(self, robot: str, line: str) -> None:
+        m = _AGENT_DONE.search(line)
+        if m is not None:
+            counts = self.agent_counts.setdefault(robot, dict.fromkeys(_AGENT_COUNTS, 0))
+            for name in _AGENT_COUNTS:
+                counts[name] += int(m[name])
+
+    def _process_fault(self, world: _Child, action: str, robot: str) -> None:
+        """Carry out a process fault the world asked for, and acknowledge it on its stdin."""
+        name = f"agent-{robot}"
+        child = self.children.get(name)
+        outcome = "ok"
+        try:
+            if child is None or (action != "restart" and child.proc.poll() is not None):
+                outcome = f"error: no running agent process for {robot}"
+            elif action == "kill":
+                self._thaw(child)
+                child.proc.kill()
+                child.proc.wait()
+            elif action == "restart":
+                n = self.restarts[robot] = self.restarts.get(robot, 0) + 1
+                self.replaced.append(child)
+                self.spawn(name, child.argv, log_name=f"{name}.restart{n}")
+            elif action == "freeze":
+                os.kill(child.proc.pid, signal.SIGSTOP)
+                self.frozen.add(name)
+                _wait_stopped(child.proc.pid)
+            elif action == "thaw":
+                self._thaw(child)
+            else:
+                outcome = f"error: unknown process fault {action!r}"
+        except OSError as exc:
+            outcome = f"error: {exc}"
+        if world.proc.stdin is not None:
+            try:
+                world.proc.stdin.write(f"ack {action} {robot} {outcome}\n")
+                world.proc.stdin.flush()
+            except OSError:
+                pass  # the world is gone; its exit is handled as usual
+
+    def _thaw(self, child: _Child) -> None:
+        if child.name in self.frozen:
+            self.frozen.discard(child.name)
+            if child.proc.poll() is None:
+                os.kill(child.proc.pid, signal.SIGCONT)
+
+    def wait_for(self, predicate: Any, timeout: float, what: str) -> None:
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise LaunchError(f"timed out after {timeout:g} s waiting for {what}", 5)
+            ev = self.next_event(left)
+            if ev is not None:
+                self._note(*ev)
+                self._check_failures()
+
+    def _check_failures(self) -> None:
+        world = self.children.get("world")
+        if world is not None and world.returncode is not None and world.returncode != 0:
+            raise LaunchError(f"world failed: {world.last_error()}", world.returncode)
+        if self.world_running_at is None:
+            for child in self.children.values():
+                if child.name != "world" and child.returncode not in (None, 0):
+                    raise LaunchError(
+                        f"{child.name} failed to start: {child.last_error()}", child.returncode
+                    )
+
+    def start(self) -> None:
+        self.logs.mkdir(parents=True, exist_ok=True)
+        o = self.opts
+        scen = str(self.scenario_path)
+        world_argv = [
+            platoon_exe(),
+            "world",
+            scen,
+            "--listen",
+            self.endpoint,
+            "--run",
+            self.run_id,
+            "--out",
+            str(o.out_dir),
+            "--clock",
+            o.clock,
+            "--deadline",
+            repr(o.deadline_s),
+            "--startup-timeout",
+            repr(o.startup_timeout_s),
+            "--policy",
+            o.policy,
+            "--hold",
+            repr(o.hold_s),
+            *self._overrides(),
+            *self._secure(),
+        ]
+        if o.record:
+            world_argv.append("--expect-recorder")
+        if self.proc_faults:
+            world_argv.append("--process-faults")
+        self.spawn("world", world_argv)
+        # The recorder and the agents start at once, not after the world listens: their
+        # imports (an agent's cvxpy above all) overlap the world's start-up, and each keeps
+        # trying to connect until the world listens (docs/performance.md, "Start-up").
+        wait = ["--connect-timeout", repr(o.startup_timeout_s)]
+        if o.record:
+            self.spawn(
+                "recorder",
+                [
+                    platoon_exe(),
+                    "record",
+                    "--run",
+                    self.run_id,
+                    "-o",
+                    str(o.out_dir / "session.mcap"),
+                    "--connect",
+                    self.endpoint,
+                    *wait,
+                    "--stats",
+                    str(o.out_dir / "recorder.json"),
+                    *self._secure(),
+                ],
+            )
+
+        for robot in self.scenario.robots:
+            self.spawn(
+                f"agent-{robot.id}",
+                [
+                    platoon_exe(),
+                    "agent",
+                    "--robot",
+                    robot.id,
+                    "--connect",
+                    self.endpoint,
+                    *wait,
+                    "--run",
+                    self.run_id,
+                    scen,
+                    *self._overrides(),
+                    *self._secure(),
+                ],
+            )
+        self.wait_for(
+            lambda: self.world_running_at is not None, o.startup_timeout_s + 10.0, "tick 0"
+        )
+
+    def wait_world(self) -> None:
+        world = self.children["world"]
+        while world.returncode is None:
+            ev = self.next_event(None)
+            if ev is not None:
+                self._note(*ev)
+        self._check_failures()
+
+    def stop_all(self) -> None:
+        """Ask every child still running to stop; kill those that do not."""
+        for child in self.children.values():
+            self._thaw(child)  # a stopped process would not see SIGTERM
+        alive = [c for c in self.children.values() if c.proc.poll() is None]
+        deadline = time.monotonic() + STOP_GRACE_S
+        # Agents exit on the world's stop event; give them the grace period first.
+        for child in alive:
+            try:
+                child.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                child.proc.terminate()
+        for child in alive:
+            try:
+                child.proc.wait(timeout=STOP_GRACE_S)
+            except subprocess.TimeoutExpired:
+                child.proc.kill()
+                child.proc.wait()
+        # Their last lines (an agent's "done:" counts) may still be in the pipes.
+        deadline = time.monotonic() + STOP_GRACE_S
+        while any(c.eofs < 2 for c in (*self.children.values(), *self.replaced)):
+            ev = self.next_event(max(0.0, deadline - time.monotonic()))
+            if ev is None:
+                break
+            self._note(*ev)
+        for child in self.children.values():
+            child.returncode = child.proc.returncode
+            child.log.close()
+        for child in self.replaced:
+            if child.proc.poll() is None:
+                child.proc.kill()
+            child.proc.wait()
+            child.log.close()
+
+    def terminate_all(self) -> None:
+        for child in self.children.values():
+            if child.proc.poll() is None:
+                child.proc.terminate()
+        self.stop_all()
+
+
+def _wait_stopped(pid: int, timeout: float = STOP_GRACE_S) -> None:
+    """Return once ``pid`` is in the stopped state (SIGSTOP is asynchronous)."""
+    proc = psutil.Process(pid)
+    deadline = time.monotonic() + timeout
+    while proc.status() != psutil.STATUS_STOPPED:
+        if time.monotonic() > deadline:
+            raise OSError(f"process {pid} did not stop within {timeout:g} s")
+        time.sleep(0.001)
+
+
+def _on_signal(signum: int, frame: FrameType | None) -> None:
+    raise KeyboardInterrupt
+
+
+def launch(scenario_path: Path, scenario: Scenario, opts: LaunchOptions) -> dict[str, Any]:
+    """Run ``scenario`` as separate processes and return its summary.
+
+    Raises
+    ------
+    LaunchError
+        A child failed (the message names it and gives its reason; ``status`` is the exit
+        status to return), or the run timed out.
+    KeyboardInterrupt
+        Ctrl-C or SIGTERM; every child has been stopped when it propagates.
+    """
+    launcher = _Launcher(scenario_path, scenario, opts)
+    previous = signal.signal(signal.SIGTERM, _on_signal)
+    clean = False
+    try:
+        launcher.start()
+        launcher.wait_world()
+        clean = True
+    finally:
+        if clean:
+            launcher.stop_all()
+        else:
+            launcher.terminate_all()
+        signal.signal(signal.SIGTERM, previous)
+    return _summary(launcher)
+
+
+def _summary(launcher: _Launcher) -> dict[str, Any]:
+    # Imported only now: they load the LMI stack (cvxpy), a second or more that would
+    # otherwise delay the world's start (docs/performance.md).
+    from platoon.tools.inprocess import fill_true_errors
+    from platoon.tools.report.summary import DesignInfo, build_summary
+
+    out = launcher.opts.out_dir
+    report = json.loads((out / "world.json").read_text())
+    traj = Trajectory.load(out / "trajectory.npz")
+    scenario = launcher.scenario
+    if launcher.opts.seed is not None or launcher.opts.noise_free:
+        scenario = scenario.with_overrides(
+            seed=launcher.opts.seed, noise_free=launcher.opts.noise_free
+        )
+    fill_true_errors(scenario, traj)
+    traj.save(out / "trajectory.npz")
+    designs = {
+        rid: DesignInfo(
+            method=a["method"], K=np.array(a["K"]), P=np.array(a["P"]), certificate=a["certificate"]
+        )
+        for rid, a in report["agents"].items()
+    }
+    startup = {}
+    for rid in designs:
+        child = launcher.children.get(f"agent-{rid}")
+        ready = None if child is None or child.ready_at is None else child.ready_at - child.started
+        startup[rid] = {"ready_s": ready, "solve_s": report["agents"][rid]["startup_s"]}
+    to_tick0 = (
+        None if launcher.world_running_at is None else launcher.world_running_at - launcher.t0
+    )
+    bus = dict(report["bus"])
+    bus["events"] = len(report["events"])
+    bus["agents"] = {rid: launcher.agent_counts.get(rid) for rid in designs}
+    recorder_stats = out / "recorder.json"
+    if launcher.opts.record:
+        if not recorder_stats.exists():
+            raise LaunchError("the recorder wrote no statistics: see logs/recorder.log", 4)
+        rec = json.loads(recorder_stats.read_text())
+        bus["recorded"] = {
+            "file": str(out / "session.mcap"),
+            "messages": rec["total_messages"],
+            "per_key": rec["messages"],
+            "gaps": rec["gaps"],
+            "total_gaps": rec["total_gaps"],
+        }
+
+    extra = {
+        "run_id": launcher.run_id,
+        "endpoint": launcher.endpoint,
+        "clock": report["clock"],
+        "policy": report["policy"],
+        "bus": bus,
+        "agents": startup,
+        "startup_to_tick0_s": to_tick0,
+        "realtime": report["realtime"],
+        "exit_codes": {c.name: c.returncode for c in launcher.children.values()},
+    }
+    return build_summary(
+        scenario,
+        traj,
+        designs,
+        report["saturations"],
+        mode="distributed",
+        wall_time=report["wall_time"],
+        faults=report["faults"],
+        extra=extra,
+    )

@@ -1,0 +1,212 @@
+"""A recorded run, rebuilt from its MCAP log alone: scenario, trajectory, events, gaps.
+
+Used by ``platoon info``, ``platoon plot``, regression replay and ``rerun``: everything
+they need is in the file (tools/logfile.py), so a log can be examined on a machine that
+never saw the run.
+"""
+
+from __future__ import annotations
+
+from collections import Counter, defaultdict
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from platoon.protocol.keys import RunKeys
+from platoon.protocol.scenario import Scenario, parse_scenario
+from platoon.protocol.trajectory import FALLBACK_BRAKE, Trajectory
+from platoon.protocol.wire import (
+    CmdMsg,
+    EventMsg,
+    FaultMsg,
+    GainsMsg,
+    MeasMsg,
+    ProtocolError,
+    StateMsg,
+    decode_cmd,
+    decode_event,
+    decode_fault,
+    decode_gains,
+    decode_meas,
+    decode_state,
+)
+from platoon.tools.inprocess import fill_true_errors
+from platoon.tools.log.reader import LogError, LogFile
+
+__all__ = ["ChannelInfo", "RecordedRun", "load_run"]
+
+
+@dataclass
+class ChannelInfo:
+    """Per-channel statistics computed from the messages in the file."""
+
+    topic: str
+    count: int = 0
+    first_ns: int | None = None
+    last_ns: int | None = None
+    gaps: int = 0
+    epochs: int = 0
+    undecodable: int = 0
+
+    def rate_hz(self, span_s: float) -> float | None:
+        """Messages per sim second over the log's span."""
+        return self.count / span_s if span_s > 0 else None
+
+
+@dataclass
+class RecordedRun:
+    """A run rebuilt from a log."""
+
+    log: LogFile
+    run: str
+    scenario: Scenario
+    keys: RunKeys
+    meas: dict[str, list[MeasMsg]] = field(default_factory=lambda: defaultdict(list))
+    cmds: dict[str, list[CmdMsg]] = field(default_factory=lambda: defaultdict(list))
+    states: dict[str, list[StateMsg]] = field(default_factory=lambda: defaultdict(list))
+    gains: dict[str, GainsMsg] = field(default_factory=dict)
+    events: list[EventMsg] = field(default_factory=list)
+    faults: list[FaultMsg] = field(default_factory=list)
+    liveliness: list[dict[str, Any]] = field(default_factory=list)
+    channels: dict[str, ChannelInfo] = field(default_factory=dict)
+
+    @property
+    def span_s(self) -> float:
+        """Sim seconds between the first and last logged message."""
+        times = [m.log_time for m in self.log.messages]
+        return (max(times) - min(times)) / 1e9 if times else 0.0
+
+    def trajectory(self) -> Trajectory:
+        """The per-tick arrays of the run, as ``platoon run`` wrote them, from the log.
+
+        Ticks missing from a salvaged log stay NaN. ``fallback``, ``age`` and ``tainted``
+        come from the world's ``state`` messages.
+        """
+        scn = self.scenario
+        robots = tuple(r.id for r in scn.robots)
+        traj = Trajectory.for_scenario(scn)
+        T = traj.ticks
+        for col, robot in enumerate(robots):
+            for s in self.states.get(robot, []):
+                if s.k > T:
+                    continue
+                traj.state[s.k, col] = (s.x, s.y, s.theta, s.v)
+                if s.k < T and s.applied is not None and s.requested is not None:
+                    traj.cmd[s.k, col] = s.applied
+                    traj.requested[s.k, col] = s.requested
+                    traj.fallback[s.k, col] = s.fallback
+                    traj.age[s.k, col] = s.age
+                    traj.tainted[s.k, col] = s.tainted
+            answered: dict[int, CmdMsg] = {}
+            for c in self.cmds.get(robot, []):
+                if c.k < T:
+                    answered.setdefault(c.k, c)
+            for k in range(T):
+                if np.isnan(traj.requested[k, col, 0]):
+                    continue
+                if traj.fallback[k, col] == FALLBACK_BRAKE:
+                    traj.u[k, col] = traj.u_fb[k, col] = 0.0
+                    continue
+                # The applied command answers the measurement of tick k - age (held or not).
+                c = answered.get(k - int(traj.age[k, col]))
+                if c is not None:
+                    traj.u[k, col] = c.cmd.u
+                    traj.u_fb[k, col] = c.cmd.u_fb
+        fill_true_errors(scn, traj)
+        return traj
+
+
+def _scenario(log: LogFile, run: dict[str, Any]) -> Scenario:
+    scn = parse_scenario(
+        log.scenario_text, f"{log.path} (attachment {log.path.name}:scenario.toml)"
+    )
+    seed = run.get("seed")
+    noise_free = bool(run.get("noise_free")) and not scn.sensors.is_noise_free
+    if (seed is not None and seed != scn.sim.seed) or noise_free:
+        scn = scn.with_overrides(seed=seed, noise_free=noise_free)
+    return scn
+
+
+def load_run(log: LogFile) -> RecordedRun:
+    """Decode every message of a platoon log.
+
+    Raises
+    ------
+    LogError
+        The file is not a platoon log (no run metadata or scenario attachment).
+    """
+    meta = log.run
+    run_id = meta.get("run")
+    if not isinstance(run_id, str):
+        raise LogError(f"{log.path}: the platoon.run metadata has no run id")
+    rec = RecordedRun(log=log, run=run_id, scenario=_scenario(log, meta), keys=RunKeys(run_id))
+    root = rec.keys.root + "/"
+    last_seq: dict[str, int] = {}
+    for m in log.messages:
+        info = rec.channels.get(m.topic)
+        if info is None:
+            info = rec.channels[m.topic] = ChannelInfo(topic=m.topic)
+        info.count += 1
+        info.first_ns = m.log_time if info.first_ns is None else min(info.first_ns, m.log_time)
+        info.last_ns = m.log_time if info.last_ns is None else max(info.last_ns, m.log_time)
+        rel = m.topic[len(root) :] if m.topic.startswith(root) else m.topic
+        kind, _, rest = rel.partition("/")
+        try:
+            msg = _decode(kind, rest, m.data, run_id)
+        except ProtocolError:
+            info.undecodable += 1
+            continue
+        seq = getattr(msg, "seq", None)
+        if isinstance(seq, int):
+            prev = last_seq.get(m.topic)
+            if prev is None or seq <= prev:
+                info.epochs += 1
+            elif seq > prev + 1:
+                info.gaps += seq - prev - 1
+            last_seq[m.topic] = seq
+        if isinstance(msg, MeasMsg):
+            rec.meas[msg.meas.robot].append(msg)
+        elif isinstance(msg, CmdMsg):
+            rec.cmds[msg.cmd.robot].append(msg)
+        elif isinstance(msg, StateMsg):
+            rec.states[msg.robot].append(msg)
+        elif isinstance(msg, GainsMsg):
+            rec.gains.setdefault(msg.robot, msg)
+        elif isinstance(msg, EventMsg):
+            rec.events.append(msg)
+        elif isinstance(msg, FaultMsg):
+            rec.faults.append(msg)
+        elif isinstance(msg, dict):
+            rec.liveliness.append(
+                {"key": m.topic, "alive": msg.get("alive"), "t": m.log_time / 1e9}
+            )
+    return rec
+
+
+def _decode(kind: str, rest: str, data: bytes, run: str) -> Any:
+    if kind == "meas":
+        return decode_meas(data, run=run, robot=rest)
+    if kind == "cmd":
+        return decode_cmd(data, run=run, robot=rest)
+    if kind == "state":
+        return decode_state(data, run=run, robot=rest)
+    if kind == "agent" and rest.endswith("/gains"):
+        return decode_gains(data, run=run, robot=rest.rsplit("/", 1)[0])
+    if kind == "events":
+        return decode_event(data, run=run)
+    if kind == "faults":
+        return decode_fault(data, run=run)
+    if kind == "alive":
+        import msgpack
+
+        d = msgpack.unpackb(data, raw=False)
+        if not isinstance(d, dict) or d.get("type") != "liveliness":
+            raise ProtocolError("not a liveliness record")
+        return d
+    return None
+
+
+def event_counts(rec: RecordedRun) -> dict[str, int]:
+    """Number of events of each kind."""
+    return dict(Counter(e.kind for e in rec.events))

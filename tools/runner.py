@@ -1,0 +1,284 @@
+"""Run a scenario (in-process or distributed) and write its summary, trajectory and plots."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+from platoon.protocol.constants import DEFAULT_HOLD_S, DEFAULT_POLICY
+from platoon.protocol.scenario import Scenario, load_scenario
+from platoon.protocol.trajectory import Trajectory
+from platoon.tools.console import wide_console
+from platoon.tools.launch.launcher import LaunchOptions
+from platoon.tools.launch.launcher import launch as launch_run
+
+if TYPE_CHECKING:
+    from platoon.tools.inprocess import RunResult
+
+__all__ = ["RunOutputs", "execute", "run_scenario", "summarise_in_process", "write_outputs"]
+
+
+def summarise_in_process(result: RunResult) -> dict[str, Any]:
+    """The summary of an in-process run."""
+    from platoon.tools.report.summary import DesignInfo, build_summary
+
+    designs = {
+        rid: DesignInfo(
+            method=c.design.method,
+            K=c.design.K,
+            P=c.design.P,
+            certificate=c.design.certificate.to_dict(),
+        )
+        for rid, c in result.controllers.items()
+    }
+    sats = {rid: result.world.saturations(rid).to_dict() for rid in result.world.robot_ids}
+    return build_summary(
+        result.scenario,
+        result.trajectory,
+        designs,
+        sats,
+        mode="in-process",
+        wall_time=result.wall_time,
+        faults=result.faults,
+        extra={"design_time": result.design_time},
+    )
+
+
+def json_safe(x: Any) -> Any:
+    """``x`` with every non-finite float replaced by None, so the JSON is strict."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [json_safe(v) for v in x]
+    return x
+
+
+def write_outputs(
+    scenario: Scenario, traj: Trajectory, summary: dict[str, Any], out_dir: Path, *, plots: bool
+) -> list[Path]:
+    """Write ``summary.json``, ``trajectory.npz`` and (optionally) ``plots/*.png``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = [out_dir / "summary.json", out_dir / "trajectory.npz"]
+    written[0].write_text(json.dumps(json_safe(summary), indent=2, allow_nan=False) + "\n")
+    traj.save(written[1])
+    if plots:
+        from platoon.tools.report.plots import make_plots
+
+        eta = {r: summary["robots"][r]["eta"] for r in summary["robots"]}
+        sigma = {r.id: r.sigma for r in scenario.robots if not r.is_leader}
+        written += make_plots(traj, out_dir / "plots", title=scenario.name, eta=eta, sigma=sigma)
+
+    return written
+
+
+def _fmt(x: Any) -> str:
+    if x is None:
+        return "—"
+    if isinstance(x, bool):
+        return "yes" if x else "no"
+    if isinstance(x, float):
+        return f"{x:.4g}"
+    return str(x)
+
+
+def print_summary(summary: dict[str, Any], console: Console) -> None:
+    """Print the per-robot metrics and the checks as tables."""
+    robots = Table(
+        title=f"{summary['scenario']} — seed {summary['seed']}, {summary['ticks']} ticks, "
+        f"{summary['wall_time']:.2f} s wall"
+    )
+    for col in (
+        "robot",
+        "role",
+        "method",
+        "K (kp, kv)",
+        "final |e_p|",
+        "steady |e_p|",
+        "max |Ke|",
+        "eta",
+        "noise bound",
+        "saturations",
+    ):
+        robots.add_column(col)
+    for rid, r in summary["robots"].items():
+        K = r["K"]
+        robots.add_row(
+            rid,
+            r["role"],
+            r["design"]["method"],
+            f"{K[0][0]:.4g}, {K[0][2]:.4g}",
+            _fmt(r["final_position_error"]),
+            _fmt(r["steady_state_position_error"]),
+            _fmt(r["max_feedback_norm"]),
+            _fmt(r["eta"]),
+            _fmt(r["noise_bound"]),
+            str(r["saturations"]["total"]),
+        )
+    console.print(robots)
+    checks = Table(title="checks")
+    for col in ("check", "robot", "kind", "result", "value", "limit", "note"):
+        checks.add_column(col)
+    for c in summary["checks"]:
+        verdict = {True: "[green]pass[/]", False: "[red]FAIL[/]", None: "[yellow]n/a[/]"}[
+            c["passed"]
+        ]
+        if c["kind"] == "assumption" and c["passed"] is False:
+            verdict = "[yellow]violated[/]"
+        checks.add_row(
+            c["name"], c["robot"], c["kind"], verdict, _fmt(c["value"]), _fmt(c["limit"]), c["note"]
+        )
+    console.print(checks)
+    links = summary.get("faults", {}).get("links", {})
+    if links:
+        actions = sorted({a for c in links.values() for a in c} - {"sent", "delivered"})
+        faults = Table(title="faults (messages per link)")
+        for col in ("link", "sent", "delivered", *actions):
+            faults.add_column(col)
+        for name, c in links.items():
+            faults.add_row(name, *(str(c.get(a, 0)) for a in ("sent", "delivered", *actions)))
+        console.print(faults)
+
+
+@dataclass(frozen=True)
+class RunOutputs:
+    """What one run produced and where it wrote it.
+
+    Attributes
+    ----------
+    scenario : Scenario
+        The scenario as run (overrides applied).
+    summary : dict
+        The contents of ``summary.json``.
+    trajectory : Trajectory
+        The contents of ``trajectory.npz``.
+    out_dir : Path
+        The run's output directory.
+    files : list of Path
+        Every file written (summary, trajectory, figures; a distributed run also writes
+        ``session.mcap``, ``world.json`` and ``logs/``).
+    """
+
+    scenario: Scenario
+    summary: dict[str, Any]
+    trajectory: Trajectory
+    out_dir: Path
+    files: list[Path]
+
+
+def execute(
+    path: Path,
+    *,
+    out_dir: Path | None,
+    seed: int | None,
+    noise_free: bool,
+    plots: bool,
+    launch: LaunchOptions | None = None,
+    policy: str = DEFAULT_POLICY,
+    hold_s: float = DEFAULT_HOLD_S,
+    progress: bool = False,
+) -> RunOutputs:
+    """Run the scenario at ``path`` and write its outputs.
+
+    With ``launch`` the run is distributed (:func:`platoon.tools.launch.launcher.launch`),
+    else in-process with the loss ``policy`` and ``hold_s`` (the launcher's are in
+    ``launch``). ``progress`` shows a progress bar on a terminal (in-process only).
+    """
+    scenario: Scenario = load_scenario(path)
+    if seed is not None or noise_free:
+        scenario = scenario.with_overrides(seed=seed, noise_free=noise_free)
+    out = out_dir if out_dir is not None else Path("out") / scenario.name
+    if launch is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        summary = launch_run(path, load_scenario(path), replace(launch, out_dir=out))
+        traj = Trajectory.load(out / "trajectory.npz")
+        files = write_outputs(scenario, traj, summary, out, plots=plots)
+        return RunOutputs(scenario, summary, traj, out, files)
+    from platoon.tools.inprocess import run_in_process
+
+    if progress and sys.stderr.isatty():
+        with Progress(
+            TextColumn("[bold]{task.description}"),
+            BarColumn(),
+            TextColumn("{task.completed}/{task.total} ticks"),
+            TimeRemainingColumn(),
+            console=Console(stderr=True),
+            transient=True,
+        ) as bar:
+            task = bar.add_task(scenario.name, total=scenario.ticks)
+            result = run_in_process(
+                scenario,
+                progress=lambda done, _total: bar.update(task, completed=done),
+                policy=policy,
+                hold_s=hold_s,
+            )
+    else:
+        result = run_in_process(scenario, policy=policy, hold_s=hold_s)
+    summary = summarise_in_process(result)
+    files = write_outputs(result.scenario, result.trajectory, summary, out, plots=plots)
+    return RunOutputs(result.scenario, summary, result.trajectory, out, files)
+
+
+def run_scenario(
+    path: Path,
+    *,
+    out_dir: Path | None,
+    seed: int | None,
+    noise_free: bool,
+    plots: bool,
+    quiet: bool,
+    launch: LaunchOptions | None = None,
+    policy: str = DEFAULT_POLICY,
+    hold_s: float = DEFAULT_HOLD_S,
+) -> bool:
+    """Run a scenario, write its outputs and print its results; return whether it passed."""
+    outputs = execute(
+        path,
+        out_dir=out_dir,
+        seed=seed,
+        noise_free=noise_free,
+        plots=plots,
+        launch=launch,
+        policy=policy,
+        hold_s=hold_s,
+        progress=not quiet,
+    )
+    return _report(outputs.summary, outputs.out_dir, quiet)
+
+
+def _report(summary: dict[str, Any], out: Path, quiet: bool) -> bool:
+    out_console = wide_console()
+    if not quiet:
+        print_summary(summary, out_console)
+    n_pass = sum(1 for c in summary["checks"] if c["kind"] == "guarantee" and c["passed"] is True)
+    n_fail = len(summary["failed_checks"])
+    n_na = sum(1 for c in summary["checks"] if c["kind"] == "guarantee" and c["passed"] is None)
+    verdict = "PASSED" if summary["passed"] else "FAILED"
+    # A run in which a robot never applied a command of its own can still pass every check
+    # that applies (they are "not applicable"): say so, whatever the verdict.
+    idle = [
+        rid
+        for rid, r in summary["robots"].items()
+        if r["held_ticks"] + r["braked_ticks"] >= summary["ticks"]
+    ]
+    if idle:
+        out_console.print(
+            f"WARNING: {', '.join(idle)} never applied a command of its own (every tick was "
+            "held or braked by the loss policy); see the deadline misses and logs/",
+            highlight=False,
+        )
+    out_console.print(
+        f"{verdict}: {n_pass} guarantee checks passed, {n_fail} failed, {n_na} not applicable; "
+        f"{summary['ticks']} ticks in {summary['wall_time']:.2f} s; wrote {out}/summary.json",
+        highlight=False,
+    )
+    return bool(summary["passed"])

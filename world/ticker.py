@@ -1,0 +1,199 @@
+"""One tick of a run: the code that the in-process reference and the world process share.
+
+A tick ``k`` has three phases; only the transport between the first two differs between
+the reference (a function call per robot) and the world process (Zenoh):
+
+1. :meth:`Ticker.measure` — the world measures every robot and the measurements cross
+   their ``meas`` links (:mod:`platoon.world.channel`); each robot that can receive reads
+   its newest one, which its wire validation accepts or rejects (:class:`Reading`).
+2. The agents answer; each reply enters its ``cmd`` link with :meth:`Ticker.send_command`
+   (in lockstep after the wait, in robot-id order; in realtime as it arrives).
+3. :meth:`Ticker.apply` — each robot's newest effective command is resolved by the loss
+   policy (:mod:`platoon.world.actuator`), recorded, and applied over ``[t_k, t_{k+1})``
+   (:meth:`platoon.world.world.World.step`).
+
+Everything a run records per tick goes into :attr:`Ticker.trajectory` here, once, so a
+lockstep run and the reference cannot differ in what they write.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from platoon.protocol.errors import StepContractError
+from platoon.protocol.messages import Command
+from platoon.protocol.scenario import Scenario
+from platoon.protocol.trajectory import Trajectory
+from platoon.world.actuator import Actuator, Applied
+from platoon.world.channel import Channel, FaultEvent, Item
+from platoon.world.schedule import ProcessAction, process_actions
+from platoon.world.world import Status, World
+
+__all__ = ["Reading", "Resolved", "Ticker"]
+
+
+@dataclass(frozen=True, slots=True)
+class Reading:
+    """What one robot's agent reads at a tick.
+
+    Attributes
+    ----------
+    robot : str
+        The robot.
+    item : Item
+        The newest measurement that arrived on its link.
+    valid : bool
+        Whether the agent's wire validation accepts it (a corrupted one is rejected, and
+        no reply is due).
+    extra : tuple of Item
+        Duplicates and overtaken measurements that arrived too, which the agent discards.
+    """
+
+    robot: str
+    item: Item
+    valid: bool
+    extra: tuple[Item, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class Resolved:
+    """The command one robot applied over a step, and whether its link rejected one."""
+
+    robot: str
+    applied: Applied
+    rejected: bool
+
+
+def _ignore(event: FaultEvent) -> None:
+    """The fault-event sink of a run that publishes none (the in-process reference)."""
+
+
+class Ticker:
+    """The world, the channel, the loss policy and the record of one run, tick by tick.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The validated scenario (overrides applied).
+    policy : {"hold-brake", "abort"}
+        What a robot without a fresh command gets (:class:`~platoon.world.actuator.Actuator`).
+    hold_s : float
+        Sim seconds a robot holds its last command before braking.
+    on_fault : callable, optional
+        Called with every :class:`~platoon.world.channel.FaultEvent` the channel applies.
+
+    Raises
+    ------
+    ValueError
+        Unknown ``policy``.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        *,
+        policy: str,
+        hold_s: float,
+        on_fault: Callable[[FaultEvent], None] | None = None,
+    ) -> None:
+        self.world = World(scenario)
+        self.robots = self.world.robot_ids
+        dt = scenario.sim.dt
+        # Hold time in whole ticks, so the comparison is exact.
+        self.actuator = Actuator(policy, round(hold_s / dt), scenario.limits.accel, dt)
+        self.channel = Channel.for_faults(
+            self.robots, scenario.sim.seed, dt, scenario.faults, on_fault or _ignore
+        )
+        self.actions: dict[int, list[ProcessAction]] = process_actions(
+            scenario.faults, dt, scenario.ticks
+        )
+        self.trajectory = Trajectory.for_scenario(scenario)
+
+    @property
+    def k(self) -> int:
+        """The current tick."""
+        return self.world.k
+
+    @property
+    def running(self) -> bool:
+        """Whether ticks remain (the world is neither finished nor failed)."""
+        return self.world.status is Status.RUNNING
+
+    def process_actions(self) -> list[ProcessAction]:
+        """The process faults (kill, restart, freeze, thaw) scheduled for this tick."""
+        return self.actions.get(self.world.k, [])
+
+    def measure(self, receiving: Callable[[str], bool]) -> list[Reading]:
+        """Phase 1: measure, send every measurement over its link, read what arrives.
+
+        Parameters
+        ----------
+        receiving : callable
+            ``receiving(robot)``: whether an agent is there to read (a killed or lost one
+            is not; what arrives for it is dropped unread).
+
+        Returns
+        -------
+        list of Reading
+            In robot-id order, one per robot that received something.
+        """
+        k = self.world.k
+        channel = self.channel
+        channel.begin_tick(k)
+        for m in self.world.measure():
+            channel.send_meas(k, m)
+        readings = []
+        for robot in self.robots:
+            got = channel.deliver(k, robot)
+            if got.newest is None or not receiving(robot):
+                continue
+            valid = channel.accept_meas(k, robot, got.newest)
+            readings.append(Reading(robot, got.newest, valid, got.extra))
+        return readings
+
+    def send_command(self, cmd: Command) -> None:
+        """Phase 2: an agent's reply enters its robot's command link at this tick."""
+        self.channel.send_cmd(self.world.k, cmd)
+
+    def apply(self, on_resolved: Callable[[Resolved], None] | None = None) -> None:
+        """Phase 3: resolve, record and apply every robot's command; advance one tick.
+
+        Parameters
+        ----------
+        on_resolved : callable, optional
+            Called with each robot's :class:`Resolved`, in robot-id order, before the step
+            (so at tick ``k``, for events and counters).
+
+        Raises
+        ------
+        platoon.world.actuator.PolicyAbort
+            The ``abort`` policy met a robot without a fresh command.
+        platoon.protocol.errors.StepContractError
+            The world rejected the step.
+        """
+        world = self.world
+        k = world.k
+        traj = self.trajectory
+        state = world.plant._state
+        traj.state[k] = state
+        commands: dict[str, Command] = {}
+        for col, robot in enumerate(self.robots):
+            new = self.channel.take_command(k, robot)
+            applied = self.actuator.apply(
+                k, robot, new.cmd, new.msg_k, new.tainted, float(state[col, 3])
+            )
+            commands[robot] = applied.cmd
+            traj.record_command(k, col, applied.cmd, applied.mode, applied.age, applied.tainted)
+            if on_resolved is not None:
+                on_resolved(Resolved(robot, applied, new.rejected))
+        status = world.step(commands)
+        if status.status is Status.FAILED:
+            raise StepContractError(status.message)
+        a_applied, w_applied = world.last_applied  # type: ignore[misc]
+        traj.cmd[k, :, 0] = a_applied
+        traj.cmd[k, :, 1] = w_applied
+
+    def record_final_state(self) -> None:
+        """Record the state after the last step (row ``ticks`` of the trajectory)."""
+        self.trajectory.state[self.world.k] = self.world.plant._state
