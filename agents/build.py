@@ -44,7 +44,7 @@ def build_controller(scenario: Scenario, robot_id: str) -> Controller:
 
     Raises
     ------
-    protocol.errors.DesignError
+    platoon.protocol.errors.DesignError
         If the design is infeasible or the solver fails; the message names the robot.
     """
     robot = scenario.robot(robot_id)
@@ -78,7 +78,7 @@ def _with_follower_bound(
     """Replace the linear-loop noise bound by the follower's (robust term included).
 
     The design's bound covers ``ė = (A+BK)e + BKδ`` only; a follower's law (22) adds the
-    robust term, whose effect :func:`agents.lmi.follower_noise_bound` accounts for.
+    robust term, whose effect :func:`platoon.agents.lmi.follower_noise_bound` accounts for.
     """
     cert = design.certificate
     if cert.noise_bound is None or sigma == 0.0:

@@ -29,7 +29,7 @@ design_from_spec
 Numerical method
 ----------------
 The strict LMIs ``X < 0`` are solved as ``X ⪯ -margin·I`` (the paper's ``ε₀``; default
-:data:`~protocol.constants.DEFAULT_LMI_MARGIN`) with cvxpy + Clarabel, in two phases:
+:data:`~platoon.protocol.constants.DEFAULT_LMI_MARGIN`) with cvxpy + Clarabel, in two phases:
 
 1. **Phase I** maximises the common margin ``t`` of all the LMIs. That problem is always
    feasible and bounded, so *infeasibility is read from its optimal value* (``t* < 0``) and
@@ -45,7 +45,7 @@ The strict LMIs ``X < 0`` are solved as ``X ⪯ -margin·I`` (the paper's ``ε�
 Every candidate is then checked **independently of the solver**: the margins
 (smallest eigenvalues of the matrices that must be positive definite) are recomputed with
 :func:`numpy.linalg.eigvalsh` from the returned ``K`` and ``R`` (with ``S := K R``), and a
-candidate counts only if all exceed :data:`~protocol.constants.LMI_CHECK_TOLERANCE`. This is
+candidate counts only if all exceed :data:`~platoon.protocol.constants.LMI_CHECK_TOLERANCE`. This is
 also the policy for ``OPTIMAL_INACCURATE``: such a point is used only if it passes the check.
 
 When ``μ₁, μ₂`` are given, the LMIs are handed to the solver after the congruence
@@ -158,7 +158,7 @@ class Certificate:
     certified : bool
         ``True`` iff every requested LMI holds at the returned ``K`` and ``R = P^{-1}`` by the
         independent numpy check (every entry of `lmi_margins` exceeds
-        :data:`~protocol.constants.LMI_CHECK_TOLERANCE`). For :func:`gain_from_lyapunov` the
+        :data:`~platoon.protocol.constants.LMI_CHECK_TOLERANCE`). For :func:`gain_from_lyapunov` the
         "LMIs" are ``P ≻ 0`` and ``(A+BK)ᵀP + P(A+BK) ≺ 0``.
     closed_loop_eigenvalues : tuple of complex
         Eigenvalues of ``A + B K``.

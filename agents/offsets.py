@@ -7,8 +7,8 @@ floats, with analytic derivatives. ``ḋ`` enters the error dynamics as
 ``φ = [−ḋ_x, −ḋ_y, 0, 0]``; the optional feed-forward of theory.md §4 also uses ``ḋ`` and
 ``d̈``.
 
-Invalid parameters raise :class:`~protocol.errors.ScenarioError` (bad value or unknown
-``kind``) or :class:`~protocol.errors.PlatoonDimensionError` (bad shape); both subclass
+Invalid parameters raise :class:`~platoon.protocol.errors.ScenarioError` (bad value or unknown
+``kind``) or :class:`~platoon.protocol.errors.PlatoonDimensionError` (bad shape); both subclass
 :class:`ValueError`.
 
 References

@@ -237,7 +237,7 @@ def serve(
     Parameters
     ----------
     conf : zenoh.Config
-        Session configuration (connect endpoint etc.), see :mod:`tools.zconfig`.
+        Session configuration (connect endpoint etc.), see :mod:`platoon.tools.bus.config`.
     opts : AgentOptions
         Robot id, run id, timeouts.
     scenario : Scenario or None
@@ -254,7 +254,7 @@ def serve(
     ------
     AgentFailure
         No world, several runs, or the world disappeared mid-run.
-    protocol.errors.DesignError
+    platoon.protocol.errors.DesignError
         The robot's LMI design is infeasible (the message names the robot).
     """
     t0 = time.perf_counter()

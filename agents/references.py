@@ -14,8 +14,8 @@ closed-form references evaluate with :mod:`math` on scalars, and :class:`Waypoin
 evaluates a spline whose coefficients are precomputed at construction.
 
 Construction validates every parameter. A wrong shape raises
-:class:`~protocol.errors.PlatoonDimensionError`; a non-finite or out-of-range value and
-an unknown ``kind`` raise :class:`~protocol.errors.ScenarioError`. Both subclass
+:class:`~platoon.protocol.errors.PlatoonDimensionError`; a non-finite or out-of-range value and
+an unknown ``kind`` raise :class:`~platoon.protocol.errors.ScenarioError`. Both subclass
 :class:`ValueError`, and every message names the offending parameter.
 
 References
@@ -75,7 +75,7 @@ class Reference(Protocol):
 
 
 # ---------------------------------------------------------------------------
-# Validation helpers (also used by agents.offsets)
+# Validation helpers (also used by platoon.agents.offsets)
 
 
 def _as_real(value: object, name: str) -> float:

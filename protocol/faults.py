@@ -4,7 +4,7 @@ A *link* fault acts on one robot's simulated radio link in one direction: ``meas
 carries the world's measurements to the agent, ``cmd`` carries the agent's commands back.
 A *process* fault acts on the agent process itself (the launcher carries it out).
 ``docs/faults.md`` documents every kind; the world's channel model
-(:mod:`world.channel`) implements them.
+(:mod:`platoon.world.channel`) implements them.
 
 Times are sim seconds. A fault acts on the messages *sent* during ``[start, end)``,
 rounded up to whole ticks (:func:`tick_of`); ``end`` omitted means to the end of the run.

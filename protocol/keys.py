@@ -1,7 +1,7 @@
 """The Zenoh key layout of a run. Every key of run ``<run>`` lives under ``platoon/<run>/``.
 
 ========================================  ===========  =====================================
-key                                       direction    payload (:mod:`protocol.wire`)
+key                                       direction    payload (:mod:`platoon.protocol.wire`)
 ========================================  ===========  =====================================
 ``platoon/<run>/meas/<robot>``            world→agent  ``meas``: one per tick per live robot
 ``platoon/<run>/cmd/<robot>``             agent→world  ``cmd``: one reply per ``meas``
@@ -39,8 +39,10 @@ __all__ = [
     "SCENARIO_ANY_RUN",
     "SEGMENT_PATTERN",
     "KeyLayoutError",
+    "Route",
     "RunKeys",
     "check_run_id",
+    "route",
 ]
 
 PREFIX: Final[str] = "platoon"
@@ -160,3 +162,45 @@ class RunKeys:
 
 #: Wildcard over every run's scenario queryable, for agents that are given no run id.
 SCENARIO_ANY_RUN: Final[str] = f"{PREFIX}/*/scenario"
+
+
+@dataclass(frozen=True, slots=True)
+class Route:
+    """What a key of a run carries: its message type, and the robot it names (if any).
+
+    ``type`` is a wire message type (:data:`platoon.protocol.wire.MESSAGE_TYPES`) or
+    ``liveliness`` for the recorder's record of a token (``alive/...`` keys).
+    """
+
+    type: str
+    robot: str | None = None
+
+
+def route(key: str, run: str) -> Route | None:
+    """The message type that key ``key`` of run ``run`` carries; None for any other key.
+
+    This is the one table from key to message (docs/protocol.md, "Keys"); the recorder's
+    readers, export and replay use it.
+    """
+    prefix = f"{PREFIX}/{run}/"
+    if not key.startswith(prefix):
+        return None
+    parts = key[len(prefix) :].split("/")
+    if not all(_SEGMENT.fullmatch(p) for p in parts):
+        return None
+    match parts:
+        case ["meas" | "cmd" | "state" as kind, robot]:
+            return Route(kind, robot)
+        case ["agent", robot, "gains"]:
+            return Route("gains", robot)
+        case ["agent", robot, "events"]:
+            return Route("event", robot)
+        case ["events"]:
+            return Route("event")
+        case ["faults"]:
+            return Route("fault")
+        case ["scenario"]:
+            return Route("scenario")
+        case ["alive", *_rest] if _rest:
+            return Route("liveliness")
+    return None

@@ -1,18 +1,34 @@
-"""Message types exchanged between the world and the agents.
+"""The records exchanged between the world and the agents: a measurement and a command.
 
-In this first version they are passed in-process; the distributed runtime encodes
-the same records with msgpack. Time is the integer tick ``k``; sim time is ``k * dt``.
+In-process they are passed as they are; on the bus they are the bodies of the ``meas`` and
+``cmd`` messages (:mod:`platoon.protocol.wire`), whose fields and rules are these
+declarations. Time is the integer tick ``k``; sim time is ``k * dt``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import Annotated
 
-__all__ = ["Command", "Measurement"]
+import msgspec
+
+from platoon.protocol.fields import Wire
+
+__all__ = ["ROBOT_ID_CHARS", "Command", "Measurement", "Robot", "Vec2"]
+
+#: Longest robot id on the wire, in characters.
+ROBOT_ID_CHARS = 64
+
+#: A pair of doubles.
+Vec2 = tuple[float, float]
+
+#: The robot a message is about; it must be the robot of the key it travels on.
+Robot = Annotated[
+    str,
+    Wire("str", doc="the robot; must equal the key's robot", limit=ROBOT_ID_CHARS, key_robot=True),
+]
 
 
-@dataclass(frozen=True, slots=True)
-class Measurement:
+class Measurement(msgspec.Struct, frozen=True):
     """What one robot's sensors report at tick ``k`` (noise already added).
 
     Attributes
@@ -34,15 +50,32 @@ class Measurement:
     """
 
     k: int
-    robot: str
-    pos: tuple[float, float]
-    vel: tuple[float, float]
-    theta: float
-    v: float
+    robot: Robot
+    pos: Annotated[
+        Vec2,
+        Wire(
+            "vec",
+            "m",
+            "leader: its absolute position `(x, y)`; follower: its position relative to its "
+            "predecessor, `(x^i − x^{i−1}, y^i − y^{i−1})`",
+            parts=("x", "y"),
+        ),
+    ]
+    vel: Annotated[
+        Vec2,
+        Wire(
+            "vec",
+            "m/s",
+            "leader: its absolute velocity `(v cos θ, v sin θ)`; follower: relative to its "
+            "predecessor",
+            parts=("x", "y"),
+        ),
+    ]
+    theta: Annotated[float, Wire("number", "rad", "the robot's own heading (odometry)")]
+    v: Annotated[float, Wire("number", "m/s", "the robot's own speed (odometry)")]
 
 
-@dataclass(frozen=True, slots=True)
-class Command:
+class Command(msgspec.Struct, frozen=True):
     """One agent's reply to the measurement of tick ``k``.
 
     Attributes
@@ -61,8 +94,24 @@ class Command:
     """
 
     k: int
-    robot: str
-    a: float
-    omega: float
-    u: tuple[float, float]
-    u_fb: tuple[float, float]
+    robot: Robot
+    a: Annotated[float, Wire("number", "m/s²", "requested acceleration")]
+    omega: Annotated[float, Wire("number", "rad/s", "requested turn rate")]
+    u: Annotated[
+        Vec2,
+        Wire(
+            "vec",
+            "m/s²",
+            "the Cartesian acceleration the law asked for (eq. (9)/(22))",
+            parts=("x", "y"),
+        ),
+    ]
+    u_fb: Annotated[
+        Vec2,
+        Wire(
+            "vec",
+            "m/s²",
+            "its feedback part `K ẽ`, reported for the `‖K e‖ < η` check",
+            parts=("x", "y"),
+        ),
+    ]

@@ -6,7 +6,7 @@ its gain is obtained. ``docs/scenarios.md`` documents every field; this module i
 schema itself. Every model is frozen and rejects unknown keys.
 
 Use :func:`load_scenario` (a file) or :func:`parse_scenario` (a string). Any problem with
-the input raises :class:`~protocol.errors.ScenarioError` with a one-line message
+the input raises :class:`~platoon.protocol.errors.ScenarioError` with a one-line message
 ``<file>: <field path>: <what is wrong>``, for example::
 
     scenarios/x.toml: robot[1] (f1).follows: 'ghost' names no robot (ids: leader, f1)
@@ -346,7 +346,7 @@ class LemniscateRef(_Model):
     .. math:: p(t) = c + a\,\bigl(\sin\vartheta,\ \tfrac12 \sin 2\vartheta\bigr)
 
     It crosses itself at ``c``, where it is at ``t = 0`` when ``phase = 0``, heading
-    along ``(1, 1)/√2`` for ``ω > 0``. ``agents.references.Lemniscate`` evaluates it.
+    along ``(1, 1)/√2`` for ``ω > 0``. ``platoon.agents.references.Lemniscate`` evaluates it.
 
     Attributes
     ----------
@@ -377,7 +377,7 @@ class LemniscateRef(_Model):
 class WaypointsRef(_Model):
     """Smooth path through ``points`` travelled at (about) constant ``speed``.
 
-    ``agents.references.Waypoints`` fits a natural cubic spline through the points
+    ``platoon.agents.references.Waypoints`` fits a natural cubic spline through the points
     against chord length and re-times it by ``s = speed·t``; after the last point the
     reference continues along the end tangent.
 
@@ -722,13 +722,13 @@ class Scenario(_Model):
     sim : Sim
         Time step, duration, seed.
     limits : Limits
-        Actuator limits (defaults from :mod:`protocol.constants`).
+        Actuator limits (defaults from :mod:`platoon.protocol.constants`).
     sensors : Sensors
         Measurement noise (default: none).
     robots : tuple of Robot
         TOML ``[[robot]]``, in file order.
     faults : tuple of Fault
-        TOML ``[[fault]]``: scheduled link and process faults (:mod:`protocol.faults`).
+        TOML ``[[fault]]``: scheduled link and process faults (:mod:`platoon.protocol.faults`).
     """
 
     schema_version: Annotated[int, Strict()] = Field(alias="schema")

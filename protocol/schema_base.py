@@ -1,5 +1,5 @@
-"""Building blocks of the scenario schema, shared by :mod:`protocol.scenario` and
-:mod:`protocol.faults`: strict field types, the frozen base model, and the error that
+"""Building blocks of the scenario schema, shared by :mod:`platoon.protocol.scenario` and
+:mod:`platoon.protocol.faults`: strict field types, the frozen base model, and the error that
 names the field at fault.
 """
 

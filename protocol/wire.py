@@ -1,6 +1,7 @@
 """Every message on the bus, and its msgpack encoding. ``docs/protocol.md`` is the spec.
 
-Each payload is one msgpack map with string keys. Every message carries:
+Each payload is one msgpack map with string keys. Every message carries the header
+(:data:`platoon.protocol.fields.HEADER`):
 
 - ``schema``: the wire schema version, :data:`WIRE_SCHEMA`;
 - ``type``: the message type, which must match the key it arrives on;
@@ -8,36 +9,52 @@ Each payload is one msgpack map with string keys. Every message carries:
 - ``seq``: a per-publisher sequence number, counting from 0 on each key;
 - ``k``: the integer tick; sim time is ``k * dt``.
 
+Each message type is declared once, below (its body fields with their rules, units and
+meanings as :class:`~platoon.protocol.fields.Wire` metadata); :func:`encode` and the
+``decode_*`` functions, the JSON Schemas and CSV columns of ``platoon export`` and the
+field tables of docs/protocol.md are all derived from those declarations.
+
 Floats are IEEE-754 doubles (msgpack ``float 64``), so values cross the bus bit for bit.
-Decoding validates types, finiteness, array shapes, run id and robot id, and raises
-:class:`ProtocolError` with the reason; nothing invalid reaches a controller or the
-integrator.
+Decoding validates types, finiteness, array shapes, run id and robot id, field by field in
+the order of the declaration (the header's ``seq`` and ``k`` first), and raises
+:class:`ProtocolError` with the reason of the first field that fails; nothing invalid
+reaches a controller or the integrator.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Final
+from typing import Annotated, Any, ClassVar, Final, TypeVar
 
 import msgpack
+import msgspec
 
 from platoon.protocol.errors import PlatoonError
-from platoon.protocol.messages import Command, Measurement
+from platoon.protocol.fields import HEADER, INT_MAX, FieldSpec, Wire, wire_fields
+from platoon.protocol.messages import ROBOT_ID_CHARS, Command, Measurement, Robot, Vec2
 
 __all__ = [
+    "DEFAULT_STR_CHARS",
     "MAX_DETAIL_CHARS",
+    "MAX_JSON_DEPTH",
     "MAX_PAYLOAD_BYTES",
+    "MESSAGE_TYPES",
+    "RECORD_TYPES",
     "WIRE_SCHEMA",
     "CmdMsg",
     "EventMsg",
     "FaultCtlMsg",
     "FaultMsg",
     "GainsMsg",
+    "LivelinessRecord",
     "MeasMsg",
+    "Message",
     "ProtocolError",
     "ScenarioMsg",
     "StateMsg",
+    "decode",
     "decode_cmd",
     "decode_event",
     "decode_fault",
@@ -47,6 +64,7 @@ __all__ = [
     "decode_scenario",
     "decode_state",
     "encode",
+    "message_fields",
     "peek_type",
 ]
 
@@ -57,17 +75,30 @@ WIRE_SCHEMA: Final[int] = 1
 #: legitimate message).
 MAX_PAYLOAD_BYTES: Final[int] = 1 << 20
 
+#: Longest ``detail`` of an event or a fault message, in characters.
+MAX_DETAIL_CHARS: Final[int] = 4096
+#: Longest string of a field that declares no limit of its own, in characters.
+DEFAULT_STR_CHARS: Final[int] = 256
+
 
 class ProtocolError(PlatoonError, ValueError):
     """A payload that is not a valid message for its key; the message says why."""
 
 
+_Matrix = tuple[tuple[float, ...], ...]
+
+
 # --------------------------------------------------------------------------- messages
 
 
-@dataclass(frozen=True, slots=True)
-class MeasMsg:
-    """``meas`` on ``meas/<robot>``: a robot's measurement of tick ``meas.k``."""
+class MeasMsg(msgspec.Struct, frozen=True):
+    """``meas`` on ``meas/<robot>``: a robot's measurement of tick ``meas.k``.
+
+    The body's fields are :class:`~platoon.protocol.messages.Measurement`'s.
+    """
+
+    TYPE: ClassVar[str] = "meas"
+    BODY: ClassVar[type] = Measurement
 
     run: str
     seq: int
@@ -79,9 +110,14 @@ class MeasMsg:
         return self.meas.k
 
 
-@dataclass(frozen=True, slots=True)
-class CmdMsg:
-    """``cmd`` on ``cmd/<robot>``: the reply to the measurement of tick ``cmd.k``."""
+class CmdMsg(msgspec.Struct, frozen=True):
+    """``cmd`` on ``cmd/<robot>``: the reply to the measurement of tick ``cmd.k``.
+
+    The body's fields are :class:`~platoon.protocol.messages.Command`'s.
+    """
+
+    TYPE: ClassVar[str] = "cmd"
+    BODY: ClassVar[type] = Command
 
     run: str
     seq: int
@@ -93,50 +129,106 @@ class CmdMsg:
         return self.cmd.k
 
 
-@dataclass(frozen=True, slots=True)
-class StateMsg:
+class StateMsg(msgspec.Struct, frozen=True):
     """``state`` on ``state/<robot>``: the true state at tick ``k``.
 
     ``applied`` and ``requested`` are the ``(a, ω)`` used over ``[t_k, t_{k+1})`` (after
     and before the world's saturation); both are None for the final tick. ``fallback``,
-    ``age`` and ``tainted`` are the trajectory's (:mod:`protocol.trajectory`): 0 (the
-    agent's command), 1 (held) or 2 (braked); the age in ticks of the measurement behind
-    the command; whether the channel biased it. They are optional on the wire (0, 0,
-    false when absent, as in logs written before faults existed).
+    ``age`` and ``tainted`` are the trajectory's (:mod:`platoon.protocol.trajectory`):
+    they are optional on the wire (0, 0, false when absent, as in logs written before
+    faults existed).
     """
 
+    TYPE: ClassVar[str] = "state"
+
     run: str
     seq: int
     k: int
-    robot: str
-    x: float
-    y: float
-    theta: float
-    v: float
-    applied: tuple[float, float] | None
-    requested: tuple[float, float] | None
-    fallback: int = 0
-    age: int = 0
-    tainted: bool = False
+    robot: Robot
+    x: Annotated[float, Wire("number", "m", "position")]
+    y: Annotated[float, Wire("number", "m", "position")]
+    theta: Annotated[
+        float,
+        Wire(
+            "number",
+            "rad",
+            "heading, wrapped to (−π, π] after each step (tick 0 is the scenario's start value)",
+        ),
+    ]
+    v: Annotated[float, Wire("number", "m/s", "speed")]
+    applied: Annotated[
+        Vec2 | None,
+        Wire(
+            "vec",
+            "m/s², rad/s",
+            "the inputs used over `[t_k, t_{k+1})`, after saturation",
+            parts=("a", "omega"),
+        ),
+    ]
+    requested: Annotated[
+        Vec2 | None,
+        Wire(
+            "vec",
+            "m/s², rad/s",
+            "the same before saturation (the agent's, or the loss policy's)",
+            parts=("a", "omega"),
+        ),
+    ]
+    fallback: Annotated[
+        int,
+        Wire(
+            "int",
+            doc="what the robot applied: `0` a new command, `1` a hold of its last one, "
+            "`2` a brake (the loss policy)",
+            choices=(0, 1, 2),
+            optional=True,
+        ),
+    ] = 0
+    age: Annotated[
+        int,
+        Wire(
+            "int",
+            "ticks",
+            "`k` minus the tick of the measurement the applied command answers; `−1` while braking",
+            minimum=-1,
+            optional=True,
+        ),
+    ] = 0
+    tainted: Annotated[
+        bool,
+        Wire(
+            "bool",
+            doc="the applied command derives from a payload that the channel biased "
+            '(`corrupt` with `mode = "bias"`)',
+            optional=True,
+        ),
+    ] = False
 
 
-@dataclass(frozen=True, slots=True)
-class GainsMsg:
+class GainsMsg(msgspec.Struct, frozen=True):
     """``gains`` on ``agent/<robot>/gains``: what the agent solved at start-up."""
 
+    TYPE: ClassVar[str] = "gains"
+
     run: str
     seq: int
     k: int
-    robot: str
-    method: str
-    K: tuple[tuple[float, ...], ...]
-    P: tuple[tuple[float, ...], ...]
-    certificate: dict[str, Any]
-    startup_s: float
+    robot: Robot
+    method: Annotated[
+        str, Wire("str", doc="design method, e.g. `decay`, `input-bound`, `noise`", limit=32)
+    ]
+    K: Annotated[_Matrix, Wire("matrix", doc="feedback gain, row by row", shape=(2, 4))]
+    P: Annotated[_Matrix, Wire("matrix", doc="Lyapunov matrix, row by row", shape=(4, 4))]
+    certificate: Annotated[
+        dict[str, Any],
+        Wire("json-map", doc="the design's certificate; its contents are not validated"),
+    ]
+    startup_s: Annotated[
+        float, Wire("number", "s", "wall time from the agent's start to having solved")
+    ]
 
 
-@dataclass(frozen=True, slots=True)
-class EventMsg:
+class EventMsg(msgspec.Struct, frozen=True):
     """``event`` on ``events``: something the world wants recorded.
 
     ``kind`` is one of docs/protocol.md's event kinds (``start``, ``stop``,
@@ -144,53 +236,99 @@ class EventMsg:
     ``robot`` is None for run-wide events.
     """
 
+    TYPE: ClassVar[str] = "event"
+
     run: str
     seq: int
     k: int
-    kind: str
-    robot: str | None
-    detail: str
+    kind: Annotated[str, Wire("str", doc="see [Events](#events)", limit=64)]
+    robot: Annotated[
+        str | None,
+        Wire("str", doc="the robot concerned; nil for run-wide events", limit=ROBOT_ID_CHARS),
+    ]
+    detail: Annotated[str, Wire("str", doc="human-readable text", limit=MAX_DETAIL_CHARS)]
 
 
-@dataclass(frozen=True, slots=True)
-class ScenarioMsg:
+class ScenarioMsg(msgspec.Struct, frozen=True):
     """``scenario``: the reply of the world's scenario queryable.
 
     ``text`` is the scenario file as the world read it; ``seed`` and ``noise_free`` are the
     overrides the world runs it with (``seed`` None: the file's own).
     """
 
-    run: str
-    seq: int
-    k: int
-    text: str
-    source: str
-    seed: int | None
-    noise_free: bool
-
-
-@dataclass(frozen=True, slots=True)
-class FaultMsg:
-    """``fault`` on ``faults``: one applied fault (:class:`world.channel.FaultEvent`).
-
-    ``link`` is ``meas/<robot>`` or ``cmd/<robot>``; ``fault`` the kind that acted (or
-    ``receiver``); ``action`` one of ``dropped``, ``delayed``, ``duplicated``,
-    ``reordered``, ``corrupted``, ``rejected``, ``superseded``, ``stale``,
-    ``window_start``, ``window_end``; ``msg_k`` the tick of the message concerned.
-    """
+    TYPE: ClassVar[str] = "scenario"
 
     run: str
     seq: int
     k: int
-    link: str
-    fault: str
-    action: str
-    msg_k: int | None
-    detail: str
+    text: Annotated[
+        str,
+        Wire(
+            "str",
+            doc="the scenario TOML file as the world read it (its overrides are **not** "
+            "applied to the text)",
+            limit=MAX_PAYLOAD_BYTES,
+        ),
+    ]
+    source: Annotated[str, Wire("str", doc="where the world read it (its file path)", limit=4096)]
+    seed: Annotated[
+        int | None,
+        Wire("int", doc="the world's `--seed` override; nil means the file's own `sim.seed`"),
+    ]
+    noise_free: Annotated[
+        bool,
+        Wire("bool", doc="the world's `--noise-free` override: every sensor's noise is off"),
+    ]
 
 
-@dataclass(frozen=True, slots=True)
-class FaultCtlMsg:
+class FaultMsg(msgspec.Struct, frozen=True):
+    """``fault`` on ``faults``: one applied fault (:class:`platoon.world.channel.FaultEvent`)."""
+
+    TYPE: ClassVar[str] = "fault"
+
+    run: str
+    seq: int
+    k: int
+    link: Annotated[str, Wire("str", doc="`meas/<robot>` or `cmd/<robot>`", limit=128)]
+    fault: Annotated[
+        str,
+        Wire(
+            "str",
+            doc="the fault kind that acted (`drop`, `delay`, …), or `receiver` for "
+            "`superseded`, `stale` and `rejected`",
+            limit=32,
+        ),
+    ]
+    action: Annotated[
+        str,
+        Wire(
+            "str",
+            doc="`dropped`, `delayed`, `duplicated`, `reordered`, `corrupted`, `rejected`, "
+            "`superseded`, `stale`, `window_start` or `window_end`",
+            limit=32,
+        ),
+    ]
+    msg_k: Annotated[
+        int | None,
+        Wire(
+            "int",
+            doc="the tick of the message concerned: the measurement's tick, or the tick of "
+            "the measurement a command answers; nil for `window_start` and `window_end`",
+        ),
+    ]
+    detail: Annotated[
+        str,
+        Wire(
+            "str",
+            doc="`<n> ticks` for `delayed`, `+<n> ticks` for `reordered`, `<field> NaN` or "
+            "`<field> +<bias>` for `corrupted`, the `ProtocolError` message for `rejected`; "
+            "empty otherwise",
+            limit=MAX_DETAIL_CHARS,
+        ),
+    ]
+
+
+class FaultCtlMsg(msgspec.Struct, frozen=True):
     """``fault_ctl`` on ``control/fault``: a live fault request (``platoon fault``).
 
     ``op`` is ``add`` (``spec`` is the fault, as a ``[[fault]]`` table with ``start`` and
@@ -198,75 +336,99 @@ class FaultCtlMsg:
     the links that ``robot`` and ``link`` select; None selects all).
     """
 
+    TYPE: ClassVar[str] = "fault_ctl"
+
     run: str
     seq: int
     k: int
-    op: str
-    spec: dict[str, Any] | None
-    robot: str | None
-    link: str | None
+    op: Annotated[str, Wire("str", doc="`add` or `clear`", limit=16, choices=("add", "clear"))]
+    spec: Annotated[
+        dict[str, Any] | None,
+        Wire(
+            "json-map",
+            doc="`add`: the fault, as a `[[fault]]` table of a scenario (string keys, JSON "
+            "values); `start` and `end` count sim seconds from the tick the world applies "
+            "it. Required for `add`.",
+        ),
+    ]
+    robot: Annotated[
+        str | None,
+        Wire(
+            "str",
+            doc="`clear`: only this robot's links; nil for every robot",
+            limit=ROBOT_ID_CHARS,
+        ),
+    ]
+    link: Annotated[
+        str | None,
+        Wire("str", doc="`clear`: only this direction, `meas` or `cmd`; nil for both", limit=16),
+    ]
+
+    #: Rules across fields: when ``op`` is ``"add"``, ``spec`` must not be nil.
+    NEEDS: ClassVar[tuple[tuple[str, Any, str], ...]] = (("op", "add", "spec"),)
+
+
+class LivelinessRecord(msgspec.Struct, frozen=True):
+    """``liveliness``: the recorder's record of a token appearing or disappearing.
+
+    Liveliness tokens carry no payload on the bus; the recorder writes this record on the
+    token's key (``alive/...``) so that a log holds them. Its header has no ``seq`` or ``k``.
+    """
+
+    TYPE: ClassVar[str] = "liveliness"
+    HEADER_NAMES: ClassVar[tuple[str, ...]] = ("schema", "type", "run")
+
+    run: str
+    key: Annotated[
+        str, Wire("str", doc="the liveliness token's key (the channel's topic)", limit=4096)
+    ]
+    alive: Annotated[bool, Wire("bool", doc="true: the token appeared; false: it disappeared")]
 
 
 Message = MeasMsg | CmdMsg | StateMsg | GainsMsg | EventMsg | ScenarioMsg | FaultMsg | FaultCtlMsg
+
+#: Every message type of the bus, by its ``type``.
+MESSAGE_TYPES: Final[dict[str, type[Message]]] = {
+    cls.TYPE: cls  # type: ignore[misc]
+    for cls in (MeasMsg, CmdMsg, StateMsg, GainsMsg, EventMsg, ScenarioMsg, FaultMsg, FaultCtlMsg)
+}
+#: Every record type a log holds: the bus's messages and the recorder's liveliness records.
+RECORD_TYPES: Final[dict[str, type[Message | LivelinessRecord]]] = {
+    **MESSAGE_TYPES,
+    LivelinessRecord.TYPE: LivelinessRecord,
+}
+
+
+def _header(cls: type) -> tuple[FieldSpec, ...]:
+    names = getattr(cls, "HEADER_NAMES", None)
+    return HEADER if names is None else tuple(f for f in HEADER if f.name in names)
+
+
+def message_fields(cls: type[Message | LivelinessRecord]) -> tuple[FieldSpec, ...]:
+    """The fields of record type ``cls`` in wire order: the header, then the body."""
+    return _header(cls) + _body_fields(cls)
+
+
+def _body_fields(cls: type) -> tuple[FieldSpec, ...]:
+    return wire_fields(getattr(cls, "BODY", cls))
 
 
 # --------------------------------------------------------------------------- encoding
 
 
-def _header(kind: str, run: str, seq: int, k: int) -> dict[str, Any]:
-    return {"schema": WIRE_SCHEMA, "type": kind, "run": run, "seq": seq, "k": k}
-
-
-def encode(msg: Message) -> bytes:
-    """The msgpack payload of ``msg``."""
-    if isinstance(msg, MeasMsg):
-        m = msg.meas
-        d = _header("meas", msg.run, msg.seq, m.k)
-        d.update(robot=m.robot, pos=list(m.pos), vel=list(m.vel), theta=m.theta, v=m.v)
-    elif isinstance(msg, CmdMsg):
-        c = msg.cmd
-        d = _header("cmd", msg.run, msg.seq, c.k)
-        d.update(robot=c.robot, a=c.a, omega=c.omega, u=list(c.u), u_fb=list(c.u_fb))
-    elif isinstance(msg, StateMsg):
-        d = _header("state", msg.run, msg.seq, msg.k)
-        d.update(
-            robot=msg.robot,
-            x=msg.x,
-            y=msg.y,
-            theta=msg.theta,
-            v=msg.v,
-            applied=None if msg.applied is None else list(msg.applied),
-            requested=None if msg.requested is None else list(msg.requested),
-            fallback=msg.fallback,
-            age=msg.age,
-            tainted=msg.tainted,
-        )
-    elif isinstance(msg, GainsMsg):
-        d = _header("gains", msg.run, msg.seq, msg.k)
-        d.update(
-            robot=msg.robot,
-            method=msg.method,
-            K=[list(r) for r in msg.K],
-            P=[list(r) for r in msg.P],
-            certificate=msg.certificate,
-            startup_s=msg.startup_s,
-        )
-    elif isinstance(msg, EventMsg):
-        d = _header("event", msg.run, msg.seq, msg.k)
-        d.update(kind=msg.kind, robot=msg.robot, detail=msg.detail)
-    elif isinstance(msg, ScenarioMsg):
-        d = _header("scenario", msg.run, msg.seq, msg.k)
-        d.update(text=msg.text, source=msg.source, seed=msg.seed, noise_free=msg.noise_free)
-    elif isinstance(msg, FaultMsg):
-        d = _header("fault", msg.run, msg.seq, msg.k)
-        d.update(
-            link=msg.link, fault=msg.fault, action=msg.action, msg_k=msg.msg_k, detail=msg.detail
-        )
-    elif isinstance(msg, FaultCtlMsg):
-        d = _header("fault_ctl", msg.run, msg.seq, msg.k)
-        d.update(op=msg.op, spec=msg.spec, robot=msg.robot, link=msg.link)
-    else:  # pragma: no cover - the union is closed
-        raise TypeError(f"not a message: {type(msg).__name__}")
+def encode(msg: Message | LivelinessRecord) -> bytes:
+    """The msgpack payload of ``msg``, its fields in wire order."""
+    cls = type(msg)
+    plan = _PLANS.get(cls)
+    if plan is None:
+        raise TypeError(f"not a message: {cls.__name__}")
+    body = getattr(msg, plan.body_attr) if plan.body_attr else msg
+    d: dict[str, Any] = {"schema": WIRE_SCHEMA, "type": plan.type, "run": msg.run}
+    if plan.sequenced:
+        d["seq"] = msg.seq  # type: ignore[union-attr]
+        d["k"] = body.k
+    for name in plan.names:
+        d[name] = getattr(body, name)
     return msgpack.packb(d, use_bin_type=True)
 
 
@@ -276,6 +438,17 @@ def encode(msg: Message) -> bytes:
 #: What msgpack raises on malformed input: ExtraData, FormatError and invalid UTF-8 are
 #: ValueErrors, StackError is an UnpackException, and an unhashable map key a TypeError.
 _UNPACK_ERRORS = (ValueError, TypeError, msgpack.exceptions.UnpackException)
+
+#: Longest rendering of a received value inside an error message.
+_SHOW_CHARS = 80
+#: Deepest nesting accepted in free-form maps (the gains certificate, a fault spec).
+MAX_JSON_DEPTH: Final[int] = 8
+
+
+def _show(v: Any) -> str:
+    """``repr(v)``, cut short: a refused value must not make a huge error message."""
+    text = repr(v)
+    return text if len(text) <= _SHOW_CHARS else text[: _SHOW_CHARS - 1] + "…"
 
 
 def _unpack(payload: bytes, kind: str, run: str) -> dict[str, Any]:
@@ -309,20 +482,8 @@ def peek_type(payload: bytes) -> str | None:
     return t if isinstance(t, str) else None
 
 
-def _fields(
-    d: dict[str, Any], allowed: frozenset[str], optional: frozenset[str] = frozenset()
-) -> None:
-    extra = set(d) - allowed - optional
-    if extra:
-        raise ProtocolError(f"unknown fields {sorted(extra)}")
-    missing = allowed - set(d)
-    if missing:
-        raise ProtocolError(f"missing fields {sorted(missing)}")
-
-
-def _int(d: dict[str, Any], name: str) -> int:
-    v = d[name]
-    if not isinstance(v, int) or isinstance(v, bool) or v < 0 or v >= 1 << 63:
+def _int(v: Any, name: str) -> int:
+    if not isinstance(v, int) or isinstance(v, bool) or v < 0 or v > INT_MAX:
         raise ProtocolError(f"{name} must be an integer in [0, 2^63), got {_show(v)}")
     return v
 
@@ -336,55 +497,14 @@ def _number(v: Any, label: str) -> float:
     return f
 
 
-def _float(d: dict[str, Any], name: str) -> float:
-    return _number(d[name], name)
-
-
-def _vec2(d: dict[str, Any], name: str) -> tuple[float, float]:
-    v = d[name]
-    if not isinstance(v, list) or len(v) != 2:
-        raise ProtocolError(f"{name} must be a list of 2 numbers")
-    return (_number(v[0], f"{name}[0]"), _number(v[1], f"{name}[1]"))
-
-
-def _opt_vec2(d: dict[str, Any], name: str) -> tuple[float, float] | None:
-    return None if d[name] is None else _vec2(d, name)
-
-
-#: Longest ``detail`` of an event or a fault message, in characters.
-MAX_DETAIL_CHARS: Final[int] = 4096
-#: Longest rendering of a received value inside an error message.
-_SHOW_CHARS = 80
-
-
-def _show(v: Any) -> str:
-    """``repr(v)``, cut short: a refused value must not make a huge error message."""
-    text = repr(v)
-    return text if len(text) <= _SHOW_CHARS else text[: _SHOW_CHARS - 1] + "…"
-
-
-def _str(d: dict[str, Any], name: str, *, limit: int = 256) -> str:
-    v = d[name]
-    if not isinstance(v, str) or len(v) > limit:
-        raise ProtocolError(f"{name} must be a string of at most {limit} characters")
-    return v
-
-
-#: Deepest nesting accepted in free-form maps (the gains certificate).
-_MAX_DEPTH = 8
-
-
 def _json_value(v: Any, label: str, depth: int) -> Any:
     """``v`` if it is JSON data (str-keyed maps, lists, str, finite numbers, bool, nil)."""
-    if depth > _MAX_DEPTH:
-        raise ProtocolError(f"{label} is nested deeper than {_MAX_DEPTH}")
-    if v is None or isinstance(v, (bool, str)):
-        return v
-    if isinstance(v, int):
+    if depth > MAX_JSON_DEPTH:
+        raise ProtocolError(f"{label} is nested deeper than {MAX_JSON_DEPTH}")
+    if v is None or isinstance(v, (bool, str, int)):
         return v
     if isinstance(v, float):
         return _number(v, label)
-
     if isinstance(v, list):
         return [_json_value(x, f"{label}[{i}]", depth + 1) for i, x in enumerate(v)]
     if isinstance(v, dict):
@@ -394,194 +514,182 @@ def _json_value(v: Any, label: str, depth: int) -> Any:
     raise ProtocolError(f"{label} holds a {type(v).__name__}, which is not JSON data")
 
 
-def _bool(d: dict[str, Any], name: str) -> bool:
-
-    v = d[name]
-    if not isinstance(v, bool):
-        raise ProtocolError(f"{name} must be a boolean, got {type(v).__name__}")
-    return v
+def _one_of(choices: tuple[Any, ...]) -> str:
+    shown = [repr(c) for c in choices]
+    return ", ".join(shown[:-1]) + " or " + shown[-1]
 
 
-def _robot(d: dict[str, Any], robot: str | None) -> str:
-    r = _str(d, "robot", limit=64)
-    if robot is not None and r != robot:
-        raise ProtocolError(f"robot {_show(r)} on the key of robot {robot!r}")
-    return r
+#: A field's check: ``(value, the key's robot or None) -> the decoded value``.
+_Check = Callable[[Any, "str | None"], Any]
 
 
-def _matrix(d: dict[str, Any], name: str, rows: int, cols: int) -> tuple[tuple[float, ...], ...]:
-    v = d[name]
-    if (
-        not isinstance(v, list)
-        or len(v) != rows
-        or not all(isinstance(r, list) and len(r) == cols for r in v)
-    ):
-        raise ProtocolError(f"{name} must be a {rows}x{cols} list of lists")
-    return tuple(
-        tuple(_number(x, f"{name}[{i}][{j}]") for j, x in enumerate(r)) for i, r in enumerate(v)
+def _checker(f: FieldSpec) -> _Check:
+    """The decoder's check of one declared field."""
+    w, name = f.wire, f.name
+    if w.kind == "int":
+        top = INT_MAX if w.maximum is None else w.maximum
+
+        def check(v: Any, robot: str | None) -> Any:
+            if w.minimum < 0 and v == w.minimum and type(v) is int:
+                return v  # the one negative value the field admits (age = -1)
+            n = _int(v, name)
+            if w.choices and n not in w.choices:
+                raise ProtocolError(f"{name} must be {_one_of(w.choices)}, got {_show(v)}")
+            if n > top:
+                raise ProtocolError(f"{name} must be at most {top}, got {n}")
+            return n
+
+    elif w.kind == "number":
+
+        def check(v: Any, robot: str | None) -> Any:
+            return _number(v, name)
+
+    elif w.kind == "str":
+        limit = DEFAULT_STR_CHARS if w.limit is None else w.limit
+
+        def check(v: Any, robot: str | None) -> Any:
+            if not isinstance(v, str) or len(v) > limit:
+                raise ProtocolError(f"{name} must be a string of at most {limit} characters")
+            if w.key_robot and robot is not None and v != robot:
+                raise ProtocolError(f"robot {_show(v)} on the key of robot {robot!r}")
+            if w.choices and v not in w.choices:
+                raise ProtocolError(f"{name} must be {_one_of(w.choices)}, got {v!r}")
+            return v
+
+    elif w.kind == "bool":
+
+        def check(v: Any, robot: str | None) -> Any:
+            if not isinstance(v, bool):
+                raise ProtocolError(f"{name} must be a boolean, got {type(v).__name__}")
+            return v
+
+    elif w.kind == "vec":
+        n = len(w.parts)
+
+        def check(v: Any, robot: str | None) -> Any:
+            if not isinstance(v, list) or len(v) != n:
+                raise ProtocolError(f"{name} must be a list of {n} numbers")
+            return tuple(_number(x, f"{name}[{i}]") for i, x in enumerate(v))
+
+    elif w.kind == "matrix":
+        rows, cols = w.shape
+
+        def check(v: Any, robot: str | None) -> Any:
+            if (
+                not isinstance(v, list)
+                or len(v) != rows
+                or not all(isinstance(r, list) and len(r) == cols for r in v)
+            ):
+                raise ProtocolError(f"{name} must be a {rows}x{cols} list of lists")
+            return tuple(
+                tuple(_number(x, f"{name}[{i}][{j}]") for j, x in enumerate(r))
+                for i, r in enumerate(v)
+            )
+
+    elif w.kind == "json-map":
+
+        def check(v: Any, robot: str | None) -> Any:
+            data = _json_value(v, name, 0)
+            if not isinstance(data, dict):
+                raise ProtocolError(f"{name} must be a map")
+            return data
+
+    else:  # pragma: no cover - Wire validates its kind
+        raise AssertionError(w.kind)
+    if not f.nullable:
+        return check
+
+    def nullable(v: Any, robot: str | None) -> Any:
+        return None if v is None else check(v, robot)
+
+    return nullable
+
+
+@dataclass(frozen=True, slots=True)
+class _Plan:
+    """How to encode and decode one message type, derived once from its declaration."""
+
+    type: str
+    body_attr: str | None  # the attribute holding the body (meas, cmd), or None: flat
+    body: type
+    names: tuple[str, ...]  # the body's wire fields, in order
+    checks: tuple[tuple[str, _Check, bool, Any], ...]  # name, check, optional, default
+    sequenced: bool  # the header has seq and k
+    required: frozenset[str]
+    optional: frozenset[str]
+
+
+def _plan(cls: type) -> _Plan:
+    body_cls = getattr(cls, "BODY", None)
+    body_attr = None
+    if body_cls is not None:
+        body_attr = next(n for n in cls.__struct_fields__ if n not in ("run", "seq"))
+    specs = _body_fields(cls)
+    header = {f.name for f in _header(cls)}
+    return _Plan(
+        type=cls.TYPE,  # type: ignore[attr-defined]
+        body_attr=body_attr,
+        body=body_cls or cls,
+        names=tuple(f.name for f in specs),
+        checks=tuple((f.name, _checker(f), f.wire.optional, f.default) for f in specs),
+        sequenced="seq" in header,
+        required=frozenset(header | {f.name for f in specs if not f.wire.optional}),
+        optional=frozenset(f.name for f in specs if f.wire.optional),
     )
 
 
-_HEADER = frozenset({"schema", "type", "run", "seq", "k"})
-_MEAS = _HEADER | {"robot", "pos", "vel", "theta", "v"}
-_CMD = _HEADER | {"robot", "a", "omega", "u", "u_fb"}
-_STATE = _HEADER | {"robot", "x", "y", "theta", "v", "applied", "requested"}
-_GAINS = _HEADER | {"robot", "method", "K", "P", "certificate", "startup_s"}
-_EVENT = _HEADER | {"kind", "robot", "detail"}
-_SCENARIO = _HEADER | {"text", "source", "seed", "noise_free"}
-_STATE_OPTIONAL = frozenset({"fallback", "age", "tainted"})
-_FAULT = _HEADER | {"link", "fault", "action", "msg_k", "detail"}
-_FAULT_CTL = _HEADER | {"op", "spec", "robot", "link"}
+_PLANS: Final[dict[type, _Plan]] = {cls: _plan(cls) for cls in RECORD_TYPES.values()}
+
+M = TypeVar("M", bound=Message | LivelinessRecord)
 
 
-def decode_meas(payload: bytes, *, run: str, robot: str | None = None) -> MeasMsg:
-    """Decode and validate a ``meas`` payload for ``run`` (and ``robot``, if given)."""
-    d = _unpack(payload, "meas", run)
-    _fields(d, _MEAS)
-    meas = Measurement(
-        k=_int(d, "k"),
-        robot=_robot(d, robot),
-        pos=_vec2(d, "pos"),
-        vel=_vec2(d, "vel"),
-        theta=_float(d, "theta"),
-        v=_float(d, "v"),
-    )
-    return MeasMsg(run=run, seq=_int(d, "seq"), meas=meas)
+def decode(cls: type[M], payload: bytes, *, run: str, robot: str | None = None) -> M:
+    """Decode and validate a payload of message type ``cls`` for ``run`` (and ``robot``).
+
+    Raises
+    ------
+    ProtocolError
+        The first rule the payload breaks, in the order of the declaration.
+    """
+    plan = _PLANS[cls]
+    d = _unpack(payload, plan.type, run)
+    extra = set(d) - plan.required - plan.optional
+    if extra:
+        raise ProtocolError(f"unknown fields {sorted(extra)}")
+    missing = plan.required - set(d)
+    if missing:
+        raise ProtocolError(f"missing fields {sorted(missing)}")
+    head: dict[str, Any] = {"run": run}
+    values: dict[str, Any] = {}
+    if plan.sequenced:
+        head["seq"] = _int(d["seq"], "seq")
+        values["k"] = _int(d["k"], "k")
+    for name, check, optional, default in plan.checks:
+        values[name] = check(d[name], robot) if not optional or name in d else default
+    if plan.body_attr is not None:
+        msg = cls(**head, **{plan.body_attr: plan.body(**values)})
+    else:
+        msg = cls(**head, **values)
+    for field, value, needed in getattr(cls, "NEEDS", ()):
+        if values[field] == value and values[needed] is None:
+            raise ProtocolError(f"{field} {value!r} needs a {needed}")
+    return msg
 
 
-def decode_cmd(payload: bytes, *, run: str, robot: str | None = None) -> CmdMsg:
-    """Decode and validate a ``cmd`` payload. Non-finite ``a`` or ``ω`` is rejected here."""
-    d = _unpack(payload, "cmd", run)
-    _fields(d, _CMD)
-    cmd = Command(
-        k=_int(d, "k"),
-        robot=_robot(d, robot),
-        a=_float(d, "a"),
-        omega=_float(d, "omega"),
-        u=_vec2(d, "u"),
-        u_fb=_vec2(d, "u_fb"),
-    )
-    return CmdMsg(run=run, seq=_int(d, "seq"), cmd=cmd)
+def _decoder(cls: type[M]) -> Callable[..., M]:
+    def decode_one(payload: bytes, *, run: str, robot: str | None = None) -> M:
+        return decode(cls, payload, run=run, robot=robot)
+
+    decode_one.__name__ = f"decode_{cls.TYPE}"  # type: ignore[attr-defined]
+    decode_one.__doc__ = f"Decode and validate a ``{cls.TYPE}`` payload (see :func:`decode`)."  # type: ignore[attr-defined]
+    return decode_one
 
 
-def decode_state(payload: bytes, *, run: str, robot: str | None = None) -> StateMsg:
-    """Decode and validate a ``state`` payload."""
-    d = _unpack(payload, "state", run)
-    _fields(d, _STATE, _STATE_OPTIONAL)
-    fallback = _int(d, "fallback") if "fallback" in d else 0
-    if fallback not in (0, 1, 2):
-        raise ProtocolError(f"fallback must be 0, 1 or 2, got {fallback}")
-    return StateMsg(
-        run=run,
-        seq=_int(d, "seq"),
-        k=_int(d, "k"),
-        robot=_robot(d, robot),
-        x=_float(d, "x"),
-        y=_float(d, "y"),
-        theta=_float(d, "theta"),
-        v=_float(d, "v"),
-        applied=_opt_vec2(d, "applied"),
-        requested=_opt_vec2(d, "requested"),
-        fallback=fallback,
-        age=_age(d),
-        tainted=_bool(d, "tainted") if "tainted" in d else False,
-    )
-
-
-def _age(d: dict[str, Any]) -> int:
-    """``age`` of a state: ticks, or −1 while braking; 0 when absent (older logs)."""
-    if "age" not in d:
-        return 0
-    v = d["age"]
-    if v == -1 and type(v) is int:
-        return -1
-    return _int(d, "age")
-
-
-def decode_gains(payload: bytes, *, run: str, robot: str | None = None) -> GainsMsg:
-    """Decode and validate a ``gains`` payload (K must be 2x4 and P 4x4, both finite)."""
-    d = _unpack(payload, "gains", run)
-    _fields(d, _GAINS)
-    cert = _json_value(d["certificate"], "certificate", 0)
-    if not isinstance(cert, dict):
-        raise ProtocolError("certificate must be a map")
-    return GainsMsg(
-        run=run,
-        seq=_int(d, "seq"),
-        k=_int(d, "k"),
-        robot=_robot(d, robot),
-        method=_str(d, "method", limit=32),
-        K=_matrix(d, "K", 2, 4),
-        P=_matrix(d, "P", 4, 4),
-        certificate=cert,
-        startup_s=_float(d, "startup_s"),
-    )
-
-
-def decode_event(payload: bytes, *, run: str) -> EventMsg:
-    """Decode and validate an ``event`` payload."""
-    d = _unpack(payload, "event", run)
-    _fields(d, _EVENT)
-    robot = None if d["robot"] is None else _str(d, "robot", limit=64)
-    return EventMsg(
-        run=run,
-        seq=_int(d, "seq"),
-        k=_int(d, "k"),
-        kind=_str(d, "kind", limit=64),
-        robot=robot,
-        detail=_str(d, "detail", limit=MAX_DETAIL_CHARS),
-    )
-
-
-def decode_scenario(payload: bytes, *, run: str) -> ScenarioMsg:
-    """Decode and validate the scenario queryable's reply."""
-    d = _unpack(payload, "scenario", run)
-    _fields(d, _SCENARIO)
-    return ScenarioMsg(
-        run=run,
-        seq=_int(d, "seq"),
-        k=_int(d, "k"),
-        text=_str(d, "text", limit=MAX_PAYLOAD_BYTES),
-        source=_str(d, "source", limit=4096),
-        seed=None if d["seed"] is None else _int(d, "seed"),
-        noise_free=_bool(d, "noise_free"),
-    )
-
-
-def decode_fault(payload: bytes, *, run: str) -> FaultMsg:
-    """Decode and validate a ``fault`` payload."""
-    d = _unpack(payload, "fault", run)
-    _fields(d, _FAULT)
-    return FaultMsg(
-        run=run,
-        seq=_int(d, "seq"),
-        k=_int(d, "k"),
-        link=_str(d, "link", limit=128),
-        fault=_str(d, "fault", limit=32),
-        action=_str(d, "action", limit=32),
-        msg_k=None if d["msg_k"] is None else _int(d, "msg_k"),
-        detail=_str(d, "detail", limit=MAX_DETAIL_CHARS),
-    )
-
-
-def decode_fault_ctl(payload: bytes, *, run: str) -> FaultCtlMsg:
-    """Decode a live fault request; the fault itself is validated by the world."""
-    d = _unpack(payload, "fault_ctl", run)
-    _fields(d, _FAULT_CTL)
-    op = _str(d, "op", limit=16)
-    if op not in ("add", "clear"):
-        raise ProtocolError(f"op must be 'add' or 'clear', got {op!r}")
-    spec = None if d["spec"] is None else _json_value(d["spec"], "spec", 0)
-    if spec is not None and not isinstance(spec, dict):
-        raise ProtocolError("spec must be a map")
-    if op == "add" and spec is None:
-        raise ProtocolError("op 'add' needs a spec")
-    return FaultCtlMsg(
-        run=run,
-        seq=_int(d, "seq"),
-        k=_int(d, "k"),
-        op=op,
-        spec=spec,
-        robot=None if d["robot"] is None else _str(d, "robot", limit=64),
-        link=None if d["link"] is None else _str(d, "link", limit=16),
-    )
+decode_meas = _decoder(MeasMsg)
+decode_cmd = _decoder(CmdMsg)
+decode_state = _decoder(StateMsg)
+decode_gains = _decoder(GainsMsg)
+decode_event = _decoder(EventMsg)
+decode_scenario = _decoder(ScenarioMsg)
+decode_fault = _decoder(FaultMsg)
+decode_fault_ctl = _decoder(FaultCtlMsg)

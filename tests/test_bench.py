@@ -45,7 +45,10 @@ def test_quick_bench_measures_every_figure(tmp_path: Path) -> None:
     assert set(figs["lmi"]) == {"decay", "input-bound", "noise", "verify-gain"}
     for row in figs["lmi"].values():
         assert row["cold_s"]["median"] > 0 and row["warm_s"]["median"] > 0
-    assert figs["realtime"]["3"]["deadline_misses"]["median"] >= 0
+    rt = figs["realtime"]["3"]
+    # A count of misses, and tick jitter whose 99th percentile is within its maximum.
+    assert float(rt["deadline_misses"]["median"]).is_integer()
+    assert rt["jitter_p99_ms"]["median"] <= rt["jitter_max_ms"]["median"]
     assert figs["inprocess"]["3"]["ticks_per_s"]["median"] > 0
     # The recorder lost nothing: BLOCK congestion control on a reliable loopback link.
     assert figs["recorder"]["lost"]["max"] == 0 and figs["recorder"]["gaps"]["max"] == 0

@@ -291,15 +291,11 @@ def _kind(d: dict[str, Any]) -> str:
 def _decoder_accepts(kind: str, d: Any, run: str, topic: str) -> bool:
     data = msgpack.packb(d, use_bin_type=True)
     try:
-        if kind == "liveliness":
-            export._check_liveliness(data, run, topic)
-        elif kind in ("event", "scenario", "fault"):
-            getattr(wire, f"decode_{kind}")(data, run=run)
-        else:
-            getattr(wire, f"decode_{kind}")(data, run=run, robot=None)
-    except (wire.ProtocolError, export._Undecodable):
+        record = wire.decode(wire.RECORD_TYPES[kind], data, run=run, robot=None)
+    except wire.ProtocolError:
         return False
-    return True
+    # The recorder's liveliness record must also name the channel it is on.
+    return not isinstance(record, wire.LivelinessRecord) or record.key == topic
 
 
 def _nest(depth: int, leaf: Any = 1.5) -> Any:
@@ -361,6 +357,10 @@ def _bases(log: LogFile) -> dict[str, tuple[dict[str, Any], str]]:
     run = log.run["run"]
     scen = wire.ScenarioMsg(run=run, seq=0, k=3, text="a", source="s", seed=None, noise_free=True)
     bases["scenario"] = (msgpack.unpackb(wire.encode(scen)), f"platoon/{run}/scenario")
+    # A live-fault request is a query, never recorded; its schema is checked all the same.
+    spec = {"link": "cmd", "robot": "f1", "kind": "drop", "p": 0.5}
+    ctl = wire.FaultCtlMsg(run=run, seq=0, k=0, op="add", spec=spec, robot=None, link="cmd")
+    bases["fault_ctl"] = (msgpack.unpackb(wire.encode(ctl)), f"platoon/{run}/control/fault")
     return bases
 
 
@@ -375,7 +375,7 @@ def test_json_schemas_accept_exactly_what_the_decoders_accept(log: LogFile) -> N
         validator = jsonschema.Draft202012Validator(schema)
         # the table and the schema name every field the sender writes, in its order
         assert list(schema["properties"]) == list(base)
-        optional = {f.name for f in export.MESSAGE_FIELDS[kind] if f.optional}
+        optional = {f.name for f in export.MESSAGE_FIELDS[kind] if f.wire.optional}
         assert schema["required"] == [n for n in base if n not in optional]
         for label, d in _mutations(kind, copy.deepcopy(base)):
             accepted = _decoder_accepts(kind, d, run, topic)

@@ -1,4 +1,4 @@
-"""Tests of agents.lmi with the real cvxpy + Clarabel stack (no mocks).
+"""Tests of platoon.agents.lmi with the real cvxpy + Clarabel stack (no mocks).
 
 Every assertion is a property recomputed here from the returned ``K`` and ``P``
 (``R = P^{-1}``, ``S = K R``), not a number copied from a run. The only numbers taken from

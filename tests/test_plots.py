@@ -1,4 +1,4 @@
-"""Tests of :mod:`tools.plots` on a hand-built, analytic trajectory."""
+"""Tests of :mod:`platoon.tools.report.plots` on a hand-built, analytic trajectory."""
 
 from __future__ import annotations
 

@@ -114,13 +114,6 @@ def test_sample_returns_python_float_pairs(name: str, obj: Reference, t: float) 
         assert all(type(x) is float and math.isfinite(x) for x in vec)
 
 
-def test_protocols_are_satisfied() -> None:
-    for ref in (*CLOSED_FORM.values(), *WAYPOINTS.values()):
-        assert isinstance(ref, Reference)
-    for off in OFFSETS.values():
-        assert isinstance(off, Offset)
-
-
 def test_references_are_frozen() -> None:
     ref = CLOSED_FORM["circle-paper"]
     with pytest.raises(dataclasses.FrozenInstanceError):

@@ -152,10 +152,15 @@ def test_shipped_start_headings_follow_the_reference(path: Path) -> None:
 def test_shipped_specs_build_in_the_agents(path: Path) -> None:
     """The agents' factories accept the validated specs (the schema is their input)."""
     scn = load_scenario(path)
-    make_reference(scn.leader.reference).sample(0.0)
-    for robot in scn.robots:
-        if not robot.is_leader:
-            make_offset(robot.offset).sample(0.0)
+    samples = [make_reference(scn.leader.reference).sample(t) for t in (0.0, scn.sim.duration)]
+    samples += [
+        make_offset(robot.offset).sample(t)
+        for robot in scn.robots
+        if not robot.is_leader
+        for t in (0.0, scn.sim.duration)
+    ]
+    values = [x for sample in samples for vec in sample for x in vec]
+    assert values and all(math.isfinite(x) for x in values)
 
 
 @pytest.mark.parametrize(
@@ -716,10 +721,10 @@ def test_models_are_frozen() -> None:
         scn.sim.dt = 0.1  # type: ignore[misc]
     with pytest.raises(pydantic.ValidationError):
         scn.name = "other"  # type: ignore[misc]
-    assert isinstance(scn.robots, tuple)
     gain = scn.robot("f1").design
-    assert isinstance(gain, GainSpec)
-    assert isinstance(gain.K, tuple) and all(isinstance(row, tuple) for row in gain.K)
+    assert isinstance(gain, GainSpec)  # the union's tag chose the model
+    with pytest.raises(pydantic.ValidationError):
+        gain.K = ((0.0,) * 4, (0.0,) * 4)  # type: ignore[misc]
 
 
 def test_python_construction_by_attribute_name() -> None:

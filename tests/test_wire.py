@@ -8,7 +8,6 @@ message survives encode/decode bit for bit, and every invalid payload is refused
 from __future__ import annotations
 
 import copy
-import dataclasses
 import math
 import random
 import re
@@ -17,6 +16,7 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 import msgpack
+import msgspec
 import pytest
 import zenoh
 
@@ -266,12 +266,12 @@ def bits(x: float) -> bytes:
 
 
 def floats(obj: Any) -> Iterator[float]:
-    """Every float in a message (dataclasses, tuples, lists, maps), in a fixed order."""
+    """Every float in a message (structs, tuples, lists, maps), in a fixed order."""
     if isinstance(obj, float):
         yield obj
-    elif dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        for f in dataclasses.fields(obj):
-            yield from floats(getattr(obj, f.name))
+    elif isinstance(obj, msgspec.Struct):
+        for name in obj.__struct_fields__:
+            yield from floats(getattr(obj, name))
     elif isinstance(obj, (tuple, list)):
         for x in obj:
             yield from floats(x)
@@ -295,11 +295,9 @@ def _fill_floats(msg: Any, values: Iterator[float]) -> Any:
     """``msg`` with every float replaced by the next of ``values``."""
     if isinstance(msg, float):
         return next(values)
-    if dataclasses.is_dataclass(msg) and not isinstance(msg, type):
-        changes = {
-            f.name: _fill_floats(getattr(msg, f.name), values) for f in dataclasses.fields(msg)
-        }
-        return dataclasses.replace(msg, **changes)
+    if isinstance(msg, msgspec.Struct):
+        changes = {name: _fill_floats(getattr(msg, name), values) for name in msg.__struct_fields__}
+        return msgspec.structs.replace(msg, **changes)
     if isinstance(msg, tuple):
         return tuple(_fill_floats(x, values) for x in msg)
     return msg
@@ -343,7 +341,7 @@ def test_special_floats_survive_bit_for_bit_in_every_field(kind: str, value: flo
     msg = _fill_floats(SAMPLES[kind](), iter(lambda: value, None))
     back = assert_round_trip(msg, kind)
     if kind == "gains":
-        back = dataclasses.replace(back, certificate={})  # _fill_floats leaves it alone
+        back = msgspec.structs.replace(back, certificate={})  # _fill_floats leaves it alone
     assert all(bits(x) == bits(value) for x in floats(back))
 
 
@@ -368,34 +366,34 @@ def test_random_finite_floats_round_trip(kind: str) -> None:
 def test_integer_bounds_round_trip(kind: str, n: int) -> None:
     msg = SAMPLES[kind]()
     if kind == "meas":
-        msg = dataclasses.replace(msg, seq=n, meas=dataclasses.replace(msg.meas, k=n))
+        msg = msgspec.structs.replace(msg, seq=n, meas=msgspec.structs.replace(msg.meas, k=n))
     elif kind == "cmd":
-        msg = dataclasses.replace(msg, seq=n, cmd=dataclasses.replace(msg.cmd, k=n))
+        msg = msgspec.structs.replace(msg, seq=n, cmd=msgspec.structs.replace(msg.cmd, k=n))
     else:
-        msg = dataclasses.replace(msg, seq=n, k=n)
+        msg = msgspec.structs.replace(msg, seq=n, k=n)
     back = assert_round_trip(msg, kind)
     assert back.seq == n and back.k == n
 
 
 def test_optional_fields_round_trip() -> None:
-    final = dataclasses.replace(_state(), applied=None, requested=None)
+    final = msgspec.structs.replace(_state(), applied=None, requested=None)
     assert assert_round_trip(final, "state").applied is None
-    run_wide = dataclasses.replace(_event(), robot=None)
+    run_wide = msgspec.structs.replace(_event(), robot=None)
     assert assert_round_trip(run_wide, "event").robot is None
-    file_seed = dataclasses.replace(_scenario(), seed=None, noise_free=True)
+    file_seed = msgspec.structs.replace(_scenario(), seed=None, noise_free=True)
     back = assert_round_trip(file_seed, "scenario")
     assert back.seed is None and back.noise_free is True
-    assert assert_round_trip(dataclasses.replace(_scenario(), seed=I63 - 1), "scenario").seed == (
-        I63 - 1
-    )
+    assert assert_round_trip(
+        msgspec.structs.replace(_scenario(), seed=I63 - 1), "scenario"
+    ).seed == (I63 - 1)
 
 
 def test_strings_at_their_limits_round_trip() -> None:
     # limits count characters, not bytes
-    assert_round_trip(dataclasses.replace(_event(), robot="r" * 64, kind="k" * 64), "event")
-    assert_round_trip(dataclasses.replace(_event(), detail="é" * 4096), "event")
-    assert_round_trip(dataclasses.replace(_gains(), method="m" * 32), "gains")
-    assert_round_trip(dataclasses.replace(_scenario(), source="s" * 4096, text=""), "scenario")
+    assert_round_trip(msgspec.structs.replace(_event(), robot="r" * 64, kind="k" * 64), "event")
+    assert_round_trip(msgspec.structs.replace(_event(), detail="é" * 4096), "event")
+    assert_round_trip(msgspec.structs.replace(_gains(), method="m" * 32), "gains")
+    assert_round_trip(msgspec.structs.replace(_scenario(), source="s" * 4096, text=""), "scenario")
 
 
 def test_integers_in_float_fields_decode_as_floats() -> None:
@@ -774,7 +772,7 @@ def test_oversized_payload_is_rejected_before_decoding(kind: str) -> None:
 
 def test_scenario_at_exactly_the_size_limit_is_accepted_and_one_more_byte_is_not() -> None:
     def payload(text_len: int) -> bytes:
-        return encode(dataclasses.replace(_scenario(), text="t" * text_len))
+        return encode(msgspec.structs.replace(_scenario(), text="t" * text_len))
 
     overhead = len(payload(1 << 17)) - (1 << 17)  # str 32 header from 65536 characters on
     at_limit = payload(MAX_PAYLOAD_BYTES - overhead)

@@ -118,11 +118,11 @@ def run_in_process(
 
     Raises
     ------
-    protocol.errors.DesignError
+    platoon.protocol.errors.DesignError
         If a robot's design fails (the message names the robot).
-    protocol.errors.StepContractError
+    platoon.protocol.errors.StepContractError
         If the world rejects a step.
-    world.actuator.PolicyAbort
+    platoon.world.actuator.PolicyAbort
         The ``abort`` policy met a robot without a new command.
     """
     t0 = time.perf_counter()

@@ -8,7 +8,7 @@ they are
 faster by the cost of process start-up. ``--distributed`` runs each through
 ``platoon run`` instead (recording off).
 
-Because each fault draws the same numbers whatever its strength (:mod:`world.channel`),
+Because each fault draws the same numbers whatever its strength (:mod:`platoon.world.channel`),
 a larger drop probability drops a superset of the messages of a smaller one, seed by
 seed: the curves are not blurred by independent draws between grid points.
 """

@@ -9,8 +9,9 @@ process and the in-process reference both use this class, so they agree bit for 
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
+
+import msgspec
 
 from platoon.protocol.constants import POLICIES
 from platoon.protocol.errors import PlatoonError
@@ -33,7 +34,7 @@ class Applied:
     Attributes
     ----------
     cmd : Command
-        Stamped with the current tick, as :meth:`world.world.World.step` requires.
+        Stamped with the current tick, as :meth:`platoon.world.world.World.step` requires.
     mode : int
         ``FALLBACK_NONE`` (a new command), ``FALLBACK_HOLD`` or ``FALLBACK_BRAKE``.
     age : int
@@ -102,14 +103,14 @@ class Actuator:
         if new is not None:
             self._last[robot] = (k, msg_k, new, tainted)
             mode, age = FALLBACK_NONE, k - msg_k
-            cmd = new if new.k == k else dataclasses.replace(new, k=k)
+            cmd = new if new.k == k else msgspec.structs.replace(new, k=k)
         elif self.policy == "abort":
             raise PolicyAbort(f"robot {robot} has no command for tick {k} and the policy is abort")
         else:
             last = self._last.get(robot)
             if last is not None and k - last[0] <= self.hold_ticks:
                 mode, age, tainted = FALLBACK_HOLD, k - last[1], last[3]
-                cmd = dataclasses.replace(last[2], k=k)
+                cmd = msgspec.structs.replace(last[2], k=k)
             else:
                 mode, age, tainted = FALLBACK_BRAKE, -1, False
                 a = min(max(-v / self.dt, -self.accel_limit), self.accel_limit)

@@ -2,7 +2,7 @@
 
 The world is the network simulator (as ns-3 or Gazebo's comms models are): each robot
 has a link ``meas/<robot>`` (world → agent) and ``cmd/<robot>`` (agent → world), and the
-faults of the scenario (:mod:`protocol.faults`) act on the messages sent over them.
+faults of the scenario (:mod:`platoon.protocol.faults`) act on the messages sent over them.
 Time is the tick: a message sent at tick ``k`` with latency ``L`` arrives at tick
 ``k + ⌈L/dt⌉``, in lockstep and realtime alike.
 
@@ -33,6 +33,8 @@ from collections import Counter
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
+
+import msgspec
 
 from platoon.protocol.faults import (
     ALL_ROBOTS,
@@ -176,20 +178,20 @@ def corrupt_measurement(m: Measurement, fault: CorruptFault) -> Measurement:
         i = 0 if name.endswith("x") else 1
         pos = list(m.pos)
         pos[i] = hit(pos[i])
-        return dataclasses.replace(m, pos=(pos[0], pos[1]))
+        return msgspec.structs.replace(m, pos=(pos[0], pos[1]))
     if name.startswith("vel."):
         i = 0 if name.endswith("x") else 1
         vel = list(m.vel)
         vel[i] = hit(vel[i])
-        return dataclasses.replace(m, vel=(vel[0], vel[1]))
-    return dataclasses.replace(m, **{name: hit(getattr(m, name))})
+        return msgspec.structs.replace(m, vel=(vel[0], vel[1]))
+    return msgspec.structs.replace(m, **{name: hit(getattr(m, name))})
 
 
 def corrupt_command(c: Command, fault: CorruptFault) -> Command:
     """``c`` with ``fault.field`` (``a`` or ``omega``) replaced by NaN or biased."""
     value = getattr(c, fault.field)
     new = math.nan if fault.mode == "nan" else value + fault.bias
-    return dataclasses.replace(c, **{fault.field: new})
+    return msgspec.structs.replace(c, **{fault.field: new})
 
 
 class _Active:
@@ -499,7 +501,7 @@ class Channel:
         """Whether the receiver's wire validation accepts ``item``; counts a rejection.
 
         Only a corrupted item can fail. It is encoded and decoded exactly as it would
-        cross the bus, so the real validation (:mod:`protocol.wire`) is what catches it.
+        cross the bus, so the real validation (:mod:`platoon.protocol.wire`) is what catches it.
         """
         if item.corrupted != "nan":
             return True

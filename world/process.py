@@ -2,8 +2,8 @@
 
 One world serves one run. It publishes every live robot's measurement on
 ``meas/<robot>``, collects the replies on ``cmd/<robot>``, integrates, and publishes the
-ground truth on ``state/<robot>`` (key layout: :mod:`protocol.keys`; messages:
-:mod:`protocol.wire`).
+ground truth on ``state/<robot>`` (key layout: :mod:`platoon.protocol.keys`; messages:
+:mod:`platoon.protocol.wire`).
 
 Clocks
 ------
@@ -19,10 +19,10 @@ Clocks
 
 The channel
 -----------
-Every message to and from an agent crosses its simulated link (:mod:`world.channel`),
+Every message to and from an agent crosses its simulated link (:mod:`platoon.world.channel`),
 where the scenario's ``[[fault]]`` entries and live faults (``platoon fault``, on the
 ``control/fault`` queryable) act. The world waits only for replies to the measurements it
-delivered, and each robot applies its newest effective command (:mod:`world.actuator`).
+delivered, and each robot applies its newest effective command (:mod:`platoon.world.actuator`).
 Every applied fault is a ``fault`` message on ``faults``.
 
 Process faults
@@ -45,7 +45,6 @@ sim seconds and then brakes it to a stop (``a = −v/dt`` within the limit, ``ω
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import logging
 import sys
@@ -53,11 +52,10 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import zenoh
 
 from platoon.protocol.bus import DATA_QOS, MEAS_QOS, Inbox
@@ -69,12 +67,11 @@ from platoon.protocol.constants import (
     DEFAULT_STARTUP_TIMEOUT_S,
     POLICIES,
 )
-from platoon.protocol.errors import PlatoonError, ScenarioError, StepContractError
-from platoon.protocol.faults import LINKS, fault_span_ticks
+from platoon.protocol.errors import PlatoonError, StepContractError
 from platoon.protocol.heap import freeze_startup_heap
 from platoon.protocol.keys import RunKeys
 from platoon.protocol.messages import Command
-from platoon.protocol.scenario import Scenario, parse_fault
+from platoon.protocol.scenario import Scenario
 from platoon.protocol.trajectory import FALLBACK_BRAKE, FALLBACK_HOLD
 from platoon.protocol.wire import (
     MAX_DETAIL_CHARS,
@@ -86,12 +83,13 @@ from platoon.protocol.wire import (
     ScenarioMsg,
     StateMsg,
     decode_cmd,
-    decode_fault_ctl,
     decode_gains,
     encode,
 )
 from platoon.world.actuator import PolicyAbort
 from platoon.world.channel import FaultEvent, Item
+from platoon.world.live_faults import apply_request
+from platoon.world.report import WorldStats, world_report
 from platoon.world.schedule import ProcessAction
 from platoon.world.ticker import Resolved, Ticker
 from platoon.world.world import Status
@@ -152,18 +150,6 @@ class WorldOptions:
     noise_free: bool = False
     expect_recorder: bool = False
     process_faults: bool = False
-
-
-@dataclass
-class _Stats:
-    published: Counter[str] = field(default_factory=Counter)
-    received: Counter[str] = field(default_factory=Counter)
-    rejected: Counter[str] = field(default_factory=Counter)
-    rejection_reasons: Counter[str] = field(default_factory=Counter)
-    stale: Counter[str] = field(default_factory=Counter)
-    deadline_misses: Counter[str] = field(default_factory=Counter)
-    held_ticks: Counter[str] = field(default_factory=Counter)
-    braked_ticks: Counter[str] = field(default_factory=Counter)
 
 
 class _WorldBus:
@@ -229,7 +215,7 @@ class _WorldServer:
         self.robots = self.world.robot_ids
         self.dt = scenario.sim.dt
         self.inbox = Inbox()
-        self.stats = _Stats()
+        self.stats = WorldStats()
         self.events: list[dict[str, Any]] = []
         self.alive: set[str] = set()
         self.responsive: set[str] = set(self.robots)
@@ -237,9 +223,6 @@ class _WorldServer:
         self.started = False
         self.failed: str | None = None
         self.fresh: dict[str, Command] = {}
-        self.jitter: list[float] = []
-        # Lockstep: per tick, wall ns from publishing the measurements to the last reply.
-        self.round_trip_ns: list[int] = []
         self.recorder_present = False
 
         self.channel = self.ticker.channel
@@ -604,41 +587,18 @@ class _WorldServer:
     def _on_fault_ctl(self, query: zenoh.Query, refuse: str | None = None) -> None:
         """A live fault request: apply it at this tick boundary and reply how it went."""
         k = self.world.k
-        ok, detail = True, ""
-        try:
-            if refuse is not None:
-                raise ScenarioError(f"fault: {refuse}")
-            payload = query.payload
-            if payload is None:
-                raise ProtocolError("no payload")
-            req = decode_fault_ctl(payload.to_bytes(), run=self.opts.run)
-            if req.op == "add":
-                spec = parse_fault(req.spec or {}, "fault")
-                if spec.kind in ("kill", "freeze"):
-                    raise ScenarioError(
-                        "fault: live faults act on links; kill and freeze are scheduled"
-                    )
-                if spec.robot != "*" and spec.robot not in self.world.index:
-                    raise ScenarioError(f"fault: robot: '{spec.robot}' names no robot")
-                first, end = fault_span_ticks(spec, self.dt)
-                if end is not None and end <= first:
-                    raise ScenarioError(
-                        f"fault: the window [{spec.start!r}, {spec.end!r}) s is shorter than "
-                        f"one tick (dt = {self.dt!r})"
-                    )
-                links = self.channel.add_live(spec, k)
-                detail = f"{spec.kind} on {', '.join(links)} from tick {k}"
-            else:
-                if req.robot == "*":
-                    req = dataclasses.replace(req, robot=None)
-                if req.robot is not None and req.robot not in self.world.index:
-                    raise ScenarioError(f"fault: robot: '{req.robot}' names no robot")
-                if req.link is not None and req.link not in LINKS:
-                    raise ScenarioError(f"fault: link: must be one of {', '.join(LINKS)}")
-                n = self.channel.clear(k, req.robot, req.link)
-                detail = f"cleared {n} active fault(s) at tick {k}"
-        except (ProtocolError, ScenarioError) as exc:
-            ok, detail = False, str(exc)
+        if refuse is not None:
+            ok, detail = False, f"fault: {refuse}"
+        else:
+            payload = None if query.payload is None else query.payload.to_bytes()
+            ok, detail = apply_request(
+                payload,
+                run=self.opts.run,
+                k=k,
+                dt=self.dt,
+                robots=self.world.index,
+                channel=self.channel,
+            )
         self.event("live_fault" if ok else "live_fault_rejected", None, detail)
         reply = EventMsg(
             run=self.opts.run,
@@ -716,7 +676,7 @@ class _WorldServer:
                         f"{self.opts.deadline_s:g} s; not awaited until it answers",
                     )
                 break
-        self.round_trip_ns.append(time.perf_counter_ns() - sent)
+        self.stats.round_trip_ns.append(time.perf_counter_ns() - sent)
         for robot in self.robots:
             cmd = self.fresh.get(robot)
             if cmd is not None:
@@ -742,7 +702,7 @@ class _WorldServer:
                     break
                 self.drain(left)
             woke = time.monotonic()
-            self.jitter.append(woke - due)
+            self.stats.jitter.append(woke - due)
             for robot in sorted(self.awaited - set(self.fresh)):
                 self.stats.deadline_misses[robot] += 1
             # Replies already entered their links as they arrived (see _on_cmd); a robot
@@ -784,58 +744,18 @@ class _WorldServer:
             raise
 
     def report(self, wall: float, startup_wait: float) -> dict[str, Any]:
-        s = self.stats
-        jitter = np.abs(np.array(self.jitter)) if self.jitter else np.zeros(1)
-        trip = np.array(self.round_trip_ns or [0], dtype=np.float64) / 1e3
-        return {
-            "run": self.opts.run,
-            "clock": self.opts.clock,
-            "policy": self.opts.policy,
-            "hold_s": self.opts.hold_s,
-            "deadline_s": self.opts.deadline_s,
-            "wall_time": wall,
-            "startup_wait_s": startup_wait,
-            "bus": {
-                "published": dict(sorted(s.published.items())),
-                "received": dict(sorted(s.received.items())),
-                "rejected": dict(sorted(s.rejected.items())),
-                "rejection_reasons": dict(s.rejection_reasons),
-                "stale_commands": dict(s.stale),
-                "deadline_misses": dict(s.deadline_misses),
-                "held_ticks": dict(s.held_ticks),
-                "braked_ticks": dict(s.braked_ticks),
-            },
-            "realtime": None
-            if self.opts.clock != "realtime"
-            else {
-                "ticks": len(self.jitter),
-                "jitter_p50_s": float(np.percentile(jitter, 50)),
-                "jitter_p99_s": float(np.percentile(jitter, 99)),
-                "jitter_max_s": float(jitter.max()),
-            },
-            "lockstep": None
-            if self.opts.clock != "lockstep"
-            else {
-                "ticks": len(self.round_trip_ns),
-                "round_trip_p50_us": float(np.percentile(trip, 50)),
-                "round_trip_p99_us": float(np.percentile(trip, 99)),
-                "round_trip_max_us": float(trip.max()),
-            },
-            "agents": {
-                r: {
-                    "method": g.method,
-                    "K": [list(row) for row in g.K],
-                    "P": [list(row) for row in g.P],
-                    "certificate": g.certificate,
-                    "startup_s": g.startup_s,
-                }
-                for r, g in sorted(self.gains.items())
-            },
-            "saturations": {r: self.world.saturations(r).to_dict() for r in self.robots},
-            "faults": self.channel.counts(),
-            "events": self.events,
-            "failed": self.failed,
-        }
+        """The world report (``world.json``) as it stands."""
+        return world_report(
+            self.opts,
+            self.stats,
+            wall=wall,
+            startup_wait=startup_wait,
+            gains=self.gains,
+            saturations={r: self.world.saturations(r).to_dict() for r in self.robots},
+            faults=self.channel.counts(),
+            events=self.events,
+            failed=self.failed,
+        )
 
 
 def serve(
@@ -849,7 +769,7 @@ def serve(
     Parameters
     ----------
     conf : zenoh.Config
-        Session configuration (listen endpoints etc.), see :mod:`tools.zconfig`.
+        Session configuration (listen endpoints etc.), see :mod:`platoon.tools.bus.config`.
     scenario : Scenario
         The validated scenario.
     opts : WorldOptions

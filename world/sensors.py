@@ -6,7 +6,7 @@
 - Every robot measures its own heading and speed (odometry).
 
 Each measured quantity of each robot has its own random stream,
-``sensor/<robot>/<quantity>``, derived from the scenario seed (see :mod:`world.rng`).
+``sensor/<robot>/<quantity>``, derived from the scenario seed (see :mod:`platoon.world.rng`).
 Adding a robot, or changing one robot's design, never changes another robot's noise.
 Noise is drawn in blocks of :data:`NOISE_BLOCK_TICKS` ticks for speed; draws are
 sequential within a stream, so the values do not depend on the block size.
@@ -98,7 +98,7 @@ class _RobotSensors:
 
 
 class SensorModel:
-    """Builds every robot's :class:`~protocol.messages.Measurement` from the true states.
+    """Builds every robot's :class:`~platoon.protocol.messages.Measurement` from the true states.
 
     Parameters
     ----------

@@ -4,12 +4,12 @@ The contract (style.md, Principle 1; modelled on Webots' ``step`` and scipy's
 ``OdeSolver``):
 
 1. :meth:`World.measure` returns the measurements of tick ``k``, once per tick.
-2. :meth:`World.step` takes exactly one :class:`~protocol.messages.Command` per robot,
+2. :meth:`World.step` takes exactly one :class:`~platoon.protocol.messages.Command` per robot,
    each answering tick ``k``, applies them over ``[t_k, t_{k+1})`` (zero-order hold)
    in robot-id order, and returns the new :class:`StepStatus`.
 3. After the last tick the status is ``finished``; after a rejected step it is
    ``failed``. Stepping in either state, measuring twice, or stepping before measuring
-   raises :class:`~protocol.errors.StepContractError`.
+   raises :class:`~platoon.protocol.errors.StepContractError`.
 """
 
 from __future__ import annotations

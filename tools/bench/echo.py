@@ -3,11 +3,12 @@
 An echo agent answers each measurement at once with a command of the same tick, and the
 echo world publishes one measurement per robot per tick and waits for every reply: no
 physics, no control, no channel model, no recording. Both use the project's own session
-setup (:mod:`tools.zconfig`), QoS (:mod:`protocol.bus`), inbox hand-off and message
-encodings (:mod:`protocol.wire`), so the only difference from a real lockstep run is the
+setup (:mod:`platoon.tools.bus.config`), QoS (:mod:`platoon.protocol.bus`), inbox hand-off and
+message
+encodings (:mod:`platoon.protocol.wire`), so the only difference from a real lockstep run is the
 work the real world and agents do per tick.
 
-Run an agent as ``python -m tools.bench_echo --robot R --connect EP --run RUN``; it exits
+Run an agent as ``python -m platoon.tools.bench.echo --robot R --connect EP --run RUN``; it exits
 when the world sends an empty payload on its measurement key (the bench's own stop, not
 part of the platoon protocol), or when the world's session goes away.
 """
@@ -138,7 +139,7 @@ def echo_floor(n: int, ticks: int) -> EchoResult:
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m tools.bench_echo")
+    parser = argparse.ArgumentParser(prog="python -m platoon.tools.bench.echo")
     parser.add_argument("--robot", required=True)
     parser.add_argument("--connect", required=True)
     parser.add_argument("--run", required=True)

@@ -1,6 +1,6 @@
 """LMI solve times for ``platoon bench``, measured in a fresh process.
 
-``python -m tools.bench_lmi METHOD REPS`` prints one JSON object: the import time of the
+``python -m platoon.tools.bench.lmi METHOD REPS`` prints one JSON object: the import time of the
 design module (cvxpy, Clarabel), the first solve in the process (*cold*: cvxpy's first
 canonicalisation and the solver's first call included) and ``REPS`` further solves of the
 same problem (*warm*).

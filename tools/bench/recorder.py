@@ -6,7 +6,7 @@ real encoding, sequence numbers from 0) on one key as fast as ``BLOCK`` congesti
 control lets it. Then it withdraws its token; the recorder writes what it received and
 exits. The rate is the message count over the wall time from the first publication to
 the recorder's ``finished`` line, less the recorder's fixed wait after the world leaves
-(:data:`tools.recorder.TAIL_S`, which starts only once it has handled every message
+(:data:`platoon.tools.log.recorder.TAIL_S`, which starts only once it has handled every message
 queued before the token's end), so a recorder that queues faster than it writes is not
 flattered. Loss and gaps come from the recorder's own statistics.
 """

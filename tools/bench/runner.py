@@ -3,16 +3,16 @@
 Every figure is measured in the same invocation, side by side, as the median of several
 repetitions with their spread (min–max):
 
-- **echo floor**: lockstep ticks/s of the echo platoon (:mod:`tools.bench_echo`), N agent
+- **echo floor**: lockstep ticks/s of the echo platoon (:mod:`platoon.tools.bench.echo`), N agent
   processes over the same sessions, QoS, inbox and encodings, with no physics, control,
   channel model or recording;
 - **lockstep**: ticks/s of a real ``platoon run`` of a chain of N robots (a leader and
   N-1 followers), recording on, and again with ``--no-record``; the world's per-tick round
   trip (``world.json`` ``lockstep``), and start-up to tick 0 (the summary's);
 - **LMI solve**: each design method, cold and warm, in a fresh process
-  (:mod:`tools.bench_lmi`);
+  (:mod:`platoon.tools.bench.lmi`);
 - **realtime** at 100 Hz: deadline misses and tick jitter (``world.json`` ``realtime``);
-- **in-process reference** ticks/s (:func:`tools.reference.run_in_process`);
+- **in-process reference** ticks/s (:func:`platoon.tools.inprocess.run_in_process`);
 - **recorder**: the rate a recorder sustains from a synthetic publisher, and its gaps.
 
 The harness asserts nothing about time: these machines are shared and noisy. Targets are

@@ -1,6 +1,7 @@
 """``platoon certs``: a certificate authority and one identity per participant, for tests.
 
-The directory it writes is what ``--secure DIR`` reads (:mod:`tools.security` defines the
+The directory it writes is what ``--secure DIR`` reads (:mod:`platoon.tools.bus.security` defines
+the
 layout). Every certificate and key is made by the ``cryptography`` library: ECDSA P-256
 keys, SHA-256 signatures, X.509 v3 with the usual extensions (a CA constrained to sign
 leaf certificates, leaves that are not CAs, server or client extended key usage). The

@@ -94,7 +94,7 @@ def hub_config(
 
     With ``secure`` (a ``platoon certs`` directory), the world is a router that serves
     mutual TLS, checks user/password and enforces the access rules of run ``run`` for
-    ``robots`` (:mod:`tools.security`); ``mode`` must then be ``router``.
+    ``robots`` (:mod:`platoon.tools.bus.security`); ``mode`` must then be ``router``.
     """
     if mode not in ("peer", "router"):
         raise ConfigError(f"--mode must be peer or router, got {mode!r}")

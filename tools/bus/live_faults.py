@@ -1,6 +1,6 @@
 """Live faults: ask a running world to inject or clear a link fault (``platoon fault``).
 
-The request goes to the world's ``control/fault`` queryable (:mod:`protocol.keys`); the
+The request goes to the world's ``control/fault`` queryable (:mod:`platoon.protocol.keys`); the
 world applies it at the next tick boundary, records it as an event, and replies with the
 tick it took effect. Its ``start`` and ``end`` are relative to that tick, in sim seconds.
 """
@@ -44,7 +44,7 @@ def request_fault(
 
     Raises
     ------
-    protocol.discovery.NoWorld
+    platoon.protocol.discovery.NoWorld
         No world of that run answered within :data:`REPLY_TIMEOUT_S`.
     FaultRequestError
         The world rejected the request (the message says why).

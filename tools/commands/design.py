@@ -36,7 +36,7 @@ def run_design(
 
     The flags form a design spec exactly like a scenario's ``design`` table, so the CLI
     and scenario files accept and reject the same parameter sets
-    (:func:`agents.lmi.design_from_spec`).
+    (:func:`platoon.agents.lmi.design_from_spec`).
     """
     if K is not None and method is not None:
         raise DesignParameterError("give either --method or --verify-gain, not both")

@@ -101,7 +101,9 @@ json_option = click.option(
 quiet_option = click.option("--quiet", "-q", is_flag=True, help="Print only the final line.")
 
 #: ``-v/--verbose``: log to stderr.
-verbose_option = click.option("--verbose", "-v", is_flag=True, help="Log every event to stderr.")
+verbose_option = click.option(
+    "--verbose", "-v", is_flag=True, help="Log to stderr (the world: every event)."
+)
 
 
 def setup_logging(verbose: bool) -> None:

@@ -221,7 +221,9 @@ def command(
 
 
 def _regression(file: Path, agent: str, in_process: bool, scenario_file: Path | None) -> None:
-    """``replay --agent``: run :func:`tools.regress.regress` and report the first mismatch."""
+    """``replay --agent``: run :func:`platoon.tools.log.regression.regress` and report
+    the first mismatch.
+    """
     from platoon.protocol.scenario import load_scenario
     from platoon.tools.log.regression import regress
 

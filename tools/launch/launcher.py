@@ -8,7 +8,7 @@ into items of one queue, and the main thread waits on that queue.
 No process is left behind: on every exit path (success, a child failing to start, Ctrl-C,
 SIGTERM) the launcher terminates the remaining children, waits for them, and kills the
 ones that do not stop. Children also ask the kernel to signal them if the launcher dies
-(``PR_SET_PDEATHSIG``, see :func:`tools.children.die_with_parent`).
+(``PR_SET_PDEATHSIG``, see :func:`platoon.tools.launch.children.die_with_parent`).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """``platoon export``: a session log as CSV files, or as a JSON MCAP file for Foxglove.
 
-The source is a log written by ``platoon record`` (layout: :mod:`tools.logfile`); an
-unfinished one (recorder killed) is salvaged by :func:`tools.logfile.open_log`.
+The source is a log written by ``platoon record`` (layout: :mod:`platoon.tools.log.reader`); an
+unfinished one (recorder killed) is salvaged by :func:`platoon.tools.log.reader.open_log`.
 
 - ``--format csv`` writes a directory with one CSV file per channel, named after the key
   without ``platoon/<run>/`` (slashes → ``__``: ``state__f1.csv``, ``agent__f1__gains.csv``),
@@ -12,10 +12,11 @@ unfinished one (recorder killed) is salvaged by :func:`tools.logfile.open_log`.
   ``/platoon/poses`` (``foxglove.PosesInFrame``) and ``/platoon/scene``
   (``foxglove.SceneUpdate``), protobuf-encoded with the official Foxglove schemas.
 
-A payload decodes if the validating decoder of its key accepts it (``protocol.wire``; the
-recorder's liveliness records are checked here to the same standard). The fields, their
-order and their JSON Schema all come from one table, :data:`MESSAGE_FIELDS`, written from
-docs/protocol.md. docs/recording.md ("Export") is the user's page.
+A payload decodes if the validating decoder of its key accepts it
+(:func:`platoon.protocol.wire.decode`, the recorder's liveliness records included). The
+fields, their order, their CSV columns and their JSON Schema all come from the one
+declaration of each message type (:func:`platoon.protocol.wire.message_fields`).
+docs/recording.md ("Export") is the user's page.
 """
 
 from __future__ import annotations
@@ -24,19 +25,19 @@ import csv
 import json
 import math
 import os
-import re
 import struct
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, Final
 
 import msgpack
 
-from platoon.protocol import wire
+from platoon.protocol import keys, wire
 from platoon.protocol.constants import DISTRIBUTION
 from platoon.protocol.errors import PlatoonError
-from platoon.protocol.keys import PREFIX, SEGMENT_PATTERN
+from platoon.protocol.fields import HEADER, INT_MAX, FieldSpec
+from platoon.protocol.keys import PREFIX, Route
 from platoon.tools.log.reader import LogError, LogFile, LoggedMessage, open_log
 
 __all__ = [
@@ -48,6 +49,7 @@ __all__ = [
     "export_csv",
     "export_json",
     "json_schema",
+    "markdown_table",
 ]
 
 #: Topics of the channels ``--format json`` adds.
@@ -69,11 +71,6 @@ UNDECODABLE_CSV: Final[str] = "undecodable.csv"
 METADATA_EXPORT: Final[str] = "platoon.export"
 JSON_SCHEMA_DIALECT: Final[str] = "https://json-schema.org/draft/2020-12/schema"
 
-_SEGMENT = re.compile(SEGMENT_PATTERN)
-_INT_MAX = (1 << 63) - 1
-#: How deep the gains certificate may nest (``protocol.wire._MAX_DEPTH``).
-_CERT_DEPTH = 8
-
 
 class ExportError(PlatoonError, ValueError):
     """The export cannot be written as asked (e.g. its output exists); the message says why."""
@@ -81,132 +78,10 @@ class ExportError(PlatoonError, ValueError):
 
 # --------------------------------------------------------------------------- field table
 
-
-@dataclass(frozen=True, slots=True)
-class Field:
-    """One field of a message, as docs/protocol.md describes it.
-
-    ``kind`` is one of ``int`` (``[0, 2^63)``), ``number`` (finite double), ``str``
-    (at most ``limit`` characters, no limit if None), ``bool``, ``vec`` (``parts``
-    numbers), ``matrix`` (``shape``), ``json-map`` (the gains certificate), ``const``
-    (``value``: the header's ``schema``, ``type`` and ``run``). ``nullable``: nil is
-    accepted too. ``parts`` names the CSV columns of a vector (``pos_x``, ``pos_y``).
-    """
-
-    name: str
-    kind: str
-    description: str = ""
-    limit: int | None = None
-    nullable: bool = False
-    parts: tuple[str, ...] = ()
-    shape: tuple[int, int] = (0, 0)
-    value: Any = None
-    minimum: int = 0
-    maximum: int | None = None
-    #: Absent in logs written before the field existed (decoders default it).
-    optional: bool = False
-
-
-def _header(kind: str) -> tuple[Field, ...]:
-    return (
-        Field("schema", "const", "wire schema version", value=wire.WIRE_SCHEMA),
-        Field("type", "const", "message type", value=kind),
-        Field("run", "const", "run id (the key's run)", value=None),
-        Field("seq", "int", "per-publisher sequence number, from 0 on each key"),
-        Field("k", "int", "tick; sim time is k*dt"),
-    )
-
-
-_ROBOT = Field("robot", "str", "robot id (the key's robot)", limit=64)
-_XY = ("x", "y")
-_AW = ("a", "omega")
-
-#: Every message type of a log, its fields in docs/protocol.md's order (header first).
-#: ``liveliness`` is the recorder's record of a token (``tools.logfile.liveliness_payload``).
-MESSAGE_FIELDS: Final[dict[str, tuple[Field, ...]]] = {
-    "meas": (
-        *_header("meas"),
-        _ROBOT,
-        Field("pos", "vec", "m; leader: absolute, follower: relative to predecessor", parts=_XY),
-        Field("vel", "vec", "m/s; leader: absolute, follower: relative", parts=_XY),
-        Field("theta", "number", "rad; heading (odometry)"),
-        Field("v", "number", "m/s; speed (odometry)"),
-    ),
-    "cmd": (
-        *_header("cmd"),
-        _ROBOT,
-        Field("a", "number", "m/s^2; requested acceleration"),
-        Field("omega", "number", "rad/s; requested turn rate"),
-        Field("u", "vec", "m/s^2; Cartesian acceleration of the law", parts=_XY),
-        Field("u_fb", "vec", "m/s^2; its feedback part K e", parts=_XY),
-    ),
-    "state": (
-        *_header("state"),
-        _ROBOT,
-        Field("x", "number", "m"),
-        Field("y", "number", "m"),
-        Field("theta", "number", "rad; heading"),
-        Field("v", "number", "m/s; speed"),
-        Field("applied", "vec", "(a, omega) applied over [t_k, t_k+1)", nullable=True, parts=_AW),
-        Field("requested", "vec", "(a, omega) before saturation", nullable=True, parts=_AW),
-        Field(
-            "fallback",
-            "int",
-            "0: the agent's command; 1: held; 2: braked (loss policy)",
-            maximum=2,
-            optional=True,
-        ),
-        Field(
-            "age",
-            "int",
-            "ticks between the measurement behind the command and k; -1: braking",
-            minimum=-1,
-            optional=True,
-        ),
-        Field(
-            "tainted",
-            "bool",
-            "the command derives from a payload the channel biased",
-            optional=True,
-        ),
-    ),
-    "gains": (
-        *_header("gains"),
-        _ROBOT,
-        Field("method", "str", "design method", limit=32),
-        Field("K", "matrix", "feedback gain, row by row", shape=(2, 4)),
-        Field("P", "matrix", "Lyapunov matrix, row by row", shape=(4, 4)),
-        Field("certificate", "json-map", "the design's certificate (JSON data)"),
-        Field("startup_s", "number", "s; agent start to solved"),
-    ),
-    "event": (
-        *_header("event"),
-        Field("kind", "str", "event kind (docs/protocol.md, Events)", limit=64),
-        Field("robot", "str", "robot concerned; nil for run-wide events", limit=64, nullable=True),
-        Field("detail", "str", "human-readable text", limit=4096),
-    ),
-    "fault": (
-        *_header("fault"),
-        Field("link", "str", "meas/<robot> or cmd/<robot>", limit=128),
-        Field("fault", "str", "the fault kind that acted, or 'receiver'", limit=32),
-        Field("action", "str", "dropped, delayed, ... (docs/faults.md)", limit=32),
-        Field("msg_k", "int", "tick of the message concerned", nullable=True),
-        Field("detail", "str", "human-readable specifics", limit=4096),
-    ),
-    "scenario": (
-        *_header("scenario"),
-        Field("text", "str", "the scenario TOML file", limit=wire.MAX_PAYLOAD_BYTES),
-        Field("source", "str", "where the world read it", limit=4096),
-        Field("seed", "int", "the world's --seed override; nil: the file's", nullable=True),
-        Field("noise_free", "bool", "the world's --noise-free override"),
-    ),
-    "liveliness": (
-        Field("schema", "const", "wire schema version", value=wire.WIRE_SCHEMA),
-        Field("type", "const", "record type", value="liveliness"),
-        Field("run", "const", "run id", value=None),
-        Field("key", "str", "the liveliness token's key (the channel's topic)"),
-        Field("alive", "bool", "true: the token appeared; false: it disappeared"),
-    ),
+#: Every record type of a log and its fields in wire order (header first), from the one
+#: declaration of each message (:mod:`platoon.protocol.wire`).
+MESSAGE_FIELDS: Final[dict[str, tuple[FieldSpec, ...]]] = {
+    kind: wire.message_fields(cls) for kind, cls in wire.RECORD_TYPES.items()
 }
 
 
@@ -215,9 +90,10 @@ def csv_columns(kind: str) -> list[str]:
     cols = list(TIME_COLUMNS)
     for f in MESSAGE_FIELDS[kind]:
         if f.kind == "vec":
-            cols += [f"{f.name}_{p}" for p in f.parts]
+            cols += [f"{f.name}_{p}" for p in f.wire.parts]
         elif f.kind == "matrix":
-            cols += [f"{f.name}_{i}_{j}" for i in range(f.shape[0]) for j in range(f.shape[1])]
+            rows, n = f.wire.shape
+            cols += [f"{f.name}_{i}_{j}" for i in range(rows) for j in range(n)]
         else:
             cols.append(f.name)
     return cols
@@ -236,9 +112,9 @@ def _csv_row(kind: str, msg: LoggedMessage, d: dict[str, Any], dt: float) -> lis
     sim_time = k * dt if isinstance(k, int) else msg.log_time / 1e9
     row: list[Any] = [msg.log_time, msg.publish_time, sim_time]
     for f in MESSAGE_FIELDS[kind]:
-        v = d[f.name]
+        v = d.get(f.name, f.default)
         if f.kind == "vec":
-            row += [""] * len(f.parts) if v is None else v
+            row += [""] * len(f.wire.parts) if v is None else v
         elif f.kind == "matrix":
             row += [x for r in v for x in r]
         elif f.kind == "json-map":
@@ -257,9 +133,9 @@ def _number_schema() -> dict[str, Any]:
 
 
 def _json_value_defs() -> dict[str, Any]:
-    """``cert1`` … ``cert9``: JSON data nested at most :data:`_CERT_DEPTH` below the map."""
-    defs: dict[str, Any] = {f"cert{_CERT_DEPTH + 1}": False}
-    for depth in range(_CERT_DEPTH, 0, -1):
+    """``cert1`` … ``cert9``: JSON data nested at most :data:`wire.MAX_JSON_DEPTH` below the map."""
+    defs: dict[str, Any] = {f"cert{wire.MAX_JSON_DEPTH + 1}": False}
+    for depth in range(wire.MAX_JSON_DEPTH, 0, -1):
         child = {"$ref": f"#/$defs/cert{depth + 1}"}
         defs[f"cert{depth}"] = {
             "anyOf": [
@@ -271,37 +147,41 @@ def _json_value_defs() -> dict[str, Any]:
     return dict(sorted(defs.items(), key=lambda kv: int(kv[0][4:])))
 
 
-def _field_schema(f: Field, run: str) -> dict[str, Any]:
+def _field_schema(f: FieldSpec, kind: str, run: str) -> dict[str, Any]:
+    w = f.wire
     s: dict[str, Any]
-    if f.kind == "const":
-        value = run if f.name == "run" else f.value
+    if w.kind == "const":
+        value = {"schema": wire.WIRE_SCHEMA, "type": kind, "run": run}[f.name]
         s = {"type": "integer" if isinstance(value, int) else "string", "const": value}
-    elif f.kind == "int":
-        top = _INT_MAX if f.maximum is None else f.maximum
-        s = {"type": "integer", "minimum": f.minimum, "maximum": top}
-    elif f.kind == "number":
+    elif w.kind == "int":
+        if w.choices:
+            s = {"type": "integer", "enum": list(w.choices)}
+        else:
+            top = INT_MAX if w.maximum is None else w.maximum
+            s = {"type": "integer", "minimum": w.minimum, "maximum": top}
+    elif w.kind == "number":
         s = _number_schema()
-    elif f.kind == "str":
-        s = {"type": "string"}
-        if f.limit is not None:
-            s["maxLength"] = f.limit
-    elif f.kind == "bool":
+    elif w.kind == "str":
+        s = {"type": "string", "maxLength": w.limit or wire.DEFAULT_STR_CHARS}
+        if w.choices:
+            s["enum"] = list(w.choices)
+    elif w.kind == "bool":
         s = {"type": "boolean"}
-    elif f.kind == "vec":
-        n = len(f.parts)
+    elif w.kind == "vec":
+        n = len(w.parts)
         s = {"type": "array", "items": _number_schema(), "minItems": n, "maxItems": n}
-    elif f.kind == "matrix":
-        rows, cols = f.shape
+    elif w.kind == "matrix":
+        rows, cols = w.shape
         row = {"type": "array", "items": _number_schema(), "minItems": cols, "maxItems": cols}
         s = {"type": "array", "items": row, "minItems": rows, "maxItems": rows}
-    elif f.kind == "json-map":
+    elif w.kind == "json-map":
         s = {"type": "object", "additionalProperties": {"$ref": "#/$defs/cert1"}}
-    else:  # pragma: no cover - the table is closed
-        raise AssertionError(f.kind)
+    else:  # pragma: no cover - Wire validates its kind
+        raise AssertionError(w.kind)
     if f.nullable:
         s = {"anyOf": [s, {"type": "null"}]}
-    if f.description:
-        s = {"description": f.description, **s}
+    if w.doc:
+        s = {"description": w.doc, **s}
     return s
 
 
@@ -320,13 +200,67 @@ def json_schema(kind: str, run: str) -> dict[str, Any]:
         "description": f"platoon wire schema {wire.WIRE_SCHEMA} '{kind}' message "
         "(docs/protocol.md), exported from msgpack to JSON",
         "type": "object",
-        "properties": {f.name: _field_schema(f, run) for f in fields},
-        "required": [f.name for f in fields if not f.optional],
+        "properties": {f.name: _field_schema(f, kind, run) for f in fields},
+        "required": [f.name for f in fields if not f.wire.optional],
         "additionalProperties": False,
     }
+    rules = [
+        {
+            "if": {"properties": {field: {"const": value}}, "required": [field]},
+            "then": {"properties": {needed: {"not": {"type": "null"}}}},
+        }
+        for field, value, needed in getattr(wire.RECORD_TYPES[kind], "NEEDS", ())
+    ]
+    if rules:
+        schema["allOf"] = rules
     if any(f.kind == "json-map" for f in fields):
         schema["$defs"] = _json_value_defs()
     return schema
+
+
+# --------------------------------------------------------------------------- docs tables
+
+
+def _doc_type(f: FieldSpec) -> str:
+    """The type column of docs/protocol.md for one field."""
+    w = f.wire
+    if w.kind == "const":
+        text = "int" if f.name == "schema" else "str"
+    elif w.kind == "int":
+        text = "int" if w.minimum >= 0 else f"int ≥ {w.minimum}".replace("-", "−")
+    elif w.kind == "number":
+        text = "float"
+    elif w.kind == "str":
+        text = f"str ≤ {w.limit or wire.DEFAULT_STR_CHARS}"
+    elif w.kind == "bool":
+        text = "bool"
+    elif w.kind == "vec":
+        text = "[" + ", ".join("float" for _ in w.parts) + "]"
+    elif w.kind == "matrix":
+        text = f"{w.shape[0]}×{w.shape[1]} floats"
+    else:
+        text = "map"
+    if f.nullable:
+        text += " or nil"
+    if w.optional:
+        text += ", optional"
+    return text
+
+
+def markdown_table(kind: str) -> str:
+    """The field table of record type ``kind`` (``"header"``: the header) for docs/protocol.md.
+
+    docs/protocol.md holds each between ``<!-- fields: KIND -->`` and ``<!-- /fields -->``;
+    ``tests/test_protocol_doc.py`` fails when the page and the declarations differ.
+    """
+    specs = HEADER if kind == "header" else wire.message_fields(wire.RECORD_TYPES[kind])
+    if kind != "header":
+        specs = specs[len(HEADER) :] if "seq" in {f.name for f in specs} else specs[3:]
+    rows = ["| field | type | unit | meaning |", "|---|---|---|---|"]
+    for f in specs:
+        cells = (f"`{f.name}`", _doc_type(f), f.wire.unit, f.wire.doc)
+        rows.append("| " + " | ".join(cells) + " |")
+    return "\n".join(rows)
 
 
 UNDECODABLE_SCHEMA: Final[dict[str, Any]] = {
@@ -351,50 +285,6 @@ class _Undecodable(Exception):
     """A payload that does not decode; ``args[0]`` is why."""
 
 
-@dataclass(frozen=True, slots=True)
-class _Route:
-    """What a key carries: its message type, and the robot the key names (if any)."""
-
-    kind: str
-    robot: str | None = None
-
-
-def _route(topic: str, run: str) -> _Route | None:
-    """The message type of channel ``topic`` of run ``run``, or None if it is no run key."""
-    prefix = f"{PREFIX}/{run}/"
-    if not topic.startswith(prefix):
-        return None
-    parts = topic[len(prefix) :].split("/")
-    if not all(_SEGMENT.fullmatch(p) for p in parts):
-        return None
-    if len(parts) == 2 and parts[0] in ("meas", "cmd", "state"):
-        return _Route(parts[0], parts[1])
-    if len(parts) == 3 and parts[0] == "agent" and parts[2] == "gains":
-        return _Route("gains", parts[1])
-    if parts == ["events"]:
-        return _Route("event")
-    if parts == ["faults"]:
-        return _Route("fault")
-    if parts == ["scenario"]:
-        return _Route("scenario")
-    if parts[0] == "alive" and len(parts) >= 2:
-        return _Route("liveliness")
-    return None
-
-
-_ROBOT_DECODERS: Final[dict[str, Callable[..., Any]]] = {
-    "meas": wire.decode_meas,
-    "cmd": wire.decode_cmd,
-    "state": wire.decode_state,
-    "gains": wire.decode_gains,
-}
-_RUN_DECODERS: Final[dict[str, Callable[..., Any]]] = {
-    "event": wire.decode_event,
-    "fault": wire.decode_fault,
-    "scenario": wire.decode_scenario,
-}
-
-
 def _unpack(data: bytes) -> Any:
     try:
         return msgpack.unpackb(data, raw=False, strict_map_key=True)
@@ -402,45 +292,16 @@ def _unpack(data: bytes) -> Any:
         raise _Undecodable(f"not msgpack: {type(exc).__name__}: {exc}") from None
 
 
-def _check_liveliness(data: bytes, run: str, topic: str) -> None:
-    """The checks of ``protocol.wire`` applied to the recorder's liveliness record."""
-    if len(data) > wire.MAX_PAYLOAD_BYTES:
-        raise _Undecodable(f"payload of {len(data)} bytes exceeds {wire.MAX_PAYLOAD_BYTES}")
-    d = _unpack(data)
-    if not isinstance(d, dict):
-        raise _Undecodable(f"expected a map, got {type(d).__name__}")
-    if not all(isinstance(key, str) for key in d):
-        raise _Undecodable("map keys must be strings")
-    if type(d.get("schema")) is not int or d["schema"] != wire.WIRE_SCHEMA:
-        raise _Undecodable(f"schema {d.get('schema')!r}, expected {wire.WIRE_SCHEMA}")
-    if d.get("type") != "liveliness":
-        raise _Undecodable(f"type {d.get('type')!r} on a 'liveliness' key")
-    if d.get("run") != run:
-        raise _Undecodable(f"run {d.get('run')!r}, expected {run!r}")
-    allowed = {f.name for f in MESSAGE_FIELDS["liveliness"]}
-    if set(d) - allowed:
-        raise _Undecodable(f"unknown fields {sorted(set(d) - allowed)}")
-    if allowed - set(d):
-        raise _Undecodable(f"missing fields {sorted(allowed - set(d))}")
-    if d["key"] != topic:
-        raise _Undecodable(f"key {d['key']!r} on channel {topic!r}")
-    if not isinstance(d["alive"], bool):
-        raise _Undecodable(f"alive must be a boolean, got {type(d['alive']).__name__}")
-
-
-def _decode(route: _Route | None, msg: LoggedMessage, run: str) -> dict[str, Any]:
+def _decode(route: Route | None, msg: LoggedMessage, run: str) -> dict[str, Any]:
     """The payload's msgpack map if its key's decoder accepts it, else :class:`_Undecodable`."""
     if route is None:
         raise _Undecodable(f"not a message key of run {run!r}")
     try:
-        if route.kind == "liveliness":
-            _check_liveliness(msg.data, run, msg.topic)
-        elif route.kind in _RUN_DECODERS:
-            _RUN_DECODERS[route.kind](msg.data, run=run)
-        else:
-            _ROBOT_DECODERS[route.kind](msg.data, run=run, robot=route.robot)
+        record = wire.decode(wire.RECORD_TYPES[route.type], msg.data, run=run, robot=route.robot)
     except wire.ProtocolError as exc:
         raise _Undecodable(str(exc)) from None
+    if isinstance(record, wire.LivelinessRecord) and record.key != msg.topic:
+        raise _Undecodable(f"key {record.key!r} on channel {msg.topic!r}")
     return _unpack(msg.data)
 
 
@@ -471,16 +332,16 @@ class Source:
         robots = meta.get("robots")
         if not isinstance(robots, list) or not all(isinstance(r, str) for r in robots):
             # Not in the metadata: the robots of the state keys, sorted.
-            found = (_route(t, run) for t in log.topics())
-            robots = sorted({r.robot for r in found if r and r.kind == "state" and r.robot})
+            found = (keys.route(t, run) for t in log.topics())
+            robots = sorted({r.robot for r in found if r and r.type == "state" and r.robot})
         return cls(log=log, run=run, dt=float(dt), robots=robots)
 
-    def decoded(self) -> Iterator[tuple[LoggedMessage, _Route | None, dict[str, Any] | str]]:
+    def decoded(self) -> Iterator[tuple[LoggedMessage, Route | None, dict[str, Any] | str]]:
         """Every message with its route and its map, or the reason it does not decode."""
-        routes: dict[str, _Route | None] = {}
+        routes: dict[str, Route | None] = {}
         for msg in self.log.messages:
             if msg.topic not in routes:
-                routes[msg.topic] = _route(msg.topic, self.run)
+                routes[msg.topic] = keys.route(msg.topic, self.run)
             route = routes[msg.topic]
             decoded: dict[str, Any] | str
             try:
@@ -582,9 +443,9 @@ def export_csv(src: Source, out: Path, *, force: bool = False) -> ExportResult:
                     n += 1
                     name = f"{base}~{n}"
                 used.add(f"{name}.csv")
-                w = writers[msg.topic] = open_csv(f"{name}.csv", csv_columns(route.kind))
+                w = writers[msg.topic] = open_csv(f"{name}.csv", csv_columns(route.type))
             result.per_topic[msg.topic] = result.per_topic.get(msg.topic, 0) + 1
-            w.writerow(_csv_row(route.kind, msg, d, src.dt))
+            w.writerow(_csv_row(route.type, msg, d, src.dt))
     finally:
         for stream in streams:
             stream.close()
@@ -788,9 +649,9 @@ def export_json(src: Source, out: Path, *, force: bool = False) -> ExportResult:
                     continue
                 assert route is not None
                 result.per_topic[msg.topic] = result.per_topic.get(msg.topic, 0) + 1
-                cid = channel(msg.topic, route.kind)
+                cid = channel(msg.topic, route.type)
                 write(cid, msg.log_time, msg.publish_time, _json_bytes(d))
-                if route.kind == "state":
+                if route.type == "state":
                     done = poses.add(d, msg)
                     if done is not None:
                         log_time, publish_time, states = done

@@ -27,13 +27,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final
 
-import msgpack
 import zstandard
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 
 from platoon.protocol.errors import PlatoonError
+from platoon.protocol.wire import LivelinessRecord, encode
 
 __all__ = [
     "FLUSH_INTERVAL_S",
@@ -78,10 +78,7 @@ def dt_ns(dt: float) -> int:
 
 def liveliness_payload(run: str, key: str, alive: bool) -> bytes:
     """The recorder's msgpack record of a liveliness token appearing or disappearing."""
-    return msgpack.packb(
-        {"schema": 1, "type": "liveliness", "run": run, "key": key, "alive": alive},
-        use_bin_type=True,
-    )
+    return encode(LivelinessRecord(run=run, key=key, alive=alive))
 
 
 @dataclass(frozen=True, slots=True)

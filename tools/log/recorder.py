@@ -11,7 +11,8 @@ restarted publisher (a new epoch), not a gap. The counts go into the ``platoon.r
 metadata and the ``--stats`` file.
 
 Crash safety: the writer finishes its chunk and flushes the file at least every
-:data:`tools.logfile.FLUSH_INTERVAL_S`, so a SIGKILL loses at most that much; a clean stop
+:data:`platoon.tools.log.reader.FLUSH_INTERVAL_S`, so a SIGKILL loses at most that much; a clean
+stop
 (end of run, SIGINT, SIGTERM) writes the summary and index.
 """
 

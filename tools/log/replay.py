@@ -19,7 +19,7 @@ a live run.
   byte for byte.
 - Liveliness: the recorder's liveliness records (keys ``.../alive/...``) are not data a
   publisher ever put, so they are skipped; the replay declares no liveliness tokens.
-- QoS: each key is published with its class's QoS (:mod:`protocol.bus`): ``meas`` with
+- QoS: each key is published with its class's QoS (:mod:`platoon.protocol.bus`): ``meas`` with
   ``MEAS_QOS``, ``cmd`` with ``CMD_QOS``, everything else with ``DATA_QOS``.
 - ``--wait-subscribers N``: Zenoh's matching status says whether *some* subscriber matches
   a publisher, not how many. The replay waits (event-based, on matching listeners) until
@@ -29,7 +29,8 @@ a live run.
   stops"), a second one stops; without one, Ctrl-C or SIGTERM stops at once. The session is
   always closed; exit 0 after a complete replay, 130 when stopped.
 
-With ``--agent ID`` the command is a regression replay instead (:mod:`tools.regress`):
+With ``--agent ID`` the command is a regression replay instead
+(:mod:`platoon.tools.log.regression`):
 robot ID's recorded measurements go, tick by tick, to a fresh controller, and its commands
 are compared with the recorded ones bit for bit.
 """
@@ -180,7 +181,7 @@ def plan_replay(
     Parameters
     ----------
     messages
-        :class:`tools.logfile.LoggedMessage` in file order.
+        :class:`platoon.tools.log.reader.LoggedMessage` in file order.
     run
         The run id to publish under, or None to keep each message's recorded id.
     start_ns, end_ns

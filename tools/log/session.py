@@ -13,23 +13,20 @@ from typing import Any
 
 import numpy as np
 
-from platoon.protocol.keys import RunKeys
+from platoon.protocol.keys import RunKeys, route
 from platoon.protocol.scenario import Scenario, parse_scenario
 from platoon.protocol.trajectory import FALLBACK_BRAKE, Trajectory
 from platoon.protocol.wire import (
+    RECORD_TYPES,
     CmdMsg,
     EventMsg,
     FaultMsg,
     GainsMsg,
+    LivelinessRecord,
     MeasMsg,
     ProtocolError,
     StateMsg,
-    decode_cmd,
-    decode_event,
-    decode_fault,
-    decode_gains,
-    decode_meas,
-    decode_state,
+    decode,
 )
 from platoon.tools.inprocess import fill_true_errors
 from platoon.tools.log.reader import LogError, LogFile
@@ -141,7 +138,6 @@ def load_run(log: LogFile) -> RecordedRun:
     if not isinstance(run_id, str):
         raise LogError(f"{log.path}: the platoon.run metadata has no run id")
     rec = RecordedRun(log=log, run=run_id, scenario=_scenario(log, meta), keys=RunKeys(run_id))
-    root = rec.keys.root + "/"
     last_seq: dict[str, int] = {}
     for m in log.messages:
         info = rec.channels.get(m.topic)
@@ -150,10 +146,11 @@ def load_run(log: LogFile) -> RecordedRun:
         info.count += 1
         info.first_ns = m.log_time if info.first_ns is None else min(info.first_ns, m.log_time)
         info.last_ns = m.log_time if info.last_ns is None else max(info.last_ns, m.log_time)
-        rel = m.topic[len(root) :] if m.topic.startswith(root) else m.topic
-        kind, _, rest = rel.partition("/")
+        where = route(m.topic, run_id)
+        if where is None:
+            continue  # not a key of this run's layout
         try:
-            msg = _decode(kind, rest, m.data, run_id)
+            msg = decode(RECORD_TYPES[where.type], m.data, run=run_id, robot=where.robot)
         except ProtocolError:
             info.undecodable += 1
             continue
@@ -173,38 +170,13 @@ def load_run(log: LogFile) -> RecordedRun:
             rec.states[msg.robot].append(msg)
         elif isinstance(msg, GainsMsg):
             rec.gains.setdefault(msg.robot, msg)
-        elif isinstance(msg, EventMsg):
-            rec.events.append(msg)
+        elif isinstance(msg, EventMsg) and where.robot is None:
+            rec.events.append(msg)  # the world's events (an agent's are its rejections)
         elif isinstance(msg, FaultMsg):
             rec.faults.append(msg)
-        elif isinstance(msg, dict):
-            rec.liveliness.append(
-                {"key": m.topic, "alive": msg.get("alive"), "t": m.log_time / 1e9}
-            )
+        elif isinstance(msg, LivelinessRecord):
+            rec.liveliness.append({"key": m.topic, "alive": msg.alive, "t": m.log_time / 1e9})
     return rec
-
-
-def _decode(kind: str, rest: str, data: bytes, run: str) -> Any:
-    if kind == "meas":
-        return decode_meas(data, run=run, robot=rest)
-    if kind == "cmd":
-        return decode_cmd(data, run=run, robot=rest)
-    if kind == "state":
-        return decode_state(data, run=run, robot=rest)
-    if kind == "agent" and rest.endswith("/gains"):
-        return decode_gains(data, run=run, robot=rest.rsplit("/", 1)[0])
-    if kind == "events":
-        return decode_event(data, run=run)
-    if kind == "faults":
-        return decode_fault(data, run=run)
-    if kind == "alive":
-        import msgpack
-
-        d = msgpack.unpackb(data, raw=False)
-        if not isinstance(d, dict) or d.get("type") != "liveliness":
-            raise ProtocolError("not a liveliness record")
-        return d
-    return None
 
 
 def event_counts(rec: RecordedRun) -> dict[str, int]:

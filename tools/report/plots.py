@@ -1,6 +1,6 @@
 """PNG figures of a run: the analogues of the paper's Figs. 4–15.
 
-:func:`make_plots` draws, from a :class:`protocol.trajectory.Trajectory`:
+:func:`make_plots` draws, from a :class:`platoon.protocol.trajectory.Trajectory`:
 
 =========================  =============================================  ==============
 file                       content                                        paper

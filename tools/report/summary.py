@@ -272,7 +272,7 @@ def _feedback_check(
     ellipsoid ``E = {eᵀPe ≤ 1}``; the theorem makes ``E`` invariant. With measurement
     noise and (for a follower) the robust term, ``V = eᵀPe`` obeys
     ``V̇ ≤ −αV + 2β√V + γ`` with ``β = ‖P^{1/2}BK‖₂·√Δ_e`` and ``γ`` from
-    :func:`agents.lmi.robust_term_allowance`, so ``V`` never exceeds
+    :func:`platoon.agents.lmi.robust_term_allowance`, so ``V`` never exceeds
     ``max(V(t0), x*²)``, ``x* = (β + √(β² + αγ))/α``. The guarantee therefore applies when
     the hypotheses hold from ``t0`` (:func:`hypotheses_hold_from`), ``V(t0) ≤ 1`` and
     ``x* ≤ 1``. (The paper's box ``|e_p| ≤ μ₁, |e_v| ≤ μ₂`` at ``t = 0`` is a sufficient
@@ -345,7 +345,7 @@ def _envelope_check(
     r"""Check ``‖e(t)‖² ≤ κ(P)·e^{−α(t−t0)}·‖e(t0)‖² + r²`` for every ``t ≥ t0``.
 
     From ``V̇ ≤ −αV + c`` (Theorem 1/4 with ``c = 0``; Lemma 1 and
-    :func:`agents.lmi.robust_term_allowance` otherwise) it follows that
+    :func:`platoon.agents.lmi.robust_term_allowance` otherwise) it follows that
     ``V(t) ≤ e^{−α(t−t0)} V(t0) + c/α``, hence the envelope, with ``r² = c/(α λmin(P))``.
     ``t0`` is :func:`hypotheses_hold_from`; the check applies only when ``t0`` is no later
     than the start of the steady-state window (the last 10 % of the run). For ``decay``
@@ -468,7 +468,7 @@ def build_summary(
     wall_time : float
         Wall time of the closed loop, s.
     faults : dict, optional
-        Per link, the channel's counts (:meth:`world.channel.Channel.counts`).
+        Per link, the channel's counts (:meth:`platoon.world.channel.Channel.counts`).
     extra : dict, optional
         Mode-specific sections merged into the top level.
     """
