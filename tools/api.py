@@ -19,7 +19,12 @@ from typing import Any
 import msgspec
 
 from platoon.agents.lmi import GainResult, design_from_spec
-from platoon.protocol.constants import DEFAULT_HOLD_S, DEFAULT_POLICY
+from platoon.protocol.constants import (
+    DEFAULT_DEADLINE_S,
+    DEFAULT_HOLD_S,
+    DEFAULT_POLICY,
+    DEFAULT_STARTUP_TIMEOUT_S,
+)
 from platoon.protocol.errors import ScenarioError
 from platoon.protocol.scenario import Scenario, load_scenario, parse_design, parse_scenario
 from platoon.protocol.trajectory import Trajectory
@@ -155,8 +160,14 @@ def run(
     clock: str = "lockstep",
     policy: str = DEFAULT_POLICY,
     hold_s: float = DEFAULT_HOLD_S,
+    deadline_s: float = DEFAULT_DEADLINE_S,
+    startup_timeout_s: float = DEFAULT_STARTUP_TIMEOUT_S,
+    run_id: str | None = None,
+    listen: str | None = None,
+    secure: PathLike | None = None,
+    progress: bool = False,
 ) -> RunResult:
-    """Run a scenario, as ``platoon run`` does, and return its results.
+    """Run a scenario, as ``platoon run`` does (it calls this), and return its results.
 
     Parameters
     ----------
@@ -181,6 +192,14 @@ def run(
         Distributed: the world's clock.
     policy, hold_s
         What a robot without a fresh command gets, and for how long it holds.
+    deadline_s, startup_timeout_s
+        Distributed: wall seconds to wait for a tick's commands, and for every agent.
+    run_id, listen, secure
+        Distributed: the run id of the bus keys [default: ``<name>-<random>``], where the
+        world listens [default: a free port on 127.0.0.1], and the credentials directory
+        of ``--secure`` (docs/security.md).
+    progress : bool
+        Show a progress bar on a terminal (in-process runs).
 
     Returns
     -------
@@ -189,11 +208,13 @@ def run(
     Raises
     ------
     platoon.protocol.errors.ScenarioError
-        The scenario is invalid (the message names the field).
+        The scenario or an argument is invalid (the message names it).
     platoon.protocol.errors.PlatoonError
         The run failed (a design, the step contract, a child process); the subclasses
         are listed in docs/cli.md with the exit status the command line gives them.
     """
+    if in_process and secure is not None:
+        raise ScenarioError("--secure secures the bus, and --in-process has none")
     out_dir = None if out is None else Path(out)
     path = _scenario_path(scenario, out_dir)
     launch = None
@@ -201,11 +222,16 @@ def run(
         launch = LaunchOptions(
             out_dir=Path("."),
             clock=clock,
+            run_id=run_id,
+            listen=listen,
             seed=seed,
             noise_free=noise_free,
+            deadline_s=deadline_s,
+            startup_timeout_s=startup_timeout_s,
             policy=policy,
             hold_s=hold_s,
             record=record,
+            secure=None if secure is None else Path(secure),
         )
     outputs = execute(
         path,
@@ -216,6 +242,7 @@ def run(
         launch=launch,
         policy=policy,
         hold_s=hold_s,
+        progress=progress,
     )
     return RunResult(
         summary=Summary.from_dict(outputs.summary),

@@ -23,7 +23,7 @@ from platoon.tools.launch.launcher import launch as launch_run
 if TYPE_CHECKING:
     from platoon.tools.inprocess import RunResult
 
-__all__ = ["RunOutputs", "execute", "run_scenario", "summarise_in_process", "write_outputs"]
+__all__ = ["RunOutputs", "execute", "report", "summarise_in_process", "write_outputs"]
 
 
 def summarise_in_process(result: RunResult) -> dict[str, Any]:
@@ -228,34 +228,8 @@ def execute(
     return RunOutputs(result.scenario, summary, result.trajectory, out, files)
 
 
-def run_scenario(
-    path: Path,
-    *,
-    out_dir: Path | None,
-    seed: int | None,
-    noise_free: bool,
-    plots: bool,
-    quiet: bool,
-    launch: LaunchOptions | None = None,
-    policy: str = DEFAULT_POLICY,
-    hold_s: float = DEFAULT_HOLD_S,
-) -> bool:
-    """Run a scenario, write its outputs and print its results; return whether it passed."""
-    outputs = execute(
-        path,
-        out_dir=out_dir,
-        seed=seed,
-        noise_free=noise_free,
-        plots=plots,
-        launch=launch,
-        policy=policy,
-        hold_s=hold_s,
-        progress=not quiet,
-    )
-    return _report(outputs.summary, outputs.out_dir, quiet)
-
-
-def _report(summary: dict[str, Any], out: Path, quiet: bool) -> bool:
+def report(summary: dict[str, Any], out: Path, quiet: bool) -> bool:
+    """Print a run's results (unless ``quiet``) and its verdict line; return whether it passed."""
     out_console = wide_console()
     if not quiet:
         print_summary(summary, out_console)

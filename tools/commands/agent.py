@@ -9,6 +9,7 @@ import click
 from platoon.tools.commands.options import (
     connect_option,
     connect_timeout_option,
+    fetch_timeout_option,
     override_options,
     scenario_with_overrides,
     secure_option,
@@ -28,14 +29,7 @@ __all__ = ["command"]
 @secure_option
 @click.option("--run", "run_id", default=None, help="Run id [default: the only run that answers].")
 @override_options
-@click.option(
-    "--fetch-timeout",
-    "fetch_timeout_s",
-    type=click.FloatRange(min=0.0, min_open=True),
-    default=30.0,
-    show_default=True,
-    help="Wall seconds to wait for the world's scenario.",
-)
+@fetch_timeout_option
 @verbose_option
 def command(
     scenario: Path | None,

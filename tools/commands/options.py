@@ -31,6 +31,7 @@ from platoon.tools.bus.endpoints import (
 __all__ = [
     "connect_option",
     "connect_timeout_option",
+    "fetch_timeout_option",
     "json_option",
     "out_option",
     "override_options",
@@ -103,6 +104,17 @@ quiet_option = click.option("--quiet", "-q", is_flag=True, help="Print only the 
 #: ``-v/--verbose``: log to stderr.
 verbose_option = click.option(
     "--verbose", "-v", is_flag=True, help="Log to stderr (the world: every event)."
+)
+
+
+#: ``--fetch-timeout`` of the clients that may fetch the scenario from the world.
+fetch_timeout_option = click.option(
+    "--fetch-timeout",
+    "fetch_timeout_s",
+    type=click.FloatRange(min=0.0, min_open=True),
+    default=30.0,
+    show_default=True,
+    help="Wall seconds to wait for the world's scenario.",
 )
 
 

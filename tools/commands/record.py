@@ -9,6 +9,7 @@ import click
 from platoon.tools.commands.options import (
     connect_option,
     connect_timeout_option,
+    fetch_timeout_option,
     out_option,
     secure_option,
     setup_logging,
@@ -32,14 +33,7 @@ __all__ = ["command"]
     default=None,
     help="Also write the per-key counts and gaps to this JSON file.",
 )
-@click.option(
-    "--fetch-timeout",
-    "fetch_timeout_s",
-    type=click.FloatRange(min=0.0, min_open=True),
-    default=30.0,
-    show_default=True,
-    help="Wall seconds to wait for the world's scenario.",
-)
+@fetch_timeout_option
 @verbose_option
 def command(
     run_id: str,

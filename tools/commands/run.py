@@ -14,7 +14,7 @@ from platoon.tools.commands.options import (
     runtime_options,
     secure_option,
 )
-from platoon.tools.exits import EXIT_BAD_INPUT, EXIT_CHECKS_FAILED, exit_on_error
+from platoon.tools.exits import EXIT_CHECKS_FAILED, exit_on_error
 
 __all__ = ["command"]
 
@@ -72,39 +72,27 @@ def command(
     By default the world and one agent per robot run as separate processes on a Zenoh
     bus; --in-process runs the reference loop in this process instead.
     """
-    from platoon.tools.exits import fail
-    from platoon.tools.launch.launcher import LaunchOptions
-    from platoon.tools.runner import run_scenario
+    from platoon.tools.api import run
+    from platoon.tools.runner import report
 
-    if in_process and secure is not None:
-        fail("--secure secures the bus, and --in-process has none", EXIT_BAD_INPUT)
-    launch = None
-    if not in_process:
-        launch = LaunchOptions(
-            out_dir=Path("."),
-            clock=clock,
-            run_id=run_id,
-            listen=listen,
-            seed=seed,
-            noise_free=noise_free,
-            deadline_s=deadline_s,
-            startup_timeout_s=startup_timeout_s,
-            policy=policy,
-            hold_s=hold_s,
-            record=not no_record,
-            secure=secure,
-        )
     with exit_on_error(interrupted="interrupted; every child process was stopped"):
-        passed = run_scenario(
+        result = run(
             scenario,
-            out_dir=out,
+            in_process=in_process,
+            out=out,
             seed=seed,
             noise_free=noise_free,
             plots=not no_plots,
-            quiet=quiet,
-            launch=launch,
+            record=not no_record,
+            clock=clock,
             policy=policy,
             hold_s=hold_s,
+            deadline_s=deadline_s,
+            startup_timeout_s=startup_timeout_s,
+            run_id=run_id,
+            listen=listen,
+            secure=secure,
+            progress=not quiet,
         )
-    if not passed and not allow_failed_checks:
+    if not report(result.summary.data, result.out_dir, quiet) and not allow_failed_checks:
         sys.exit(EXIT_CHECKS_FAILED)
