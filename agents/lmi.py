@@ -85,6 +85,13 @@ from platoon.protocol.errors import (
     InfeasibleDesignError,
     PlatoonDimensionError,
 )
+from platoon.protocol.scenario import (
+    DecayDesign,
+    Design,
+    GainSpec,
+    InputBoundDesign,
+    NoiseDesign,
+)
 
 __all__ = [
     "A",
@@ -1176,50 +1183,31 @@ def verify_gain(
 
 # --------------------------------------------------------------------------- dispatch
 
-_SPEC_FIELDS: Final[tuple[str, ...]] = ("alpha", "eta", "mu1", "mu2", "b", "K")
-_REQUIRED: Final[Mapping[str, frozenset[str]]] = MappingProxyType(
-    {
-        "decay": frozenset({"alpha"}),
-        "input-bound": frozenset({"alpha", "eta", "mu1", "mu2"}),
-        "noise": frozenset({"alpha", "b"}),
-        "gain": frozenset({"K"}),
-    }
-)
-_ALLOWED: Final[Mapping[str, frozenset[str]]] = MappingProxyType(
-    {
-        "decay": frozenset({"alpha"}),
-        "input-bound": frozenset({"alpha", "eta", "mu1", "mu2", "b"}),
-        "noise": frozenset({"alpha", "b"}),
-        "gain": frozenset({"K", "alpha", "eta", "mu1", "mu2", "b"}),
-    }
-)
 
+def design_from_spec(spec: Design, *, delta_e: float | None) -> GainResult:
+    """Run the design that a robot's validated ``design`` table asks for.
 
-def design_from_spec(spec: Any, *, delta_e: float | None) -> GainResult:
-    """Run the design that a scenario's design spec asks for.
+    The spec is the scenario schema's model (:data:`platoon.protocol.scenario.Design`),
+    which is the only validation of it: which parameters each method needs and admits is
+    the schema's (docs/scenarios.md).
 
-    The spec is duck-typed (this module does not import the scenario module). It must have
-    ``method`` and may have ``alpha``, ``eta``, ``mu1``, ``mu2``, ``b``, ``margin`` and
-    ``K`` (nested tuples, shape (2, 4)); absent attributes count as ``None``.
+    ==================  ===============================  ==================================
+    model               parameters (optional)            runs
+    ==================  ===============================  ==================================
+    ``DecayDesign``     alpha                            :func:`design_decay`
+    ``InputBoundDesign``  alpha, eta, mu1, mu2 (b)       :func:`design_input_bound` (b jointly)
+    ``NoiseDesign``     alpha, b                         :func:`design_noise`
+    ``GainSpec``        K (alpha, eta, mu1, mu2, b)      :func:`gain_from_lyapunov` if alpha is
+                                                         None, else :func:`verify_gain`
+    ==================  ===============================  ==================================
 
-    ==============  ===============================  ======================================
-    ``method``      requires (optional)              runs
-    ==============  ===============================  ======================================
-    ``"decay"``     alpha                            :func:`design_decay`
-    ``"input-bound"`` alpha, eta, mu1, mu2 (b)       :func:`design_input_bound` (b jointly)
-    ``"noise"``     alpha, b                         :func:`design_noise`
-    ``"gain"``      K (alpha, eta, mu1, mu2, b)      :func:`gain_from_lyapunov` if alpha is
-                                                     None, else :func:`verify_gain`
-    ==============  ===============================  ======================================
-
-    A parameter that the method would not use is an error rather than silently ignored
-    (e.g. ``b`` with ``"decay"``: use ``"noise"``). For ``"gain"`` with a guarantee the
-    result is returned even when ``certified`` is ``False``; the caller decides.
+    For ``GainSpec`` with a guarantee the result is returned even when ``certified`` is
+    ``False``; the caller decides.
 
     Parameters
     ----------
-    spec : object
-        The scenario's design spec.
+    spec : Design
+        The robot's design table, validated (:func:`platoon.protocol.scenario.parse_design`).
     delta_e : float or None
         ``Δ_e = max ‖δ‖²`` of the scenario's noise (``≥ 0``), for the noise bound; None
         computes no bound.
@@ -1232,52 +1220,33 @@ def design_from_spec(spec: Any, *, delta_e: float | None) -> GainResult:
     Raises
     ------
     DesignError
-        Unknown method, missing or unused parameters, or any error of the design itself
-        (:class:`InfeasibleDesignError` for infeasible LMIs).
-    PlatoonDimensionError
-        If ``K`` is not (2, 4).
+        Any error of the design itself (:class:`InfeasibleDesignError` for infeasible LMIs).
+    TypeError
+        ``spec`` is not a design model.
     """
-    try:
-        method = spec.method
-    except AttributeError as exc:
-        raise DesignParameterError(f"design spec {spec!r} has no 'method' attribute") from exc
-    if method not in _REQUIRED:
-        raise DesignParameterError(
-            f"unknown design method {method!r}; expected one of {', '.join(sorted(_REQUIRED))}"
-        )
-    values: dict[str, Any] = {name: getattr(spec, name, None) for name in _SPEC_FIELDS}
-    missing = sorted(n for n in _REQUIRED[method] if values[n] is None)
-    if missing:
-        raise DesignParameterError(f"design method {method!r} needs {', '.join(missing)}")
-    unused = [n for n in _SPEC_FIELDS if values[n] is not None and n not in _ALLOWED[method]]
-    if unused:
-        raise DesignParameterError(
-            f"design method {method!r} does not use {', '.join(unused)}; remove them, or use "
-            "'input-bound' (with b for the noise LMI), 'noise', or 'gain' to verify a K"
-        )
-    margin = getattr(spec, "margin", None)
-    margin = DEFAULT_LMI_MARGIN if margin is None else margin
     delta = None if delta_e is None else _check_positive("delta_e", delta_e, allow_zero=True)
-    alpha, eta, mu1, mu2, b = (values[n] for n in ("alpha", "eta", "mu1", "mu2", "b"))
-
-    if method == "decay":
-        return design_decay(alpha, margin=margin)
-    if method == "input-bound":
-        return design_input_bound(alpha, eta, mu1, mu2, b=b, delta_e=delta, margin=margin)
-    if method == "noise":
-        return design_noise(alpha, b, delta_e=delta, margin=margin)
-    gain = values["K"]  # nested tuples are fine: as_matrix converts them
-    if alpha is None:
-        guarantees = [n for n in ("eta", "mu1", "mu2", "b") if values[n] is not None]
-        if guarantees:
-            raise DesignParameterError(
-                f"design method 'gain' with {', '.join(guarantees)} needs alpha "
-                "(the LMIs to verify contain it)"
-            )
-        return gain_from_lyapunov(gain)
-    return verify_gain(
-        gain, alpha=alpha, eta=eta, mu1=mu1, mu2=mu2, b=b, delta_e=delta, margin=margin
-    )
+    if isinstance(spec, DecayDesign):
+        return design_decay(spec.alpha, margin=spec.margin)
+    if isinstance(spec, InputBoundDesign):
+        return design_input_bound(
+            spec.alpha, spec.eta, spec.mu1, spec.mu2, b=spec.b, delta_e=delta, margin=spec.margin
+        )
+    if isinstance(spec, NoiseDesign):
+        return design_noise(spec.alpha, spec.b, delta_e=delta, margin=spec.margin)
+    if isinstance(spec, GainSpec):
+        if spec.alpha is None:  # the schema admits no guarantee without alpha
+            return gain_from_lyapunov(spec.K)
+        return verify_gain(
+            spec.K,
+            alpha=spec.alpha,
+            eta=spec.eta,
+            mu1=spec.mu1,
+            mu2=spec.mu2,
+            b=spec.b,
+            delta_e=delta,
+            margin=spec.margin,
+        )
+    raise TypeError(f"not a design spec: {type(spec).__name__}")
 
 
 def robust_term_allowance(P: Any, sigma: float, rho: float, delta_e: float) -> float:

@@ -23,8 +23,9 @@ import math
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
-from platoon.agents.references import Sample, Vec2, _as_positive, _as_vec2, _spec_attr
-from platoon.protocol.errors import ScenarioError
+from platoon.agents.references import Sample, Vec2, _as_positive, _as_vec2
+from platoon.protocol.scenario import ConstantOffset, ExponentialOffset
+from platoon.protocol.scenario import Offset as OffsetSpec
 
 __all__ = ["Constant", "Exponential", "Offset", "make_offset"]
 
@@ -149,48 +150,29 @@ class Exponential:
         return d, (-lam * ex, -lam * ey), (lam2 * ex, lam2 * ey)
 
 
-def make_offset(spec: object) -> Offset:
-    """Build an offset from a scenario spec.
+def make_offset(spec: OffsetSpec) -> Offset:
+    """Build the offset of a follower's validated ``offset`` table.
 
-    The spec is duck-typed: ``spec.kind`` selects the class, and the fields it needs
-    are read as attributes of the same names:
-
-    - ``"constant"``: ``value`` → :class:`Constant`
-    - ``"exponential"``: ``from_``, ``to``, ``rate`` → :class:`Exponential`
+    The table was validated by the scenario schema (:mod:`platoon.protocol.scenario`),
+    which is the only validation of it: ``constant`` → :class:`Constant`,
+    ``exponential`` → :class:`Exponential`.
 
     Parameters
     ----------
-    spec : object
-        Any object with a ``kind`` attribute and the attributes listed above.
+    spec : ConstantOffset or ExponentialOffset
+        The table, as the schema's model.
 
     Returns
     -------
     Offset
-        The constructed, validated offset.
 
     Raises
     ------
-    ScenarioError
-        If ``kind`` is unknown, a field is missing, or a value is invalid.
-    PlatoonDimensionError
-        If a vector field does not have two components.
+    TypeError
+        ``spec`` is not an offset model.
     """
-    try:
-        kind = spec.kind  # type: ignore[attr-defined]
-    except AttributeError:
-        raise ScenarioError("offset spec is missing the field 'kind'") from None
-    where = f"offset {kind!r}"
-
-    def vec(name: str) -> Vec2:
-        return _as_vec2(_spec_attr(spec, where, name), f"{where} field {name!r}")
-
-    match kind:
-        case "constant":
-            return Constant(value=vec("value"))
-        case "exponential":
-            rate = _as_positive(_spec_attr(spec, where, "rate"), f"{where} field 'rate'")
-            return Exponential(from_=vec("from_"), to=vec("to"), rate=rate)
-        case _:
-            raise ScenarioError(
-                f"unknown offset kind {kind!r}; expected one of 'constant', 'exponential'"
-            )
+    if isinstance(spec, ConstantOffset):
+        return Constant(value=spec.value)
+    if isinstance(spec, ExponentialOffset):
+        return Exponential(from_=spec.from_, to=spec.to, rate=spec.rate)
+    raise TypeError(f"not an offset spec: {type(spec).__name__}")

@@ -36,6 +36,8 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from platoon.protocol.errors import PlatoonDimensionError, ScenarioError
+from platoon.protocol.scenario import CircleRef, LemniscateRef, RampRef, WaypointsRef
+from platoon.protocol.scenario import Reference as ReferenceSpec
 
 __all__ = [
     "Circle",
@@ -115,14 +117,6 @@ def _as_points(value: object, name: str) -> tuple[Vec2, ...]:
     if isinstance(value, str | bytes) or not isinstance(value, Sequence | np.ndarray):
         raise PlatoonDimensionError(f"{name} must be a sequence of (x, y) pairs, got {value!r}")
     return tuple(_as_vec2(q, f"{name}[{k}]") for k, q in enumerate(value))
-
-
-def _spec_attr(spec: object, kind: str, name: str) -> object:
-    """Read attribute ``name`` of a scenario spec, or raise naming the kind and field."""
-    try:
-        return getattr(spec, name)
-    except AttributeError:
-        raise ScenarioError(f"{kind} spec is missing the field {name!r}") from None
 
 
 # ---------------------------------------------------------------------------
@@ -463,65 +457,34 @@ class Waypoints:
 # Factory
 
 
-def make_reference(spec: object) -> Reference:
-    """Build a reference from a scenario spec.
+def make_reference(spec: ReferenceSpec) -> Reference:
+    """Build the reference of a leader's validated ``reference`` table.
 
-    The spec is duck-typed: ``spec.kind`` selects the class, and the fields it needs
-    are read as attributes of the same names:
-
-    - ``"circle"``: ``center``, ``radius``, ``omega``, ``phase`` → :class:`Circle`
-    - ``"ramp"``: ``start``, ``velocity`` → :class:`Ramp`
-    - ``"lemniscate"``: ``center``, ``size``, ``omega``, ``phase`` → :class:`Lemniscate`
-    - ``"waypoints"``: ``points``, ``speed`` → :class:`Waypoints`
+    The table was validated by the scenario schema (:mod:`platoon.protocol.scenario`),
+    which is the only validation of it; this maps each kind to its class:
+    ``circle`` → :class:`Circle`, ``ramp`` → :class:`Ramp`, ``lemniscate`` →
+    :class:`Lemniscate`, ``waypoints`` → :class:`Waypoints`.
 
     Parameters
     ----------
-    spec : object
-        Any object with a ``kind`` attribute and the attributes listed above.
+    spec : CircleRef, RampRef, LemniscateRef or WaypointsRef
+        The table, as the schema's model.
 
     Returns
     -------
     Reference
-        The constructed, validated reference.
 
     Raises
     ------
-    ScenarioError
-        If ``kind`` is unknown, a field is missing, or a value is invalid.
-    PlatoonDimensionError
-        If a vector field does not have two components.
+    TypeError
+        ``spec`` is not a reference model.
     """
-    try:
-        kind = spec.kind  # type: ignore[attr-defined]
-    except AttributeError:
-        raise ScenarioError("reference spec is missing the field 'kind'") from None
-    where = f"reference {kind!r}"
-
-    def real(name: str) -> float:
-        return _as_real(_spec_attr(spec, where, name), f"{where} field {name!r}")
-
-    def vec(name: str) -> Vec2:
-        return _as_vec2(_spec_attr(spec, where, name), f"{where} field {name!r}")
-
-    match kind:
-        case "circle":
-            return Circle(
-                center=vec("center"),
-                radius=real("radius"),
-                omega=real("omega"),
-                phase=real("phase"),
-            )
-        case "ramp":
-            return Ramp(start=vec("start"), velocity=vec("velocity"))
-        case "lemniscate":
-            return Lemniscate(
-                center=vec("center"), size=real("size"), omega=real("omega"), phase=real("phase")
-            )
-        case "waypoints":
-            points = _as_points(_spec_attr(spec, where, "points"), f"{where} field 'points'")
-            return Waypoints(points=points, speed=real("speed"))
-        case _:
-            raise ScenarioError(
-                f"unknown reference kind {kind!r}; expected one of "
-                "'circle', 'ramp', 'lemniscate', 'waypoints'"
-            )
+    if isinstance(spec, CircleRef):
+        return Circle(center=spec.center, radius=spec.radius, omega=spec.omega, phase=spec.phase)
+    if isinstance(spec, RampRef):
+        return Ramp(start=spec.start, velocity=spec.velocity)
+    if isinstance(spec, LemniscateRef):
+        return Lemniscate(center=spec.center, size=spec.size, omega=spec.omega, phase=spec.phase)
+    if isinstance(spec, WaypointsRef):
+        return Waypoints(points=spec.points, speed=spec.speed)
+    raise TypeError(f"not a reference spec: {type(spec).__name__}")

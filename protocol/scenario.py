@@ -489,6 +489,9 @@ class InputBoundDesign(_Model):
         Bound on each position error component at the start (> 0).
     mu2 : float
         Bound on each velocity error component at the start (> 0).
+    b : float or None
+        Also certify the noise LMI with this weight, jointly with the input bound (> 0);
+        the design then has a steady-state noise bound.
     margin : float
         LMI margin (> 0).
     """
@@ -498,6 +501,7 @@ class InputBoundDesign(_Model):
     eta: PositiveFloat
     mu1: PositiveFloat
     mu2: PositiveFloat
+    b: PositiveFloat | None = None
     margin: PositiveFloat = DEFAULT_LMI_MARGIN
 
 

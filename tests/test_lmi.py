@@ -30,7 +30,13 @@ from platoon.agents.lmi import (
     gain_from_lyapunov,
     verify_gain,
 )
-from platoon.protocol.errors import DesignError, InfeasibleDesignError, PlatoonDimensionError
+from platoon.protocol.errors import (
+    DesignError,
+    InfeasibleDesignError,
+    PlatoonDimensionError,
+    ScenarioError,
+)
+from platoon.protocol.scenario import Design, parse_design
 
 # Model written out again, independently of the module under test (theory.md §3).
 A = np.array([[0, 0, 1, 0], [0, 0, 0, 1], [0, 0, 0, 0], [0, 0, 0, 0]], dtype=float)
@@ -439,10 +445,9 @@ def test_public_docstrings_document_every_parameter() -> None:
 # --------------------------------------------------------------------------- dispatch
 
 
-def spec(method: str, **fields: object) -> SimpleNamespace:
-    base = dict.fromkeys(("alpha", "eta", "mu1", "mu2", "b", "margin", "K"))
-    base.update(fields)
-    return SimpleNamespace(method=method, **base)
+def spec(method: str, **fields: object) -> Design:
+    """A design table validated as a scenario's is (the only validation of a spec)."""
+    return parse_design({"method": method, **fields})
 
 
 def test_design_from_spec_dispatches_each_method() -> None:
@@ -476,22 +481,30 @@ def test_design_from_spec_dispatches_each_method() -> None:
     assert printed.certificate.certified
 
 
-def test_design_from_spec_reads_absent_attributes_as_none() -> None:
-    result = design_from_spec(SimpleNamespace(method="decay", alpha=ALPHA), delta_e=0.0)
-    assert result.certificate.certified
+def test_input_bound_with_b_designs_the_noise_lmi_jointly() -> None:
+    joint = design_from_spec(
+        spec("input-bound", alpha=ALPHA, eta=ETA, mu1=MU1, mu2=MU2, b=B_NOISE), delta_e=DELTA_E
+    )
+    assert_certified(joint, alpha=ALPHA, eta=ETA, mu1=MU1, mu2=MU2, b=B_NOISE)
+    assert joint.certificate.b == B_NOISE and joint.certificate.noise_bound is not None
 
 
 @pytest.mark.parametrize(
-    ("bad_spec", "pattern"),
+    ("table", "pattern"),
     [
-        (spec("lqr", alpha=ALPHA), "unknown design method 'lqr'"),
-        (spec("input-bound", alpha=ALPHA, eta=ETA), "needs mu1, mu2"),
-        (spec("decay", alpha=ALPHA, b=B_NOISE), "does not use b"),
-        (spec("noise", alpha=ALPHA, b=B_NOISE, K=PRINTED_52), "does not use K"),
-        (spec("gain", K=PRINTED_41, eta=ETA, mu1=MU1, mu2=MU2), "needs alpha"),
-        (SimpleNamespace(alpha=ALPHA), "no 'method'"),
+        ({"method": "lqr", "alpha": ALPHA}, r"^design: 'method' must be one of"),
+        ({"method": "input-bound", "alpha": ALPHA, "eta": ETA}, r"^design: mu1: required"),
+        ({"method": "decay", "alpha": ALPHA, "b": B_NOISE}, r"^design: b: not a key"),
+        ({"method": "noise", "alpha": ALPHA, "b": B_NOISE, "K": PRINTED_52}, r"^design: K: not"),
+        ({"method": "gain", "K": PRINTED_41, "eta": ETA, "mu1": MU1, "mu2": MU2}, r"alpha: requ"),
+        ({"alpha": ALPHA}, r"^design: missing the key 'method'"),
     ],
 )
-def test_design_from_spec_rejects_bad_specs(bad_spec: object, pattern: str) -> None:
-    with pytest.raises(DesignError, match=pattern):
-        design_from_spec(bad_spec, delta_e=DELTA_E)
+def test_the_schema_rejects_bad_design_tables(table: dict[str, object], pattern: str) -> None:
+    with pytest.raises(ScenarioError, match=pattern):
+        parse_design(table)
+
+
+def test_design_from_spec_takes_only_the_schema_models() -> None:
+    with pytest.raises(TypeError, match="not a design spec"):
+        design_from_spec(SimpleNamespace(method="decay", alpha=ALPHA), delta_e=0.0)  # type: ignore[arg-type]

@@ -25,6 +25,16 @@ from platoon.agents.references import (
     make_reference,
 )
 from platoon.protocol.errors import PlatoonDimensionError, ScenarioError
+from platoon.protocol.scenario import (
+    CircleRef,
+    ConstantOffset,
+    ExponentialOffset,
+    LemniscateRef,
+    RampRef,
+    WaypointsRef,
+)
+from platoon.protocol.scenario import Offset as OffsetSpec
+from platoon.protocol.scenario import Reference as ReferenceSpec
 
 # Central-difference step. The truncation error is about H²/6·|p'''| (≲ 1e-7 for the
 # curves below) and the round-off about 1e-16·|p|/H (≲ 1e-10).
@@ -288,25 +298,25 @@ def test_exponential_offset_matches_paper_section_5_1() -> None:
     ("spec", "expected"),
     [
         (
-            SimpleNamespace(kind="circle", center=[0, 0], radius=2, omega=0.025, phase=0),
+            CircleRef(kind="circle", center=(0, 0), radius=2, omega=0.025, phase=0),
             CLOSED_FORM["circle-paper"],
         ),
         (
-            SimpleNamespace(kind="ramp", start=np.zeros(2), velocity=np.array([0.4, 0.4])),
+            RampRef(kind="ramp", start=(0, 0), velocity=(0.4, 0.4)),
             CLOSED_FORM["ramp-paper"],
         ),
         (
-            SimpleNamespace(kind="lemniscate", center=(0.5, -0.5), size=2, omega=0.4, phase=0),
+            LemniscateRef(kind="lemniscate", center=(0.5, -0.5), size=2, omega=0.4, phase=0),
             CLOSED_FORM["lemniscate"],
         ),
         (
-            SimpleNamespace(kind="waypoints", points=np.array(CURVY), speed=0.5),
+            WaypointsRef(kind="waypoints", points=tuple(map(tuple, CURVY)), speed=0.5),
             WAYPOINTS["curvy"],
         ),
     ],
     ids=["circle", "ramp", "lemniscate", "waypoints"],
 )
-def test_make_reference_builds_each_kind(spec: SimpleNamespace, expected: Reference) -> None:
+def test_make_reference_builds_each_kind(spec: ReferenceSpec, expected: Reference) -> None:
     ref = make_reference(spec)
     assert ref == expected
     for t in (0.0, 3.3):
@@ -317,32 +327,24 @@ def test_make_reference_builds_each_kind(spec: SimpleNamespace, expected: Refere
 @pytest.mark.parametrize(
     ("spec", "expected"),
     [
-        (SimpleNamespace(kind="constant", value=(1, -1)), OFFSETS["constant"]),
+        (ConstantOffset(kind="constant", value=(1, -1)), OFFSETS["constant"]),
         (
-            SimpleNamespace(kind="exponential", from_=[1, -1], to=[-1, -1], rate=1),
+            ExponentialOffset(kind="exponential", from_=(1, -1), to=(-1, -1), rate=1),
             OFFSETS["exponential-paper"],
         ),
     ],
     ids=["constant", "exponential"],
 )
-def test_make_offset_builds_each_kind(spec: SimpleNamespace, expected: Offset) -> None:
+def test_make_offset_builds_each_kind(spec: OffsetSpec, expected: Offset) -> None:
     assert make_offset(spec) == expected
 
 
-def test_factories_reject_unknown_kind() -> None:
-    with pytest.raises(ValueError, match="unknown reference kind 'spiral'"):
-        make_reference(SimpleNamespace(kind="spiral"))
-    with pytest.raises(ValueError, match="unknown offset kind 'sine'"):
-        make_offset(SimpleNamespace(kind="sine"))
-
-
-def test_factories_name_missing_fields() -> None:
-    with pytest.raises(ScenarioError, match=r"reference 'circle' spec is missing .*'radius'"):
-        make_reference(SimpleNamespace(kind="circle", center=(0, 0), omega=1.0, phase=0.0))
-    with pytest.raises(ScenarioError, match="missing the field 'kind'"):
-        make_reference(SimpleNamespace(center=(0, 0)))
-    with pytest.raises(ScenarioError, match=r"offset 'exponential' spec is missing .*'rate'"):
-        make_offset(SimpleNamespace(kind="exponential", from_=(0, 0), to=(1, 1)))
+def test_factories_take_only_the_schema_models() -> None:
+    # The scenario schema is the one validation of a spec; a look-alike is refused.
+    with pytest.raises(TypeError, match="not a reference spec: SimpleNamespace"):
+        make_reference(SimpleNamespace(kind="circle", center=(0, 0), radius=1.0, omega=1.0))
+    with pytest.raises(TypeError, match="not an offset spec: SimpleNamespace"):
+        make_offset(SimpleNamespace(kind="constant", value=(0, 0)))
 
 
 # ---------------------------------------------------------------------------

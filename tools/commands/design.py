@@ -4,15 +4,14 @@ from __future__ import annotations
 
 import json
 import sys
-from types import SimpleNamespace
 from typing import Any
 
 import click
 from rich.table import Table
 
 from platoon.agents.lmi import GainResult, design_from_spec
-from platoon.protocol.constants import DEFAULT_LMI_MARGIN
 from platoon.protocol.errors import DesignParameterError
+from platoon.protocol.scenario import parse_design
 from platoon.tools.commands.options import json_option
 from platoon.tools.console import wide_console
 from platoon.tools.exits import EXIT_CHECKS_FAILED, exit_on_error
@@ -34,9 +33,10 @@ def run_design(
 ) -> GainResult:
     """Run the design or verification the flags ask for.
 
-    The flags form a design spec exactly like a scenario's ``design`` table, so the CLI
-    and scenario files accept and reject the same parameter sets
-    (:func:`platoon.agents.lmi.design_from_spec`).
+    The flags form a design table exactly like a scenario's ``design`` table, validated by
+    the same schema (:func:`platoon.protocol.scenario.parse_design`), so the CLI and
+    scenario files accept and reject the same parameter sets. What is checked here is only
+    how the flags combine.
     """
     if K is not None and method is not None:
         raise DesignParameterError("give either --method or --verify-gain, not both")
@@ -48,17 +48,10 @@ def run_design(
         raise DesignParameterError(
             "--delta-e needs --b (it feeds the noise bound of the noise LMI)"
         )
-    spec = SimpleNamespace(
-        method="gain" if K is not None else method,
-        K=K,
-        alpha=alpha,
-        eta=eta,
-        mu1=mu1,
-        mu2=mu2,
-        b=b,
-        margin=DEFAULT_LMI_MARGIN if margin is None else margin,
-    )
-    return design_from_spec(spec, delta_e=delta_e)
+    given = {"K": K, "alpha": alpha, "eta": eta, "mu1": mu1, "mu2": mu2, "b": b, "margin": margin}
+    table = {"method": "gain" if K is not None else method}
+    table.update({name: value for name, value in given.items() if value is not None})
+    return design_from_spec(parse_design(table, "design"), delta_e=delta_e)
 
 
 def print_design(data: dict[str, Any]) -> None:
