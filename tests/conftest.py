@@ -1,4 +1,4 @@
-"""Shared fixtures: the no-leaked-process guard."""
+"""Shared fixtures: the no-leaked-process guard, and one recorded distributed run."""
 
 from __future__ import annotations
 
@@ -40,3 +40,27 @@ def pytest_configure(config: pytest.Config) -> None:
                 f"{module.__name__} is imported from {where}, not from this working tree "
                 f"({folder}); install it in editable mode: pip install -e '.[test]'"
             )
+
+
+@pytest.fixture(scope="session")
+def recorded_case2(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The output directory of one real 5 s distributed run of case 2, recorded.
+
+    World, recorder and three agents as separate processes on a loopback Zenoh bus; a
+    window of 50 % command loss on f2 (1–2 s) puts fault messages and held ticks in the
+    log. It holds ``session.mcap``, ``trajectory.npz``, ``summary.json`` and ``world.json``.
+    Shared by the tests that read a log (export, recording, replay), once per worker.
+    """
+    from helpers import run_cli, short_scenario
+
+    tmp = tmp_path_factory.mktemp("recorded-case2")
+    scenario = short_scenario(tmp, "paper-5.2-formation-case2-printed", 5.0)
+    with scenario.open("a") as f:
+        f.write(
+            '\n[[fault]]\nlink = "cmd"\nrobot = "f2"\nkind = "drop"\np = 0.5\n'
+            "start = 1.0\nend = 2.0\n"
+        )
+    res = run_cli("run", str(scenario), "--out", str(tmp / "out"), "-q", "--no-plots")
+    assert res.returncode == 0, res.stderr
+    assert (tmp / "out" / "session.mcap").is_file()
+    return tmp / "out"

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import psutil
 import pytest
-from helpers import BusProbe, Child, platoon_argv, short_scenario
+from helpers import BusProbe, Child, platoon_argv, run_cli, short_scenario
 
 from platoon.protocol.scenario import load_scenario
 from platoon.protocol.trajectory import Trajectory
@@ -35,12 +35,6 @@ def _strip_timing(x: Any) -> Any:
     return x
 
 
-def _run(*args: str, timeout: float = RUN_TIMEOUT_S) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        platoon_argv(*args), capture_output=True, text=True, timeout=timeout, check=False
-    )
-
-
 # Short runs of each paper case with gains the agents design, and the 10-robot chain.
 # Printed gains take the same path once the agent has its K: the README's main job (§5.2,
 # printed gains) runs in full, under attack, in tests/test_fuzz_world.py, and for 20 s in
@@ -59,7 +53,7 @@ def test_lockstep_is_bit_identical_to_in_process(
 ) -> None:
     path = short_scenario(tmp_path, name, duration)
     out = tmp_path / "dist"
-    res = _run("run", str(path), "--out", str(out), "--no-plots", "-q")
+    res = run_cli("run", str(path), "--out", str(out), "--no-plots", "-q")
     assert res.returncode == 0, res.stderr
     dist = json.loads((out / "summary.json").read_text())
     assert dist["mode"] == "distributed"
@@ -85,7 +79,7 @@ def test_lockstep_is_bit_identical_to_in_process(
 def test_realtime_paces_at_100_hz_with_three_robots(tmp_path: Path) -> None:
     path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 5.0)
     out = tmp_path / "rt"
-    res = _run(
+    res = run_cli(
         "run",
         str(path),
         "--out",
@@ -122,7 +116,7 @@ def test_agent_that_fails_to_start_is_named(tmp_path: Path) -> None:
     )
     text = text.replace('method = "gain", method = "input-bound"', 'method = "input-bound"')
     path.write_text(text)
-    res = _run("run", str(path), "--out", str(tmp_path / "o"), "--no-plots", "-q")
+    res = run_cli("run", str(path), "--out", str(tmp_path / "o"), "--no-plots", "-q")
     assert res.returncode == 3, res.stderr
     lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "Traceback" not in res.stderr
@@ -316,7 +310,7 @@ def endpoint_when_up(launcher: Child, endpoint: str) -> str:
 def test_overrides_reach_the_agents_and_match_in_process(tmp_path: Path) -> None:
     path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 5.0)
     out = tmp_path / "o"
-    res = _run(
+    res = run_cli(
         "run", str(path), "--out", str(out), "--no-plots", "-q", "--seed", "11", "--noise-free"
     )
     assert res.returncode == 0, res.stderr

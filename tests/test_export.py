@@ -6,7 +6,6 @@ import copy
 import csv
 import json
 import math
-import subprocess
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -19,7 +18,7 @@ from foxglove_schemas_protobuf.PosesInFrame_pb2 import PosesInFrame
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from google.protobuf import descriptor_pool, message_factory
 from google.protobuf.descriptor_pb2 import FileDescriptorSet
-from helpers import platoon_argv, short_scenario
+from helpers import run_cli
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
@@ -29,31 +28,13 @@ from platoon.tools.commands.export import command as export_command
 from platoon.tools.log import export
 from platoon.tools.log.reader import LogFile, open_log
 
-RUN_TIMEOUT_S = 240
 ROBOTS = ("leader", "f1", "f2")
 
 
-def _cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        platoon_argv(*args), capture_output=True, text=True, timeout=RUN_TIMEOUT_S, check=False
-    )
-
-
 @pytest.fixture(scope="module")
-def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The output directory of a real 5 s distributed run (session.mcap, trajectory.npz)."""
-    tmp = tmp_path_factory.mktemp("export")
-    scenario = short_scenario(tmp, "paper-5.2-formation-case2-printed", 5.0)
-    # A fault window, so the log has fault messages and held ticks too.
-    with scenario.open("a") as f:
-        f.write(
-            '\n[[fault]]\nlink = "cmd"\nrobot = "f2"\nkind = "drop"\np = 0.5\n'
-            "start = 1.0\nend = 2.0\n"
-        )
-    res = _cli("run", str(scenario), "--out", str(tmp / "out"), "-q", "--no-plots")
-    assert res.returncode == 0, res.stderr
-    assert (tmp / "out" / "session.mcap").is_file()
-    return tmp / "out"
+def recording(recorded_case2: Path) -> Path:
+    """A real recorded distributed run with a fault window (``conftest.recorded_case2``)."""
+    return recorded_case2
 
 
 @pytest.fixture(scope="module")
@@ -123,7 +104,7 @@ def _check_cell(cell: str, value: Any, where: str) -> None:
 
 def test_csv_rows_and_values_round_trip(recording: Path, log: LogFile, traj: Trajectory) -> None:
     out = recording / "csv"
-    res = _cli("export", str(recording / "session.mcap"), "--format", "csv", "-o", str(out))
+    res = run_cli("export", str(recording / "session.mcap"), "--format", "csv", "-o", str(out))
     assert res.returncode == 0, res.stderr
     assert res.stderr == ""
     summary = _one_line(res.stdout)
@@ -441,7 +422,7 @@ def test_any_cut_exports_or_fails_in_one_line(recording: Path, tmp_path: Path) -
 
 
 def test_bad_input_is_one_line_and_exit_2(recording: Path, tmp_path: Path) -> None:
-    res = _cli("export", str(tmp_path / "missing.mcap"), "--format", "csv")
+    res = run_cli("export", str(tmp_path / "missing.mcap"), "--format", "csv")
     assert res.returncode == 2
     assert _one_line(res.stderr).startswith("platoon: error: export: ")
     assert "No such file" in res.stderr and res.stdout == ""

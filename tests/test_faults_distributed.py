@@ -7,12 +7,11 @@ the reference's measured effects (``tests/test_faults.py``) are the runtime's to
 from __future__ import annotations
 
 import json
-import subprocess
 from collections import Counter
 from pathlib import Path
 
 import pytest
-from helpers import Child, platoon_argv, short_scenario
+from helpers import Child, platoon_argv, run_cli, short_scenario
 from test_distributed import _strip_timing
 from test_faults import ALL_LINK_FAULTS
 
@@ -25,14 +24,6 @@ from platoon.tools.log.reader import open_log
 from platoon.tools.log.session import load_run
 from platoon.tools.runner import summarise_in_process
 
-RUN_TIMEOUT_S = 240
-
-
-def _run(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        platoon_argv(*args), capture_output=True, text=True, timeout=RUN_TIMEOUT_S, check=False
-    )
-
 
 def _scenario(tmp_path: Path, tables: str, duration: float) -> Path:
     path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", duration)
@@ -43,7 +34,7 @@ def _scenario(tmp_path: Path, tables: str, duration: float) -> Path:
 def test_every_link_fault_in_lockstep_is_bit_identical_and_recorded(tmp_path: Path) -> None:
     path = _scenario(tmp_path, ALL_LINK_FAULTS, 3.0)
     out = tmp_path / "out"
-    res = _run("run", str(path), "--out", str(out), "--no-plots", "-q")
+    res = run_cli("run", str(path), "--out", str(out), "--no-plots", "-q")
     assert res.returncode == 0, res.stderr
     ref = run_in_process(load_scenario(path))
     got = Trajectory.load(out / "trajectory.npz")
@@ -76,7 +67,7 @@ def test_kill_restart_and_freeze_in_lockstep_match_the_reference(tmp_path: Path)
     )
     path = _scenario(tmp_path, tables, 3.0)
     out = tmp_path / "out"
-    res = _run("run", str(path), "--out", str(out), "--no-plots", "-q")
+    res = run_cli("run", str(path), "--out", str(out), "--no-plots", "-q")
     assert res.returncode == 0, res.stderr
     got = Trajectory.load(out / "trajectory.npz")
     assert got.equal(run_in_process(load_scenario(path)).trajectory)
@@ -132,10 +123,10 @@ def test_live_fault_applied_and_cleared_on_a_running_world(tmp_path: Path) -> No
         # while the good one's window is open (a starved agent sends fewer replies than
         # ticks). The clear goes through the same client code from this process, which is
         # faster than starting another `platoon`.
-        bad = _run(*common, "--robot", "f9", "--link", "cmd", "--kind", "drop", "--p", "0.5")
+        bad = run_cli(*common, "--robot", "f9", "--link", "cmd", "--kind", "drop", "--p", "0.5")
         assert bad.returncode == 2 and "names no robot" in bad.stderr
         assert len(bad.stderr.strip().splitlines()) == 1
-        good = _run(*common, "--robot", "f1", "--link", "cmd", "--kind", "drop", "--p", "1")
+        good = run_cli(*common, "--robot", "f1", "--link", "cmd", "--kind", "drop", "--p", "1")
         assert good.returncode == 0, good.stderr
         assert "drop on cmd/f1 from tick" in good.stdout
         applied = int(good.stdout.rsplit("tick", 1)[1])
@@ -173,7 +164,7 @@ def test_live_fault_applied_and_cleared_on_a_running_world(tmp_path: Path) -> No
 def test_a_sweep_tabulates_and_plots_a_short_grid(tmp_path: Path) -> None:
     path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 4.0)
     out = tmp_path / "sweep"
-    res = _run(
+    res = run_cli(
         "sweep",
         str(path),
         "--link",
@@ -197,14 +188,14 @@ def test_a_sweep_tabulates_and_plots_a_short_grid(tmp_path: Path) -> None:
     for seed in data["seeds"]:
         assert runs[(0.0, seed)]["held_ticks"] == 0 < runs[(0.5, seed)]["held_ticks"]
     assert "steady |e_p|" in res.stdout
-    bad = _run("sweep", str(path), "--link", "cmd", "--kind", "drop", "--values", "0,1.5")
+    bad = run_cli("sweep", str(path), "--link", "cmd", "--kind", "drop", "--values", "0,1.5")
     assert bad.returncode == 2 and "must be <= 1" in bad.stderr
 
 
 @pytest.mark.parametrize("args", [("--values", "x"), ("--values", "0", "--set", "nokey")])
 def test_sweep_rejects_bad_flags_in_one_line(tmp_path: Path, args: tuple[str, ...]) -> None:
     path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 1.0)
-    res = _run("sweep", str(path), "--link", "cmd", "--kind", "drop", *args)
+    res = run_cli("sweep", str(path), "--link", "cmd", "--kind", "drop", *args)
     assert res.returncode == 2
     assert len(res.stderr.strip().splitlines()) == 1, res.stderr
 
@@ -217,13 +208,13 @@ def test_loss_policy_flags_act_the_same_in_both_modes(tmp_path: Path) -> None:
         outs[mode] = tmp_path / mode
         extra = ("--in-process",) if mode == "in-process" else ("--no-record",)
         args = ("run", str(path), "--out", str(outs[mode]), "--no-plots", "-q", "--hold", "0.02")
-        res = _run(*args, *extra)
+        res = run_cli(*args, *extra)
         assert res.returncode == 0, res.stderr
     a = Trajectory.load(outs["in-process"] / "trajectory.npz")
     b = Trajectory.load(outs["distributed"] / "trajectory.npz")
     assert a.equal(b)
     assert (a.fallback[:, 1] == FALLBACK_BRAKE).any()  # 3 ticks of hold, then brakes
-    res = _run(
+    res = run_cli(
         "run",
         str(path),
         "--in-process",

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import json
 import signal
-import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import BusProbe, Child, platoon_argv, short_scenario
+from helpers import BusProbe, Child, platoon_argv, run_cli, short_scenario
 
 from platoon.protocol.trajectory import Trajectory
 from platoon.tools.bus.config import free_loopback_endpoint
@@ -20,23 +19,14 @@ from platoon.tools.log.session import load_run
 RUN_TIMEOUT_S = 240
 
 
-def _run(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        platoon_argv(*args), capture_output=True, text=True, timeout=RUN_TIMEOUT_S, check=False
-    )
-
-
 def _rel(key: str) -> str:
     return key.split("/", 2)[2]
 
 
 @pytest.fixture(scope="module")
-def case2_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    tmp = tmp_path_factory.mktemp("case2")
-    path = short_scenario(tmp, "paper-5.2-formation-case2-printed", 5.0)
-    res = _run("run", str(path), "--out", str(tmp / "out"), "-q", "--no-plots")
-    assert res.returncode == 0, res.stderr
-    return tmp / "out"
+def case2_log(recorded_case2: Path) -> Path:
+    """A real recorded distributed run of case 2 (``conftest.recorded_case2``)."""
+    return recorded_case2
 
 
 @pytest.mark.parametrize(
@@ -50,7 +40,7 @@ def case2_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_recorded_counts_equal_published_counts(tmp_path: Path, name: str, duration: float) -> None:
     path = short_scenario(tmp_path, name, duration)
     out = tmp_path / "out"
-    res = _run("run", str(path), "--out", str(out), "-q", "--no-plots")
+    res = run_cli("run", str(path), "--out", str(out), "-q", "--no-plots")
     assert res.returncode == 0, res.stderr
     summary = json.loads((out / "summary.json").read_text())
     bus = summary["bus"]
@@ -64,14 +54,14 @@ def test_recorded_counts_equal_published_counts(tmp_path: Path, name: str, durat
         assert recorded[f"agent/{robot}/gains"] >= 1
     # Loss accounting: at this load nothing is lost, and the counts say so.
     assert bus["recorded"]["total_gaps"] == 0
-    info = json.loads(_run("info", str(out / "session.mcap"), "--json").stdout)
+    info = json.loads(run_cli("info", str(out / "session.mcap"), "--json").stdout)
     assert info["complete"] is True and info["total_gaps"] == 0
     assert info["messages"] == bus["recorded"]["messages"]
 
 
 def test_info_plot_and_trajectory_from_the_log(case2_log: Path, tmp_path: Path) -> None:
     mcap = case2_log / "session.mcap"
-    res = _run("info", str(mcap), "--json")
+    res = run_cli("info", str(mcap), "--json")
     assert res.returncode == 0, res.stderr
     info = json.loads(res.stdout)
     assert info["scenario"] == "paper-formation-case2" and info["robots"] == ["leader", "f1", "f2"]
@@ -79,9 +69,9 @@ def test_info_plot_and_trajectory_from_the_log(case2_log: Path, tmp_path: Path) 
     kinds = {e["kind"] for e in info["events"]}
     assert {"start", "stop"} <= kinds
     assert any(not ev["alive"] for ev in info["liveliness"])
-    text = _run("info", str(mcap))
+    text = run_cli("info", str(mcap))
     assert text.returncode == 0 and "channels" in text.stdout and "complete" in text.stdout
-    res = _run("plot", str(mcap), "-o", str(tmp_path / "plots"))
+    res = run_cli("plot", str(mcap), "-o", str(tmp_path / "plots"))
     assert res.returncode == 0, res.stderr
     for png in (
         "paths",
@@ -119,7 +109,7 @@ def test_regression_replay_matches_and_catches_a_changed_gain(
 
 
 def test_rerun_reproduces_the_log(case2_log: Path, tmp_path: Path) -> None:
-    res = _run("rerun", str(case2_log / "session.mcap"), "--out", str(tmp_path / "again"))
+    res = run_cli("rerun", str(case2_log / "session.mcap"), "--out", str(tmp_path / "again"))
     assert res.returncode == 0, res.stdout + res.stderr
     assert res.stdout.startswith("identical:")
 
@@ -174,9 +164,9 @@ def test_sigkill_of_the_recorder_leaves_a_salvageable_file(tmp_path: Path) -> No
     last = max(s.k for s in rec.states["leader"])
     # At most the last second of data (100 ticks at 100 Hz) is lost.
     assert at_kill - last <= 100, (at_kill, last)
-    info = json.loads(_run("info", str(mcap), "--json").stdout)
+    info = json.loads(run_cli("info", str(mcap), "--json").stdout)
     assert info["complete"] is False and info["salvaged"]["last_tick"] == last
-    text = _run("info", str(mcap)).stdout
+    text = run_cli("info", str(mcap)).stdout
     assert "SALVAGED" in text
     # Every message up to the salvage point is whole and in order.
     ks = [s.k for s in rec.states["f1"]]
@@ -188,23 +178,23 @@ def test_info_on_a_bad_file_is_one_line(tmp_path: Path) -> None:
     bad.write_bytes(b"not an mcap file at all")
     for cmd in ("info", "plot"):
         args = [cmd, str(bad)] + (["-o", str(tmp_path / "p")] if cmd == "plot" else [])
-        res = _run(*args)
+        res = run_cli(*args)
         assert res.returncode == 2, res.stderr
         lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
         assert len(lines) == 1 and "bad.mcap" in lines[0] and "Traceback" not in res.stderr
-    res = _run("info", str(tmp_path / "missing.mcap"))
+    res = run_cli("info", str(tmp_path / "missing.mcap"))
     assert res.returncode == 2 and "missing.mcap" in res.stderr
 
 
 def test_replay_agent_cli_exit_status(case2_log: Path, tmp_path: Path) -> None:
     mcap = case2_log / "session.mcap"
-    res = _run("replay", str(mcap), "--agent", "f2")
+    res = run_cli("replay", str(mcap), "--agent", "f2")
     assert res.returncode == 0, res.stdout + res.stderr
     assert res.stdout.startswith("identical: 500 commands of f2")
     changed = tmp_path / "changed.toml"
     changed.write_text(open_log(mcap).scenario_text.replace("-0.7615", "-0.7616"))
-    res = _run("replay", str(mcap), "--agent", "f2", "--in-process", "--scenario", str(changed))
+    res = run_cli("replay", str(mcap), "--agent", "f2", "--in-process", "--scenario", str(changed))
     assert res.returncode == 1
     assert "MISMATCH at tick 0" in res.stdout and "expected" in res.stdout and "got" in res.stdout
-    res = _run("replay", str(mcap), "--agent", "ghost", "--in-process")
+    res = run_cli("replay", str(mcap), "--agent", "ghost", "--in-process")
     assert res.returncode == 2 and "ghost" in res.stderr and "Traceback" not in res.stderr

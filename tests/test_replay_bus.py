@@ -21,15 +21,13 @@ from typing import Any
 import msgpack
 import pytest
 import zenoh
-from helpers import Child, platoon_argv, short_scenario
+from helpers import Child, platoon_argv
 
 from platoon.protocol.bus import Inbox
 from platoon.protocol.wire import decode_event, decode_state
 from platoon.tools.bus.config import client_config, free_loopback_endpoint, hub_config
 from platoon.tools.log.reader import open_log
 
-#: Bound on the recording run.
-RECORD_TIMEOUT_S = 120
 #: Bound on any one wait of a test (a line, the samples of a replay, an exit).
 WAIT_S = 20.0
 
@@ -38,22 +36,11 @@ WAIT_S = 20.0
 
 
 @pytest.fixture(scope="module")
-def recording(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    """A 3 s case-2 run recorded once: its path, run id and messages."""
-    tmp = tmp_path_factory.mktemp("replay")
-    path = short_scenario(tmp, "paper-5.2-formation-case2-printed", 3.0)
-    out = tmp / "run"
-    res = subprocess.run(
-        platoon_argv("run", str(path), "--out", str(out), "-q", "--no-plots"),
-        capture_output=True,
-        text=True,
-        timeout=RECORD_TIMEOUT_S,
-        check=False,
-    )
-    assert res.returncode == 0, res.stderr
-    log = open_log(out / "session.mcap")
+def recording(recorded_case2: Path) -> dict[str, Any]:
+    """The shared recorded run (``conftest.recorded_case2``): its path, run id and messages."""
+    log = open_log(recorded_case2 / "session.mcap")
     assert log.complete
-    return {"path": out / "session.mcap", "run": log.run["run"], "messages": log.messages}
+    return {"path": log.path, "run": log.run["run"], "messages": log.messages}
 
 
 def _rest(topic: str) -> str:
