@@ -183,7 +183,10 @@ def _run(
             )
             for r in ROBOTS
         ]
-        world.wait_line(": running", 120)
+        try:
+            world.wait_line(": running", 120)
+        except AssertionError:
+            raise AssertionError(_last_words(world, agents)) from None
         sent0, t0 = _tx_bytes(hosts), time.monotonic()
         if fault is not None:
             for (ns, dev), qdisc in zip(_links(hosts), fault, strict=True):
@@ -197,9 +200,9 @@ def _run(
         if fault is not None:
             for ns, dev in _links(hosts):
                 hosts.tc(ns, "qdisc", "del", "dev", dev, "root")
-        assert world.wait(60) == 0, world.err[-5:]
+        assert world.wait(60) == 0, _last_words(world, agents)
         for a in agents:
-            assert a.wait(60) == 0, a.err[-5:]
+            assert a.wait(60) == 0, _last_words(world, agents)
     finally:
         for c in (world, *agents):
             c.kill()
@@ -212,6 +215,18 @@ def _run(
         rates=[8 * (b - a) / (t1 - t0) for a, b in zip(sent0, sent1, strict=True)],
         report=report,
     )
+
+
+def _last_words(world: Child, agents: list[Child]) -> str:
+    """The world's and every agent's exit status and last stderr lines, for a failure.
+
+    A world that times out names the agent it lacks; only that agent's own output says
+    why it never came up.
+    """
+    lines = []
+    for child in (world, *agents):
+        lines.append(f"{' '.join(child.argv[-8:])}: exit {child.proc.poll()}: {child.err[-5:]}")
+    return "\n".join(lines)
 
 
 def _compare(base: Outcome, hurt: Outcome, what: str) -> None:

@@ -295,10 +295,10 @@ def write_sweep(
     tolerance: float,
     distributed: bool,
     plots: bool,
-) -> list[dict[str, Any]]:
+) -> dict[str, Any]:
     """Write ``sweep.json``, ``sweep.csv`` and (with ``plots``) ``sweep.png`` to ``out``.
 
-    Returns the per-value rows of :func:`summarise`.
+    Returns what ``sweep.json`` holds (the per-value ``rows`` of :func:`summarise` among it).
     """
     out.mkdir(parents=True, exist_ok=True)
     rows = summarise(points)
@@ -329,7 +329,7 @@ def write_sweep(
             xlabel=f"{kind} {param}",
             tolerance=tolerance,
         )
-    return rows
+    return result
 
 
 def print_sweep(
@@ -342,8 +342,9 @@ def print_sweep(
     seeds: int,
     tolerance: float,
     plots: bool,
+    quiet: bool = False,
 ) -> None:
-    """Print the sweep's table and where its files went."""
+    """Print the sweep's table (unless ``quiet``) and where its files went."""
     kind, link, robot = fault["kind"], fault["link"], fault["robot"]
     table = Table(title=f"{base.name}: {kind} {param} on {link}/{robot}, {seeds} seeds")
     for col in (
@@ -373,7 +374,8 @@ def print_sweep(
             f"{r['converged']}/{r['seeds']}",
         )
     console = wide_console()
-    console.print(table)
+    if not quiet:
+        console.print(table)
     console.print(
         f"wrote {out}/sweep.json, sweep.csv" + ("" if not plots else ", sweep.png"), highlight=False
     )

@@ -9,6 +9,13 @@ from pathlib import Path
 import click
 
 from platoon.tools.bench.runner import FIGURES, FULL, QUICK, BenchError, render, run_bench
+from platoon.tools.commands.options import (
+    emit,
+    json_option,
+    quiet_option,
+    setup_logging,
+    verbose_option,
+)
 from platoon.tools.exits import EXIT_RUNTIME, exit_on_error, fail
 
 __all__ = ["command"]
@@ -40,13 +47,24 @@ __all__ = ["command"]
     type=click.IntRange(min=1, max=64),
     help="Platoon sizes for the echo and lockstep figures (repeatable).",
 )
+@json_option
+@quiet_option
+@verbose_option
 def command(
-    quick: bool, output: Path, only: tuple[str, ...], reps: int | None, ns: tuple[int, ...]
+    quick: bool,
+    output: Path,
+    only: tuple[str, ...],
+    reps: int | None,
+    ns: tuple[int, ...],
+    as_json: bool,
+    quiet: bool,
+    verbose: bool,
 ) -> None:
     """Benchmark the stack on this machine against the bus's own round-trip limit.
 
     Prints tables and writes JSON. Nothing is asserted: read the figures.
     """
+    setup_logging(verbose)
     plan = QUICK if quick else FULL
     if reps is not None:
         plan = replace(plan, reps=reps)
@@ -60,5 +78,6 @@ def command(
         except BenchError as exc:
             fail(f"bench: {exc}", EXIT_RUNTIME)
     output.write_text(json.dumps(result, indent=2) + "\n")
-    render(result)
-    click.echo(f"wrote {output}")
+    if not (quiet or as_json):
+        render(result)
+    emit(result, f"wrote {output}", as_json=as_json)

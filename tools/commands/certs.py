@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 
+from platoon.tools.commands.options import emit, json_option, setup_logging, verbose_option
 from platoon.tools.exits import EXIT_BAD_INPUT, exit_on_error
 
 __all__ = ["command"]
@@ -30,6 +31,8 @@ __all__ = ["command"]
     help="Validity of the certificates in days [default: 365].",
 )
 @click.option("--force", is_flag=True, help="Overwrite the files of a non-empty DIRECTORY.")
+@json_option
+@verbose_option
 def command(
     directory: Path,
     scenario: Path | None,
@@ -37,6 +40,8 @@ def command(
     hosts: tuple[str, ...],
     days: int | None,
     force: bool,
+    as_json: bool,
+    verbose: bool,
 ) -> None:
     """Write a test CA and an identity for the world, each robot, the recorder and the operator.
 
@@ -50,6 +55,8 @@ def command(
     """
     from platoon.tools.bus.certs import DEFAULT_DAYS, generate
 
+    setup_logging(verbose)
+
     # A path the user named that cannot be written is bad input, not a failed run.
     with exit_on_error(os_status=EXIT_BAD_INPUT):
         ids = list(robots)
@@ -61,7 +68,14 @@ def command(
             directory, ids, hosts=hosts, days=DEFAULT_DAYS if days is None else days, force=force
         )
     names = ", ".join(result.identities)
-    click.echo(
+    data = {
+        "directory": str(directory),
+        "identities": list(result.identities),
+        "hosts": list(result.hosts),
+        "not_after": result.not_after.isoformat(),
+    }
+    line = (
         f"platoon-certs: {directory}: CA and identities {names}; world reachable as "
         f"{', '.join(result.hosts)}; valid until {result.not_after:%Y-%m-%d}"
     )
+    emit(data, line, as_json=as_json)

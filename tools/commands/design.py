@@ -12,7 +12,7 @@ from rich.table import Table
 from platoon.agents.lmi import GainResult, design_from_spec
 from platoon.protocol.errors import DesignParameterError
 from platoon.protocol.scenario import parse_design
-from platoon.tools.commands.options import json_option
+from platoon.tools.commands.options import json_option, setup_logging, verbose_option
 from platoon.tools.console import wide_console
 from platoon.tools.exits import EXIT_CHECKS_FAILED, exit_on_error
 
@@ -125,6 +125,7 @@ def parse_gain(text: str) -> list[list[float]]:
 )
 @click.option("--margin", type=float, default=None, help="Strictness margin of the LMIs.")
 @json_option
+@verbose_option
 def command(
     method: str | None,
     verify: str | None,
@@ -136,8 +137,10 @@ def command(
     delta_e: float | None,
     margin: float | None,
     as_json: bool,
+    verbose: bool,
 ) -> None:
     """Solve an LMI design, or certify a gain, and print K, P and the certificate."""
+    setup_logging(verbose)
     with exit_on_error():
         result = run_design(
             method=method,

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 
+from platoon.tools.commands.options import emit, json_option, setup_logging, verbose_option
 from platoon.tools.exits import exit_on_error
 from platoon.tools.log.export import (
     Source,
@@ -41,8 +42,13 @@ __all__ = ["command"]
 @click.option(
     "--force", is_flag=True, help="Overwrite an existing output (csv: replace its CSV files)."
 )
-def command(file: Path, fmt: str, out: Path | None, force: bool) -> None:
+@json_option
+@verbose_option
+def command(
+    file: Path, fmt: str, out: Path | None, force: bool, as_json: bool, verbose: bool
+) -> None:
     """Export a session log (platoon record's MCAP file) as CSV files or as JSON MCAP."""
+    setup_logging(verbose)
     target = out if out is not None else default_output(file, fmt)
     with exit_on_error("export: ", interrupted="interrupted"):
         check_output(file, target, fmt, force)  # before reading a large log
@@ -56,4 +62,4 @@ def command(file: Path, fmt: str, out: Path | None, force: bool) -> None:
             )
         export = export_csv if fmt == "csv" else export_json
         result = export(src, target, force=force)
-    click.echo(summary_line(src, fmt, result))
+    emit(result.to_dict(), summary_line(src, fmt, result), as_json=as_json)

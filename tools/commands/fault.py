@@ -11,7 +11,14 @@ from platoon.protocol.faults import LINK_KINDS, LINKS
 from platoon.protocol.keys import check_run_id
 from platoon.protocol.scenario import parse_fault
 from platoon.tools.bus.endpoints import default_endpoint
-from platoon.tools.commands.options import connect_option, secure_option
+from platoon.tools.commands.options import (
+    connect_option,
+    emit,
+    json_option,
+    secure_option,
+    setup_logging,
+    verbose_option,
+)
 from platoon.tools.exits import EXIT_BAD_INPUT, exit_on_error, fail
 
 __all__ = ["command"]
@@ -38,6 +45,8 @@ __all__ = ["command"]
 @click.option("--after", type=float, default=None, help="Start this many sim s from now [0].")
 @click.option("--for", "duration", type=float, default=None, help="Sim seconds it lasts.")
 @click.option("--clear", is_flag=True, help="End every fault on the selected links now.")
+@json_option
+@verbose_option
 def command(
     run_id: str,
     connect: tuple[str, ...],
@@ -48,6 +57,8 @@ def command(
     after: float | None,
     duration: float | None,
     clear: bool,
+    as_json: bool,
+    verbose: bool,
     **params: Any,
 ) -> None:
     """Inject a link fault into run --run's world, live, or --clear faults.
@@ -66,6 +77,7 @@ def command(
     )
     from platoon.tools.bus.security import OPERATOR
 
+    setup_logging(verbose)
     given = {name: v for name, v in params.items() if v is not None}
     with exit_on_error():  # a bad fault's message names its field ("fault: robot: ...")
         check_run_id(run_id)
@@ -95,4 +107,5 @@ def command(
             )
         except FaultRequestError as exc:
             fail(f"fault: the world refused: {exc}", EXIT_BAD_INPUT)
-    click.echo(f"platoon-fault {run_id}: {detail}")
+    line = f"platoon-fault {run_id}: {detail}"
+    emit({"run": run_id, "op": op, "detail": detail}, line, as_json=as_json)

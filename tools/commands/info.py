@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from platoon.tools.commands.options import json_option
+from platoon.tools.commands.options import json_option, setup_logging, verbose_option
 from platoon.tools.exits import exit_on_error
 
 __all__ = ["command"]
@@ -16,9 +16,12 @@ __all__ = ["command"]
 @click.command("info")
 @click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
 @json_option
-def command(file: Path, as_json: bool) -> None:
+@verbose_option
+def command(file: Path, as_json: bool, verbose: bool) -> None:
     """Describe a session log: run, scenario, channels (count, rate, gaps), events."""
     from platoon.tools.log.info import describe, print_info
+
+    setup_logging(verbose)
 
     with exit_on_error():
         data = describe(file)

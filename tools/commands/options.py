@@ -6,6 +6,7 @@ result as one JSON object, ``-q`` prints only the final line, ``-v`` logs to std
 
 from __future__ import annotations
 
+import json
 import logging
 import sys
 from pathlib import Path
@@ -31,6 +32,7 @@ from platoon.tools.bus.endpoints import (
 __all__ = [
     "connect_option",
     "connect_timeout_option",
+    "emit",
     "fetch_timeout_option",
     "json_option",
     "out_option",
@@ -95,7 +97,7 @@ def out_option(help_text: str, *, file: bool = False, required: bool = False) ->
 
 #: ``--json``: print the result as one JSON object instead of tables.
 json_option = click.option(
-    "--json", "as_json", is_flag=True, help="Print one JSON object instead of tables."
+    "--json", "as_json", is_flag=True, help="Print the result as one JSON object."
 )
 
 #: ``-q/--quiet``: print only the final line (and errors).
@@ -116,6 +118,20 @@ fetch_timeout_option = click.option(
     show_default=True,
     help="Wall seconds to wait for the world's scenario.",
 )
+
+
+def emit(result: Any, line: str, *, as_json: bool) -> None:
+    """Print a verb's result: one JSON object with ``--json``, else ``line``.
+
+    ``result`` is JSON data; a non-finite float in it becomes null, so the output is
+    strict JSON.
+    """
+    if as_json:
+        from platoon.tools.runner import json_safe  # rich and the launcher: only if asked
+
+        click.echo(json.dumps(json_safe(result), allow_nan=False))
+    else:
+        click.echo(line)
 
 
 def setup_logging(verbose: bool) -> None:

@@ -6,7 +6,13 @@ from pathlib import Path
 
 import click
 
-from platoon.tools.commands.options import out_option
+from platoon.tools.commands.options import (
+    emit,
+    json_option,
+    out_option,
+    setup_logging,
+    verbose_option,
+)
 from platoon.tools.exits import exit_on_error
 
 __all__ = ["command"]
@@ -15,12 +21,15 @@ __all__ = ["command"]
 @click.command("plot")
 @click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
 @out_option("Directory for the PNG figures.", required=True)
-def command(file: Path, out: Path) -> None:
+@json_option
+@verbose_option
+def command(file: Path, out: Path, as_json: bool, verbose: bool) -> None:
     """Draw the run's figures (as `platoon run` does) from a session log alone."""
     from platoon.tools.log.reader import open_log
     from platoon.tools.log.session import load_run
     from platoon.tools.report.plots import make_plots
 
+    setup_logging(verbose)
     with exit_on_error("plot: "):
         rec = load_run(open_log(file))
         traj = rec.trajectory()
@@ -28,4 +37,5 @@ def command(file: Path, out: Path) -> None:
         sigma = {r.id: r.sigma for r in rec.scenario.robots if not r.is_leader}
         written = make_plots(traj, out, title=rec.scenario.name, eta=eta, sigma=sigma)
     note = "" if rec.log.complete else " (from a salvaged file)"
-    click.echo(f"wrote {len(written)} figures to {out}{note}")
+    result = {"figures": [str(p) for p in written], "salvaged": not rec.log.complete}
+    emit(result, f"wrote {len(written)} figures to {out}{note}", as_json=as_json)

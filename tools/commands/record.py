@@ -9,7 +9,9 @@ import click
 from platoon.tools.commands.options import (
     connect_option,
     connect_timeout_option,
+    emit,
     fetch_timeout_option,
+    json_option,
     out_option,
     secure_option,
     setup_logging,
@@ -34,6 +36,7 @@ __all__ = ["command"]
     help="Also write the per-key counts and gaps to this JSON file.",
 )
 @fetch_timeout_option
+@json_option
 @verbose_option
 def command(
     run_id: str,
@@ -43,6 +46,7 @@ def command(
     secure: Path | None,
     stats_path: Path | None,
     fetch_timeout_s: float,
+    as_json: bool,
     verbose: bool,
 ) -> None:
     """Record run --run's bus traffic to an MCAP file until the world leaves (or Ctrl-C)."""
@@ -69,9 +73,11 @@ def command(
             out,
             stats_path=stats_path,
             fetch_timeout_s=fetch_timeout_s,
-            status=lambda word: click.echo(f"platoon-record {run_id}: {word}"),
+            # With --json, stdout holds only the result; the status lines go to stderr.
+            status=lambda word: click.echo(f"platoon-record {run_id}: {word}", err=as_json),
         )
-    click.echo(
+    line = (
         f"platoon-record {run_id}: {stats['total_messages']} messages on "
         f"{len(stats['messages'])} keys, {stats['total_gaps']} lost (sequence gaps) -> {out}"
     )
+    emit(stats, line, as_json=as_json)

@@ -11,7 +11,7 @@ from typing import Any
 
 import click
 
-from platoon.tools.commands.options import setup_logging, verbose_option
+from platoon.tools.commands.options import emit, json_option, setup_logging, verbose_option
 from platoon.tools.exits import (
     EXIT_BAD_INPUT,
     EXIT_CHECKS_FAILED,
@@ -139,6 +139,7 @@ __all__ = ["command"]
     default=None,
     help="With --agent: build the controller from this scenario instead of the recorded one.",
 )
+@json_option
 @verbose_option
 def command(
     file: Path,
@@ -156,6 +157,7 @@ def command(
     agent: str | None,
     in_process: bool,
     scenario_file: Path | None,
+    as_json: bool,
     verbose: bool,
 ) -> None:
     """Publish the messages recorded in FILE (an MCAP log) onto the bus, with their timing.
@@ -170,7 +172,7 @@ def command(
     """
 
     if agent is not None:
-        _regression(file, agent, in_process, scenario_file)
+        _regression(file, agent, in_process, scenario_file, as_json)
         return
     if in_process or scenario_file is not None:
         fail("replay: --in-process and --scenario need --agent ID", EXIT_BAD_INPUT)
@@ -215,12 +217,15 @@ def command(
             listen,
             wait_subscribers,
             wait_timeout_s,
+            as_json,
         )
     finally:
         ctl.restore()
 
 
-def _regression(file: Path, agent: str, in_process: bool, scenario_file: Path | None) -> None:
+def _regression(
+    file: Path, agent: str, in_process: bool, scenario_file: Path | None, as_json: bool
+) -> None:
     """``replay --agent``: run :func:`platoon.tools.log.regression.regress` and report
     the first mismatch.
     """
@@ -233,13 +238,20 @@ def _regression(file: Path, agent: str, in_process: bool, scenario_file: Path | 
             file, agent, in_process=in_process, scenario=scenario, scenario_file=scenario_file
         )
     where = "in-process" if in_process else "agent process"
+    m = result.mismatch
+    if as_json:
+        mismatch = None if m is None else {"k": m.k, "expected": m.expected, "got": m.got}
+        data = {"robot": agent, "identical": result.identical, "compared": result.compared}
+        emit({**data, "mismatch": mismatch}, "", as_json=True)
+        if not result.identical:
+            sys.exit(EXIT_CHECKS_FAILED)
+        return
     if result.identical:
         click.echo(
             f"identical: {result.compared} commands of {agent} ({where}) match the recording "
             "bit for bit"
         )
         return
-    m = result.mismatch
     if m is None:
         click.echo(f"no command of {agent} could be compared")
     else:
@@ -266,6 +278,7 @@ def _command(
     listen: tuple[str, ...],
     wait_subscribers: int,
     wait_timeout_s: float,
+    as_json: bool,
 ) -> None:
     import zenoh
 
@@ -332,9 +345,11 @@ def _command(
                 publishers[key] = session.declare_publisher(key, **qos_for(key_class))
             if wait_subscribers > 0:
                 s = "" if wait_subscribers == 1 else "s"
+                # With --json, stdout holds only the result; the status line goes to stderr.
                 click.echo(
                     f"platoon-replay {plan.run}: {where}, waiting for "
-                    f"{wait_subscribers} subscriber{s}"
+                    f"{wait_subscribers} subscriber{s}",
+                    err=as_json,
                 )
                 ok, missing = wait_for_subscribers(
                     session, publishers, wait_subscribers, wait_timeout_s, ctl
@@ -359,6 +374,14 @@ def _command(
             for pub in publishers.values():
                 pub.undeclare()
     assert result is not None  # every other way out of the block above exits
-    click.echo(summary_line(plan.run, plan, result, rate))
+    data = {
+        "run": plan.run,
+        "published": result.published,
+        "passes": result.passes,
+        "stopped": result.stopped,
+        "wall_s": result.wall_s,
+        "keys": sorted(result.keys),
+    }
+    emit(data, summary_line(plan.run, plan, result, rate), as_json=as_json)
     if result.stopped:
         sys.exit(EXIT_INTERRUPTED)

@@ -2,17 +2,21 @@
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
 import click
 
 from platoon.tools.commands.options import (
+    json_option,
     out_option,
     override_options,
     quiet_option,
     runtime_options,
     secure_option,
+    setup_logging,
+    verbose_option,
 )
 from platoon.tools.exits import EXIT_CHECKS_FAILED, exit_on_error
 
@@ -47,7 +51,9 @@ __all__ = ["command"]
 @click.option(
     "--allow-failed-checks", is_flag=True, help="Exit 0 even when a guarantee check fails."
 )
+@json_option
 @quiet_option
+@verbose_option
 def command(
     scenario: Path,
     in_process: bool,
@@ -65,7 +71,9 @@ def command(
     secure: Path | None,
     no_plots: bool,
     allow_failed_checks: bool,
+    as_json: bool,
     quiet: bool,
+    verbose: bool,
 ) -> None:
     """Run SCENARIO and write summary.json, trajectory.npz and plots to --out.
 
@@ -73,7 +81,9 @@ def command(
     bus; --in-process runs the reference loop in this process instead.
     """
     from platoon.tools.api import run
-    from platoon.tools.runner import report
+    from platoon.tools.runner import json_safe, report
+
+    setup_logging(verbose)
 
     with exit_on_error(interrupted="interrupted; every child process was stopped"):
         result = run(
@@ -92,7 +102,12 @@ def command(
             run_id=run_id,
             listen=listen,
             secure=secure,
-            progress=not quiet,
+            progress=not (quiet or as_json),
         )
-    if not report(result.summary.data, result.out_dir, quiet) and not allow_failed_checks:
+    if as_json:
+        click.echo(json.dumps(json_safe(result.summary.data), allow_nan=False))
+        passed = result.passed
+    else:
+        passed = report(result.summary.data, result.out_dir, quiet)
+    if not passed and not allow_failed_checks:
         sys.exit(EXIT_CHECKS_FAILED)

@@ -9,7 +9,14 @@ import click
 
 from platoon.protocol.faults import LINK_KINDS, LINKS
 from platoon.protocol.scenario import load_scenario
-from platoon.tools.commands.options import out_option
+from platoon.tools.commands.options import (
+    emit,
+    json_option,
+    out_option,
+    quiet_option,
+    setup_logging,
+    verbose_option,
+)
 from platoon.tools.exits import exit_on_error
 from platoon.tools.sweep import (
     DEFAULT_TOLERANCE,
@@ -46,6 +53,9 @@ __all__ = ["command"]
 @click.option("--distributed", is_flag=True, help="Run each point with `platoon run`.")
 @out_option("Output directory [default: out/sweep-<scenario>-<link>-<kind>].")
 @click.option("--no-plots", is_flag=True, help="Skip sweep.png.")
+@json_option
+@quiet_option
+@verbose_option
 def command(
     scenario: Path,
     link: str,
@@ -60,6 +70,9 @@ def command(
     distributed: bool,
     out: Path | None,
     no_plots: bool,
+    as_json: bool,
+    quiet: bool,
+    verbose: bool,
 ) -> None:
     """Run SCENARIO over a grid of fault strengths and seeds; tabulate and plot the error.
 
@@ -69,6 +82,7 @@ def command(
           --link cmd --kind drop --values 0,0.1,0.2,0.4 --seeds 5
       platoon sweep S.toml --link cmd --kind delay --values 0,0.05,0.1 --set jitter=0.01
     """
+    setup_logging(verbose)
     with exit_on_error("sweep: "):
         try:
             values = parse_values(values_text)
@@ -90,7 +104,7 @@ def command(
             jobs=jobs or min(2, os.cpu_count() or 1),
             distributed_out=out if distributed else None,
         )
-        rows = write_sweep(
+        result = write_sweep(
             base,
             fault,
             param,
@@ -102,4 +116,17 @@ def command(
             distributed=distributed,
             plots=not no_plots,
         )
-    print_sweep(base, fault, param, rows, out, seeds=seeds, tolerance=tolerance, plots=not no_plots)
+    if as_json:
+        emit(result, "", as_json=True)
+    else:
+        print_sweep(
+            base,
+            fault,
+            param,
+            result["rows"],
+            out,
+            seeds=seeds,
+            tolerance=tolerance,
+            plots=not no_plots,
+            quiet=quiet,
+        )

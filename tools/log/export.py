@@ -364,6 +364,19 @@ class ExportResult:
     pose_ticks: int = 0
     incomplete_ticks: int = 0
 
+    def to_dict(self) -> dict[str, Any]:
+        """JSON data: the paths as strings."""
+        return {
+            "output": str(self.output),
+            "files": [str(f) for f in self.files],
+            "messages": self.messages,
+            "undecodable": self.undecodable,
+            "per_topic": self.per_topic,
+            "channels": self.channels,
+            "pose_ticks": self.pose_ticks,
+            "incomplete_ticks": self.incomplete_ticks,
+        }
+
 
 # --------------------------------------------------------------------------- output paths
 
