@@ -81,7 +81,7 @@ def _table() -> tuple[_Row, ...]:
     from platoon.protocol.discovery import NoWorld
     from platoon.tools.launch.launcher import LaunchError
     from platoon.world.actuator import PolicyAbort
-    from platoon.world.process import StartupTimeout, WorldFailure
+    from platoon.world.errors import StartupTimeout, WorldFailure
 
     def launch_status(exc: BaseException) -> int:
         status = getattr(exc, "status", 0)
