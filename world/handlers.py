@@ -6,22 +6,26 @@ state. Nothing here runs in a Zenoh callback; the callbacks only fill the inbox.
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 import zenoh
 
 from platoon.protocol.wire import (
+    CmdMsg,
     EventMsg,
+    GainsMsg,
     ProtocolError,
     ScenarioMsg,
-    decode_cmd,
-    decode_gains,
+    decode,
     encode,
 )
 from platoon.world.live_faults import apply_request
 from platoon.world.world import Status
 
 __all__ = ["BusHandlers"]
+
+M = TypeVar("M", CmdMsg, GainsMsg)
 
 
 class BusHandlers:
@@ -54,18 +58,32 @@ class BusHandlers:
             if self.started and not self.recorder_present:
                 self.event("recorder_lost", None, "the recorder's liveliness token disappeared")
 
-    def _on_cmd(self, sample: zenoh.Sample) -> None:
+    def _receive(
+        self, sample: zenoh.Sample, cls: type[M], robot_of: Callable[[str], str]
+    ) -> tuple[str, M] | None:
+        """Count a sample and decode it as ``cls`` for the robot its key names.
+
+        What names no robot of this world, or does not decode, is rejected (counted, with
+        an event) and gives None.
+        """
         key = str(sample.key_expr)
         self.stats.received[key] += 1
-        robot = self.keys.last_segment(key)
+        robot = robot_of(key)
         if robot not in self.world.index:
             self.reject(key, f"unknown robot {robot!r}")
-            return
+            return None
         try:
-            msg = decode_cmd(sample.payload.to_bytes(), run=self.opts.run, robot=robot)
+            return robot, decode(cls, sample.payload.to_bytes(), run=self.opts.run, robot=robot)
         except ProtocolError as exc:
             self.reject(key, str(exc))
+            return None
+
+    def _on_cmd(self, sample: zenoh.Sample) -> None:
+        got = self._receive(sample, CmdMsg, self.keys.last_segment)
+        if got is None:
             return
+        robot, msg = got
+        key = str(sample.key_expr)
         k = self.world.k
         if self.world.status is not Status.RUNNING:
             return
@@ -127,17 +145,10 @@ class BusHandlers:
             sample = item.ok
         else:
             sample = item
-        key = str(sample.key_expr)
-        self.stats.received[key] += 1
-        robot = self.keys.gains_robot(key)
-        if robot not in self.world.index:
-            self.reject(key, f"unknown robot {robot!r}")
+        got = self._receive(sample, GainsMsg, self.keys.gains_robot)
+        if got is None:
             return
-        try:
-            msg = decode_gains(sample.payload.to_bytes(), run=self.opts.run, robot=robot)
-        except ProtocolError as exc:
-            self.reject(key, str(exc))
-            return
+        robot, msg = got
         if robot in self.gains and self.started and self.gains[robot].K != msg.K:
             self.event("gains_changed", robot, "a restarted agent published different gains")
         self.gains.setdefault(robot, msg)
