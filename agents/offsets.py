@@ -7,9 +7,10 @@ floats, with analytic derivatives. ``ḋ`` enters the error dynamics as
 ``φ = [−ḋ_x, −ḋ_y, 0, 0]``; the optional feed-forward of theory.md §4 also uses ``ḋ`` and
 ``d̈``.
 
-Invalid parameters raise :class:`~platoon.protocol.errors.ScenarioError` (bad value or unknown
-``kind``) or :class:`~platoon.protocol.errors.PlatoonDimensionError` (bad shape); both subclass
-:class:`ValueError`.
+Invalid parameters raise :class:`~platoon.protocol.errors.ScenarioError` (bad value) or
+:class:`~platoon.protocol.errors.PlatoonDimensionError` (bad shape); both subclass
+:class:`ValueError`. A scenario's ``offset`` table is validated by the schema alone;
+:func:`make_offset` maps its model to a class (and raises ``TypeError`` for anything else).
 
 References
 ----------

@@ -13,10 +13,12 @@ All derivatives are analytic: they are the exact derivatives of the position tha
 closed-form references evaluate with :mod:`math` on scalars, and :class:`Waypoints`
 evaluates a spline whose coefficients are precomputed at construction.
 
-Construction validates every parameter. A wrong shape raises
-:class:`~platoon.protocol.errors.PlatoonDimensionError`; a non-finite or out-of-range value and
-an unknown ``kind`` raise :class:`~platoon.protocol.errors.ScenarioError`. Both subclass
-:class:`ValueError`, and every message names the offending parameter.
+Construction validates every parameter (the classes are usable without a scenario). A wrong
+shape raises :class:`~platoon.protocol.errors.PlatoonDimensionError`; a non-finite or
+out-of-range value raises :class:`~platoon.protocol.errors.ScenarioError`. Both subclass
+:class:`ValueError`, and every message names the offending parameter. A scenario's
+``reference`` table is validated by the schema alone; :func:`make_reference` maps its model
+to a class (and raises ``TypeError`` for anything else).
 
 References
 ----------

@@ -18,8 +18,6 @@ the whole API (cvxpy, the launcher, the log reader) at start-up (docs/performanc
 from __future__ import annotations
 
 import importlib
-from importlib.metadata import PackageNotFoundError
-from importlib.metadata import version as _version
 from typing import TYPE_CHECKING, Any
 
 from platoon.protocol.constants import DISTRIBUTION as _DISTRIBUTION
@@ -51,11 +49,6 @@ _API: dict[str, str] = {
     "run": "platoon.tools.api",
 }
 
-try:
-    __version__ = _version(_DISTRIBUTION)
-except PackageNotFoundError:  # a source tree that was never installed
-    __version__ = "unknown"
-
 __all__ = [
     "Check",
     "LogSession",
@@ -72,6 +65,16 @@ __all__ = [
 
 
 def __getattr__(name: str) -> Any:
+    if name == "__version__":
+        # importlib.metadata costs about 25 ms: not at every process's start-up.
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            found = version(_DISTRIBUTION)
+        except PackageNotFoundError:  # a source tree that was never installed
+            found = "unknown"
+        globals()["__version__"] = found
+        return found
     if name in _API:
         value = getattr(importlib.import_module(_API[name]), name)
         globals()[name] = value  # later look-ups skip this function

@@ -179,8 +179,8 @@ class Route:
 def route(key: str, run: str) -> Route | None:
     """The message type that key ``key`` of run ``run`` carries; None for any other key.
 
-    This is the one table from key to message (docs/protocol.md, "Keys"); the recorder's
-    readers, export and replay use it.
+    This is the one table from key to message (docs/protocol.md, "Keys"); the log loader
+    (:mod:`platoon.tools.log.session`) and export use it.
     """
     prefix = f"{PREFIX}/{run}/"
     if not key.startswith(prefix):

@@ -1183,10 +1183,8 @@ def parse_fault(data: dict[str, Any], source: str = "fault") -> LinkFault | Proc
     ScenarioError
         One line naming the field and what is wrong.
     """
-    try:
-        return _FAULT_ADAPTER.validate_python(data)
-    except ValidationError as exc:
-        raise ScenarioError(describe_validation_error(source, exc, data)) from None
+    fault: LinkFault | ProcessFault = _validated(_FAULT_ADAPTER, data, source)
+    return fault
 
 
 _DESIGN_ADAPTER: TypeAdapter[Any] = TypeAdapter(Design)
@@ -1200,11 +1198,16 @@ def parse_design(data: dict[str, Any], source: str = "design") -> Design:
     ScenarioError
         One line naming the field and what is wrong.
     """
+    design: Design = _validated(_DESIGN_ADAPTER, data, source)
+    return design
+
+
+def _validated(adapter: TypeAdapter[Any], data: dict[str, Any], source: str) -> Any:
+    """``data`` validated by ``adapter``, or the one-line ``ScenarioError`` naming the field."""
     try:
-        design: Design = _DESIGN_ADAPTER.validate_python(data)
+        return adapter.validate_python(data)
     except ValidationError as exc:
         raise ScenarioError(describe_validation_error(source, exc, data)) from None
-    return design
 
 
 def parse_scenario(text: str, source: str = "<string>") -> Scenario:

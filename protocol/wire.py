@@ -615,6 +615,7 @@ class _Plan:
     names: tuple[str, ...]  # the body's wire fields, in order
     checks: tuple[tuple[str, _Check, bool, Any], ...]  # name, check, optional, default
     sequenced: bool  # the header has seq and k
+    needs: tuple[tuple[str, Any, str], ...]  # rules across fields (the type's NEEDS)
     required: frozenset[str]
     optional: frozenset[str]
 
@@ -633,6 +634,7 @@ def _plan(cls: type) -> _Plan:
         names=tuple(f.name for f in specs),
         checks=tuple((f.name, _checker(f), f.wire.optional, f.default) for f in specs),
         sequenced="seq" in header,
+        needs=getattr(cls, "NEEDS", ()),
         required=frozenset(header | {f.name for f in specs if not f.wire.optional}),
         optional=frozenset(f.name for f in specs if f.wire.optional),
     )
@@ -670,7 +672,7 @@ def decode(cls: type[M], payload: bytes, *, run: str, robot: str | None = None) 
         msg = cls(**head, **{plan.body_attr: plan.body(**values)})
     else:
         msg = cls(**head, **values)
-    for field, value, needed in getattr(cls, "NEEDS", ()):
+    for field, value, needed in plan.needs:
         if values[field] == value and values[needed] is None:
             raise ProtocolError(f"{field} {value!r} needs a {needed}")
     return msg

@@ -128,7 +128,9 @@ class RunResult:
     out_dir : Path
         Where the run wrote its files.
     files : list of Path
-        Every file written at the top of ``out_dir`` and its ``plots/``.
+        ``summary.json``, ``trajectory.npz`` and the figures (a distributed run also
+        leaves ``session.mcap``, ``world.json``, ``recorder.json`` and ``logs/`` in
+        ``out_dir``).
     """
 
     summary: Summary
@@ -145,7 +147,8 @@ class RunResult:
     def log(self) -> Path | None:
         """The session log of a recorded distributed run, else None."""
         path = self.out_dir / "session.mcap"
-        return path if path.exists() else None
+        distributed = self.summary.mode == "distributed"
+        return path if distributed and path.exists() else None
 
 
 def run(
@@ -216,9 +219,10 @@ def run(
     if in_process and secure is not None:
         raise ScenarioError("--secure secures the bus, and --in-process has none")
     out_dir = None if out is None else Path(out)
-    path = _scenario_path(scenario, out_dir)
+    source: Path | Scenario = scenario if isinstance(scenario, Scenario) else Path(scenario)
     launch = None
     if not in_process:
+        source = _scenario_path(scenario, out_dir)
         launch = LaunchOptions(
             out_dir=Path("."),
             clock=clock,
@@ -234,7 +238,7 @@ def run(
             secure=None if secure is None else Path(secure),
         )
     outputs = execute(
-        path,
+        source,
         out_dir=out_dir,
         seed=seed,
         noise_free=noise_free,

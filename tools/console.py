@@ -1,12 +1,14 @@
-"""Rich consoles for the CLI's tables."""
+"""What the CLI prints: rich consoles for its tables, and strict JSON."""
 
 from __future__ import annotations
 
+import math
 import sys
+from typing import Any
 
 from rich.console import Console
 
-__all__ = ["wide_console"]
+__all__ = ["json_safe", "wide_console"]
 
 #: Width of tables written to a pipe or file (a terminal uses its own width).
 PIPE_WIDTH = 140
@@ -15,3 +17,14 @@ PIPE_WIDTH = 140
 def wide_console() -> Console:
     """A stdout console; wide when stdout is not a terminal, so logs keep whole tables."""
     return Console(width=None if sys.stdout.isatty() else PIPE_WIDTH)
+
+
+def json_safe(x: Any) -> Any:
+    """``x`` with every non-finite float replaced by None, so the JSON is strict."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [json_safe(v) for v in x]
+    return x

@@ -118,8 +118,8 @@ def zenoh_message(exc: BaseException) -> str:
     return re.sub(r" at /\S+\.rs:\d+\.?", "", text).strip()
 
 
-def _message(exc: BaseException) -> str:
-    """The one line that describes ``exc``."""
+def _message(exc: BaseException, path: object = None) -> str:
+    """The one line that describes ``exc`` (``path``: the file an OS error is about)."""
     import zenoh
 
     if isinstance(exc, zenoh.ZError):
@@ -129,7 +129,8 @@ def _message(exc: BaseException) -> str:
     if isinstance(exc, KeyboardInterrupt):
         return "interrupted"
     if isinstance(exc, OSError) and exc.strerror:
-        where = f"{exc.filename}: " if exc.filename else ""
+        name = exc.filename or path
+        where = f"{name}: " if name else ""
         return f"{where}{exc.strerror}"
     return str(exc) or type(exc).__name__
 
@@ -142,7 +143,11 @@ def fail(message: str, status: int) -> NoReturn:
 
 @contextlib.contextmanager
 def exit_on_error(
-    prefix: str = "", *, os_status: int = EXIT_RUNTIME, interrupted: str = "interrupted"
+    prefix: str = "",
+    *,
+    os_status: int = EXIT_RUNTIME,
+    interrupted: str = "interrupted",
+    path: object = None,
 ) -> Iterator[None]:
     """Turn what a command raises into one line on stderr and its exit status.
 
@@ -155,6 +160,9 @@ def exit_on_error(
         input; a full disk during a run is a runtime failure).
     interrupted : str
         The message for Ctrl-C (SIGTERM is turned into Ctrl-C by the launcher).
+    path : path, optional
+        The file or directory the command writes: named in an OS error that names none
+        (a full disk raises from inside a library with no file name).
 
     Anything else (a bug) propagates with its traceback.
     """
@@ -166,7 +174,7 @@ def exit_on_error(
         if isinstance(exc, KeyboardInterrupt):
             fail(f"{prefix}{interrupted}", EXIT_INTERRUPTED)
         status = os_status if _is_plain_os_error(exc) else exit_status(exc)
-        fail(f"{prefix}{_message(exc)}", status)
+        fail(f"{prefix}{_message(exc, path)}", status)
 
 
 def _is_user_error(exc: BaseException) -> bool:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -16,7 +15,7 @@ from rich.table import Table
 from platoon.protocol.constants import DEFAULT_HOLD_S, DEFAULT_POLICY
 from platoon.protocol.scenario import Scenario, load_scenario
 from platoon.protocol.trajectory import Trajectory
-from platoon.tools.console import wide_console
+from platoon.tools.console import json_safe, wide_console
 from platoon.tools.launch.launcher import LaunchOptions
 from platoon.tools.launch.launcher import launch as launch_run
 
@@ -50,17 +49,6 @@ def summarise_in_process(result: RunResult) -> dict[str, Any]:
         faults=result.faults,
         extra={"design_time": result.design_time},
     )
-
-
-def json_safe(x: Any) -> Any:
-    """``x`` with every non-finite float replaced by None, so the JSON is strict."""
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {k: json_safe(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [json_safe(v) for v in x]
-    return x
 
 
 def write_outputs(
@@ -164,8 +152,9 @@ class RunOutputs:
     out_dir : Path
         The run's output directory.
     files : list of Path
-        Every file written (summary, trajectory, figures; a distributed run also writes
-        ``session.mcap``, ``world.json`` and ``logs/``).
+        ``summary.json``, ``trajectory.npz`` and the figures (a distributed run's world,
+        recorder and launcher also leave ``session.mcap``, ``world.json``,
+        ``recorder.json`` and ``logs/`` in ``out_dir``).
     """
 
     scenario: Scenario
@@ -176,7 +165,7 @@ class RunOutputs:
 
 
 def execute(
-    path: Path,
+    source: Path | Scenario,
     *,
     out_dir: Path | None,
     seed: int | None,
@@ -187,19 +176,23 @@ def execute(
     hold_s: float = DEFAULT_HOLD_S,
     progress: bool = False,
 ) -> RunOutputs:
-    """Run the scenario at ``path`` and write its outputs.
+    """Run the scenario at ``source`` (a file, or for an in-process run a loaded one) and
+    write its outputs.
 
-    With ``launch`` the run is distributed (:func:`platoon.tools.launch.launcher.launch`),
-    else in-process with the loss ``policy`` and ``hold_s`` (the launcher's are in
-    ``launch``). ``progress`` shows a progress bar on a terminal (in-process only).
+    With ``launch`` the run is distributed (:func:`platoon.tools.launch.launcher.launch`;
+    its processes read the file), else in-process with the loss ``policy`` and ``hold_s``
+    (the launcher's are in ``launch``). ``progress`` shows a progress bar on a terminal
+    (in-process only).
     """
-    scenario: Scenario = load_scenario(path)
+    scenario = source if isinstance(source, Scenario) else load_scenario(source)
     if seed is not None or noise_free:
         scenario = scenario.with_overrides(seed=seed, noise_free=noise_free)
     out = out_dir if out_dir is not None else Path("out") / scenario.name
     if launch is not None:
+        if isinstance(source, Scenario):
+            raise TypeError("a distributed run starts from a scenario file")
         out.mkdir(parents=True, exist_ok=True)
-        summary = launch_run(path, load_scenario(path), replace(launch, out_dir=out))
+        summary = launch_run(source, load_scenario(source), replace(launch, out_dir=out))
         traj = Trajectory.load(out / "trajectory.npz")
         files = write_outputs(scenario, traj, summary, out, plots=plots)
         return RunOutputs(scenario, summary, traj, out, files)

@@ -30,8 +30,7 @@ import click
 from rich.table import Table
 
 from platoon.protocol.scenario import Scenario, load_scenario, parse_scenario
-from platoon.tools.console import wide_console
-from platoon.tools.runner import json_safe
+from platoon.tools.console import json_safe, wide_console
 
 __all__ = [
     "DEFAULT_TOLERANCE",

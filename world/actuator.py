@@ -20,8 +20,6 @@ from platoon.protocol.trajectory import FALLBACK_BRAKE, FALLBACK_HOLD, FALLBACK_
 
 __all__ = ["Actuator", "Applied", "PolicyAbort"]
 
-#: The loss policies.
-
 
 class PolicyAbort(PlatoonError, RuntimeError):
     """The ``abort`` policy ended the run: a robot had no new command."""

@@ -60,8 +60,10 @@ class BusHandlers:
 
     def _receive(
         self, sample: zenoh.Sample, cls: type[M], robot_of: Callable[[str], str]
-    ) -> tuple[str, M] | None:
+    ) -> tuple[str, str, M] | None:
         """Count a sample and decode it as ``cls`` for the robot its key names.
+
+        Returns ``(key, robot, message)``.
 
         What names no robot of this world, or does not decode, is rejected (counted, with
         an event) and gives None.
@@ -73,7 +75,8 @@ class BusHandlers:
             self.reject(key, f"unknown robot {robot!r}")
             return None
         try:
-            return robot, decode(cls, sample.payload.to_bytes(), run=self.opts.run, robot=robot)
+            msg = decode(cls, sample.payload.to_bytes(), run=self.opts.run, robot=robot)
+            return key, robot, msg
         except ProtocolError as exc:
             self.reject(key, str(exc))
             return None
@@ -82,8 +85,7 @@ class BusHandlers:
         got = self._receive(sample, CmdMsg, self.keys.last_segment)
         if got is None:
             return
-        robot, msg = got
-        key = str(sample.key_expr)
+        key, robot, msg = got
         k = self.world.k
         if self.world.status is not Status.RUNNING:
             return
@@ -148,7 +150,7 @@ class BusHandlers:
         got = self._receive(sample, GainsMsg, self.keys.gains_robot)
         if got is None:
             return
-        robot, msg = got
+        _, robot, msg = got
         if robot in self.gains and self.started and self.gains[robot].K != msg.K:
             self.event("gains_changed", robot, "a restarted agent published different gains")
         self.gains.setdefault(robot, msg)

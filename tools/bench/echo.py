@@ -3,10 +3,9 @@
 An echo agent answers each measurement at once with a command of the same tick, and the
 echo world publishes one measurement per robot per tick and waits for every reply: no
 physics, no control, no channel model, no recording. Both use the project's own session
-setup (:mod:`platoon.tools.bus.config`), QoS (:mod:`platoon.protocol.bus`), inbox hand-off and
-message
-encodings (:mod:`platoon.protocol.wire`), so the only difference from a real lockstep run is the
-work the real world and agents do per tick.
+setup (:mod:`platoon.tools.bus.config`), QoS (:mod:`platoon.protocol.bus`), inbox hand-off
+and message encodings (:mod:`platoon.protocol.wire`), so the only difference from a real
+lockstep run is the work the real world and agents do per tick.
 
 Run an agent as ``python -m platoon.tools.bench.echo --robot R --connect EP --run RUN``; it exits
 when the world sends an empty payload on its measurement key (the bench's own stop, not

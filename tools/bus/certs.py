@@ -1,8 +1,7 @@
 """``platoon certs``: a certificate authority and one identity per participant, for tests.
 
-The directory it writes is what ``--secure DIR`` reads (:mod:`platoon.tools.bus.security` defines
-the
-layout). Every certificate and key is made by the ``cryptography`` library: ECDSA P-256
+The directory it writes is what ``--secure DIR`` reads (:mod:`platoon.tools.bus.security`
+defines the layout). Every certificate and key is made by the ``cryptography`` library: ECDSA P-256
 keys, SHA-256 signatures, X.509 v3 with the usual extensions (a CA constrained to sign
 leaf certificates, leaves that are not CAs, server or client extended key usage). The
 passwords for Zenoh's user/password authentication come from :mod:`secrets`.
@@ -157,21 +156,21 @@ def generate(
     """
     robots = list(dict.fromkeys(robots))
     if not robots:
-        raise SecurityError("certs: name at least one robot (a scenario or --robot ID)")
+        raise SecurityError("name at least one robot (a scenario or --robot ID)")
     for robot in robots:
         try:
             check_run_id(robot)
         except ValueError:
-            raise SecurityError(f"certs: robot id {robot!r} is not a key segment") from None
+            raise SecurityError(f"robot id {robot!r} is not a key segment") from None
         if robot in RESERVED:
-            raise SecurityError(f"certs: robot id {robot!r} is reserved for the {robot} identity")
+            raise SecurityError(f"robot id {robot!r} is reserved for the {robot} identity")
     if not 1 <= days <= MAX_DAYS:
-        raise SecurityError(f"certs: --days must be between 1 and {MAX_DAYS}, got {days}")
+        raise SecurityError(f"--days must be between 1 and {MAX_DAYS}, got {days}")
     all_hosts = tuple(dict.fromkeys([*LOOPBACK_HOSTS, *(_check_host(h) for h in hosts)]))
     if root.exists() and not root.is_dir():
-        raise SecurityError(f"certs: {root} exists and is not a directory")
+        raise SecurityError(f"{root} exists and is not a directory")
     if root.is_dir() and any(root.iterdir()) and not force:
-        raise SecurityError(f"certs: {root} is not empty (pass --force to overwrite)")
+        raise SecurityError(f"{root} is not empty (pass --force to overwrite)")
     root.mkdir(parents=True, exist_ok=True)
 
     now = dt.datetime.now(dt.UTC)
@@ -230,7 +229,7 @@ def generate(
         cert = builder.sign(ca_key, hashes.SHA256())
         d = root / name
         if d.is_symlink():
-            raise SecurityError(f"certs: {d} is a symbolic link; remove it first")
+            raise SecurityError(f"{d} is a symbolic link; remove it first")
         d.mkdir(exist_ok=True)
         _write(d / CERT, cert.public_bytes(serialization.Encoding.PEM))
         _write_private(d / KEY, _pem_key(key))

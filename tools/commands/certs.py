@@ -58,7 +58,7 @@ def command(
     setup_logging(verbose)
 
     # A path the user named that cannot be written is bad input, not a failed run.
-    with exit_on_error(os_status=EXIT_BAD_INPUT):
+    with exit_on_error("certs: ", os_status=EXIT_BAD_INPUT):
         ids = list(robots)
         if scenario is not None:
             from platoon.protocol.scenario import load_scenario

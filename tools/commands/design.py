@@ -2,19 +2,20 @@
 
 from __future__ import annotations
 
-import json
 import sys
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 from rich.table import Table
 
-from platoon.agents.lmi import GainResult, design_from_spec
 from platoon.protocol.errors import DesignParameterError
 from platoon.protocol.scenario import parse_design
-from platoon.tools.commands.options import json_option, setup_logging, verbose_option
+from platoon.tools.commands.options import emit, json_option, setup_logging, verbose_option
 from platoon.tools.console import wide_console
 from platoon.tools.exits import EXIT_CHECKS_FAILED, exit_on_error
+
+if TYPE_CHECKING:
+    from platoon.agents.lmi import GainResult
 
 __all__ = ["command", "parse_gain", "print_design", "run_design"]
 
@@ -31,6 +32,9 @@ def run_design(
     delta_e: float | None,
     margin: float | None,
 ) -> GainResult:
+    # cvxpy takes about 0.6 s to import: only when a design is solved, not for --help.
+    from platoon.agents.lmi import design_from_spec
+
     """Run the design or verification the flags ask for.
 
     The flags form a design table exactly like a scenario's ``design`` table, validated by
@@ -155,7 +159,7 @@ def command(
         )
     data: dict[str, Any] = result.to_dict()
     if as_json:
-        click.echo(json.dumps(data))
+        emit(data, "", as_json=True)
     else:
         print_design(data)
     if verify is not None and not data["certificate"]["certified"]:

@@ -50,7 +50,7 @@ def command(
     """Export a session log (platoon record's MCAP file) as CSV files or as JSON MCAP."""
     setup_logging(verbose)
     target = out if out is not None else default_output(file, fmt)
-    with exit_on_error("export: ", interrupted="interrupted"):
+    with exit_on_error("export: ", path=target):
         check_output(file, target, fmt, force)  # before reading a large log
         src = Source.open(file)
         if not src.log.complete:

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import click
 
-from platoon.tools.commands.options import json_option, setup_logging, verbose_option
+from platoon.tools.commands.options import emit, json_option, setup_logging, verbose_option
 from platoon.tools.exits import exit_on_error
 
 __all__ = ["command"]
@@ -26,6 +25,6 @@ def command(file: Path, as_json: bool, verbose: bool) -> None:
     with exit_on_error():
         data = describe(file)
     if as_json:
-        click.echo(json.dumps(data))
+        emit(data, "", as_json=True)
     else:
         print_info(data)

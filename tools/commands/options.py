@@ -28,6 +28,7 @@ from platoon.tools.bus.endpoints import (
     DEFAULT_ENDPOINT,
     DEFAULT_SECURE_ENDPOINT,
 )
+from platoon.tools.console import json_safe
 
 __all__ = [
     "connect_option",
@@ -127,8 +128,6 @@ def emit(result: Any, line: str, *, as_json: bool) -> None:
     strict JSON.
     """
     if as_json:
-        from platoon.tools.runner import json_safe  # rich and the launcher: only if asked
-
         click.echo(json.dumps(json_safe(result), allow_nan=False))
     else:
         click.echo(line)

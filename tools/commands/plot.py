@@ -30,7 +30,7 @@ def command(file: Path, out: Path, as_json: bool, verbose: bool) -> None:
     from platoon.tools.report.plots import make_plots
 
     setup_logging(verbose)
-    with exit_on_error("plot: "):
+    with exit_on_error("plot: ", path=out):
         rec = load_run(open_log(file))
         traj = rec.trajectory()
         eta = {r: g.certificate.get("eta") for r, g in rec.gains.items()}

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
 import click
 
 from platoon.tools.commands.options import (
+    emit,
     json_option,
     out_option,
     override_options,
@@ -81,7 +81,7 @@ def command(
     bus; --in-process runs the reference loop in this process instead.
     """
     from platoon.tools.api import run
-    from platoon.tools.runner import json_safe, report
+    from platoon.tools.runner import report
 
     setup_logging(verbose)
 
@@ -105,7 +105,7 @@ def command(
             progress=not (quiet or as_json),
         )
     if as_json:
-        click.echo(json.dumps(json_safe(result.summary.data), allow_nan=False))
+        emit(result.summary.data, "", as_json=True)
         passed = result.passed
     else:
         passed = report(result.summary.data, result.out_dir, quiet)

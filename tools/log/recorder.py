@@ -11,9 +11,8 @@ restarted publisher (a new epoch), not a gap. The counts go into the ``platoon.r
 metadata and the ``--stats`` file.
 
 Crash safety: the writer finishes its chunk and flushes the file at least every
-:data:`platoon.tools.log.reader.FLUSH_INTERVAL_S`, so a SIGKILL loses at most that much; a clean
-stop
-(end of run, SIGINT, SIGTERM) writes the summary and index.
+:data:`platoon.tools.log.reader.FLUSH_INTERVAL_S`, so a SIGKILL loses at most that much;
+a clean stop (end of run, SIGINT, SIGTERM) writes the summary and index.
 """
 
 from __future__ import annotations
@@ -125,7 +124,7 @@ class _Recorder:
             "scenario": scenario.name,
             "seed": scenario.sim.seed,
             # Overrides the world ran with are in effect here: the attachment is the file
-            # as written, so a reader re-applies seed and noise_free (tools/logrun.py).
+            # as written, so a reader re-applies seed and noise_free (tools/log/session.py).
             "noise_free": scenario.sensors.is_noise_free,
             "dt": scenario.sim.dt,
             "robots": [r.id for r in scenario.robots],

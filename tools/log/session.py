@@ -1,8 +1,8 @@
 """A recorded run, rebuilt from its MCAP log alone: scenario, trajectory, events, gaps.
 
 Used by ``platoon info``, ``platoon plot``, regression replay and ``rerun``: everything
-they need is in the file (tools/logfile.py), so a log can be examined on a machine that
-never saw the run.
+they need is in the file (:mod:`platoon.tools.log.reader`), so a log can be examined on a
+machine that never saw the run.
 """
 
 from __future__ import annotations
