@@ -107,6 +107,7 @@ __all__ = [
     "follower_noise_bound",
     "gain_from_lyapunov",
     "robust_term_allowance",
+    "robust_term_allowance_at",
     "verify_gain",
 ]
 
@@ -1287,7 +1288,17 @@ def robust_term_allowance(P: Any, sigma: float, rho: float, delta_e: float) -> f
     if sigma == 0.0:
         return 0.0
     c = float(np.linalg.norm(B.T @ P_mat, 2)) * float(np.sqrt(delta_e))
-    return max(4.0 * sigma * c, sigma * (rho + c) ** 2 / (2.0 * rho))
+    return float(robust_term_allowance_at(sigma, rho, c))
+
+
+def robust_term_allowance_at(sigma: float, rho: float, c: Any) -> Any:
+    r"""``γ = max(4σc, σ(ρ + c)²/(2ρ))`` for a given ``c ≥ ‖BᵀPδ‖`` (scalar or array).
+
+    The formula of :func:`robust_term_allowance`, for callers that bound ``c`` step by step
+    (the verdict's sampled-data error, :mod:`platoon.tools.verdict.bounds`).
+    """
+    c = np.asarray(c, dtype=np.float64)
+    return np.maximum(4.0 * sigma * c, sigma * (rho + c) ** 2 / (2.0 * rho))
 
 
 def follower_noise_bound(

@@ -60,7 +60,9 @@ def recorded_case2(tmp_path_factory: pytest.TempPathFactory) -> Path:
             '\n[[fault]]\nlink = "cmd"\nrobot = "f2"\nkind = "drop"\np = 0.5\n'
             "start = 1.0\nend = 2.0\n"
         )
-    res = run_cli("run", str(scenario), "--out", str(tmp / "out"), "-q", "--no-plots")
+    res = run_cli(
+        "run", "--allow-not-verified", str(scenario), "--out", str(tmp / "out"), "-q", "--no-plots"
+    )
     assert res.returncode == 0, res.stderr
     assert (tmp / "out" / "session.mcap").is_file()
     return tmp / "out"

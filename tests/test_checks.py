@@ -1,11 +1,13 @@
-"""The guarantee checks can fail: tampered trajectories must be caught.
+"""The verdict's checks can fail, and a check that was not evaluated is never a pass.
 
-A check that cannot fail proves nothing; each test below takes a real run, breaks the
-property the check guards, and expects ``passed is False``.
+Each tamper test takes a real in-process run, breaks the property a check guards (some
+subtly, on leaders and on followers), and expects ``status == "failed"``; the verdict
+tests build the summaries that must come out NOT VERIFIED.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -13,30 +15,30 @@ import pytest
 from helpers import scenario
 
 from platoon.protocol.scenario import Scenario
+from platoon.protocol.trajectory import Trajectory
 from platoon.tools.inprocess import RunResult, run_in_process
-from platoon.tools.report.summary import DesignInfo, checks_for_robot
+from platoon.tools.report.summary import DesignInfo, evaluate_run
 from platoon.tools.runner import summarise_in_process
-
-
-def _short(scn: Scenario, duration: float) -> Scenario:
-    return scn.model_copy(update={"sim": scn.sim.model_copy(update={"duration": duration})})
-
-
-@pytest.fixture(scope="module")
-def case2_run() -> RunResult:
-    return run_in_process(_short(scenario("paper-5.2-formation-case2-printed"), 20.0))
+from platoon.tools.verdict import hypotheses
+from platoon.tools.verdict.checks import FAILED, NOT_EVALUATED, PASSED, Check, checks_for_robot
+from platoon.tools.verdict.verdict import MIN_COVERAGE, decide
 
 
 @pytest.fixture(scope="module")
-def case2_noise_free_run() -> RunResult:
+def case2() -> RunResult:
+    return run_in_process(scenario("paper-5.2-formation-case2-printed"))
+
+
+@pytest.fixture(scope="module")
+def case2_noise_free() -> RunResult:
     return run_in_process(
-        _short(scenario("paper-5.2-formation-case2-printed").with_overrides(noise_free=True), 20.0)
+        scenario("paper-5.2-formation-case2-printed").with_overrides(noise_free=True)
     )
 
 
 @pytest.fixture(scope="module")
-def case41_run() -> RunResult:
-    return run_in_process(_short(scenario("paper-4.1-single-designed"), 20.0))
+def case41() -> RunResult:
+    return run_in_process(scenario("paper-4.1-single-printed").with_overrides(noise_free=True))
 
 
 def _info(run: RunResult, robot: str) -> DesignInfo:
@@ -44,63 +46,140 @@ def _info(run: RunResult, robot: str) -> DesignInfo:
     return DesignInfo(method=c.method, K=c.K, P=c.P, certificate=c.certificate.to_dict())
 
 
-def _by_name(checks: list[Any], name: str) -> Any:
-    (found,) = [c for c in checks if c.name == name]
-    return found
+def _checks(run: RunResult, robot: str, traj: Trajectory | None = None) -> dict[str, Check]:
+    traj = traj or run.trajectory
+    hyp = hypotheses.evaluate(run.scenario, traj, robot)
+    found = checks_for_robot(run.scenario, traj, robot, _info(run, robot), hyp)
+    return {c.name: c for c in found}
 
 
-def test_feedback_bound_catches_a_large_feedback(case41_run: RunResult) -> None:
-    traj = case41_run.trajectory
-    ok = _by_name(
-        checks_for_robot(case41_run.scenario, traj, "leader", _info(case41_run, "leader")),
-        "feedback_bound",
+def _tampered(run: RunResult, robot: str, change: Any) -> Trajectory:
+    """A copy of the run's trajectory with ``change(error_of_robot, t)`` applied in place."""
+    traj = Trajectory(
+        **{f: getattr(run.trajectory, f) for f in run.trajectory.__dataclass_fields__}
     )
-    assert ok.passed is True
-    saved = traj.error.copy()
-    try:
-        traj.error[traj.ticks // 2, 0, :2] += 200.0  # ||K e|| jumps far above eta mid-run
-        bad = _by_name(
-            checks_for_robot(case41_run.scenario, traj, "leader", _info(case41_run, "leader")),
-            "feedback_bound",
-        )
-    finally:
-        traj.error[:] = saved
-    assert bad.passed is False and bad.value > bad.limit
+    traj.error = traj.error.copy()
+    change(traj.error[:, traj.column(robot), :], traj.t)
+    return traj
 
 
-def test_noise_bound_catches_a_steady_state_offset(case2_run: RunResult) -> None:
-    traj = case2_run.trajectory
-    info = _info(case2_run, "leader")
-    ok = _by_name(checks_for_robot(case2_run.scenario, traj, "leader", info), "noise_bound")
-    assert ok.passed is True
-    saved = traj.error.copy()
-    try:
-        traj.error[-5:, 0, 0] += 1.0
-        bad = _by_name(checks_for_robot(case2_run.scenario, traj, "leader", info), "noise_bound")
-    finally:
-        traj.error[:] = saved
-    assert bad.passed is False
+@pytest.mark.parametrize("robot", ["leader", "f1", "f2"])
+def test_untampered_checks_pass_with_their_limits(case2: RunResult, robot: str) -> None:
+    for c in _checks(case2, robot).values():
+        assert c.status == PASSED, c
+        if c.value is not None:
+            assert c.value <= c.limit
 
 
-def test_decay_catches_slow_convergence(case2_noise_free_run: RunResult) -> None:
-    run = case2_noise_free_run
-    traj = run.trajectory
-    info = _info(run, "leader")
-    ok = _by_name(checks_for_robot(run.scenario, traj, "leader", info), "decay")
-    assert ok.passed is True
-    saved = traj.error.copy()
-    try:
-        # Hold the error at its t0 value: no decay at all.
-        traj.error[1:, 0, :] = traj.error[1, 0, :]
-        bad = _by_name(checks_for_robot(run.scenario, traj, "leader", info), "decay")
-    finally:
-        traj.error[:] = saved
-    assert bad.passed is False
+def test_lyapunov_catches_a_slow_one_percent_per_second_growth(case41: RunResult) -> None:
+    # Far subtler than a jump: from t = 100 s the error grows by 1 %/s instead of decaying.
+    def grow(e: np.ndarray, t: np.ndarray) -> None:
+        k = int(np.searchsorted(t, 100.0))
+        e[k:] = e[k] * np.exp(0.01 * (t[k:] - t[k]))[:, None]
+
+    got = _checks(case41, "leader", _tampered(case41, "leader", grow))
+    assert got["lyapunov"].status == FAILED
+    assert 100.0 < got["lyapunov"].at < 110.0  # caught within 10 s, not at the end
+
+
+def test_frozen_error_is_caught_within_seconds_not_minutes(case41: RunResult) -> None:
+    def freeze(e: np.ndarray, t: np.ndarray) -> None:
+        k = int(np.searchsorted(t, 20.0))
+        e[k:] = e[k]
+
+    got = _checks(case41, "leader", _tampered(case41, "leader", freeze))
+    assert got["lyapunov"].status == FAILED and got["lyapunov"].at < 25.0
+    assert got["decay"].status == FAILED  # the looser sqrt(kappa) envelope catches it later
+
+
+@pytest.mark.parametrize("robot", ["leader", "f2"])
+def test_noise_bound_enforces_the_limit_it_reports(case2: RunResult, robot: str) -> None:
+    ok = _checks(case2, robot)["noise_bound"]
+    assert ok.status == PASSED and ok.value <= ok.limit
+
+    def push(e: np.ndarray, t: np.ndarray) -> None:
+        e[-50:, 0] += 1.5 * ok.limit  # outside the printed limit, whatever e was
+
+    bad = _checks(case2, robot, _tampered(case2, robot, push))["noise_bound"]
+    assert bad.status == FAILED and bad.value > bad.limit
+    # The limit enforced, and printed, is the certificate's noise bound plus the small
+    # sampled-data allowance (docs/verdicts.md).
+    cert = _info(case2, robot).certificate["noise_bound"]
+    assert cert <= bad.limit <= 1.1 * cert
+
+
+def test_error_times_300_over_the_last_30_percent_fails(case2: RunResult) -> None:
+    # Once passed (the noise bound was not enforced while "unsettled").
+    def scale(e: np.ndarray, t: np.ndarray) -> None:
+        e[int(0.7 * e.shape[0]) :] *= 300.0
+
+    for robot in ("leader", "f1", "f2"):
+        got = _checks(case2, robot, _tampered(case2, robot, scale))
+        assert got["noise_bound"].status == FAILED
+        assert got["noise_bound"].at == pytest.approx(0.7 * case2.scenario.sim.duration, abs=0.02)
+
+
+def test_follower_checks_cover_the_formation_change(case2_noise_free: RunResult) -> None:
+    # The offsets move until ~20 s; the checks start within the first seconds.
+    hyp = hypotheses.evaluate(case2_noise_free.scenario, case2_noise_free.trajectory, "f1")
+    assert hyp.windows[0].start * case2_noise_free.scenario.sim.dt < 5.0
+    assert _checks(case2_noise_free, "f1")["lyapunov"].status == PASSED
+
+    # ... and they do check it: an error that starts to grow by 30 %/s at t = 5 s (an
+    # unstable follower) is caught during the change. (A slower growth hides in the
+    # boundary layer's residual ball until it leaves it: docs/verdicts.md.)
+    def lag(e: np.ndarray, t: np.ndarray) -> None:
+        k = int(np.searchsorted(t, 5.0))
+        e[k:] *= np.exp(0.3 * (t[k:] - t[k]))[:, None]
+
+    bad = _checks(case2_noise_free, "f1", _tampered(case2_noise_free, "f1", lag))["lyapunov"]
+    assert bad.status == FAILED and bad.at < 20.0, bad
+
+
+def test_one_saturated_tick_near_the_end_splits_a_window_not_the_verdict(case41: RunResult) -> None:
+    traj = Trajectory(
+        **{f: getattr(case41.trajectory, f) for f in case41.trajectory.__dataclass_fields__}
+    )
+    traj.requested = traj.requested.copy()
+    k = traj.ticks - 10
+    traj.requested[k, 0, 1] = traj.cmd[k, 0, 1] + 1.0  # the world clipped this tick's omega
+    before = hypotheses.evaluate(case41.scenario, case41.trajectory, "leader")
+    after = hypotheses.evaluate(case41.scenario, traj, "leader")
+    assert len(after.windows) == len(before.windows) + 1
+    assert after.failed["no_saturation"] == before.failed["no_saturation"] + 1
+    assert all(c.status == PASSED for c in _checks(case41, "leader", traj).values())
+
+
+def test_input_bound_catches_an_input_above_eta_plus_sigma() -> None:
+    run = run_in_process(
+        scenario("paper-5.1-formation-case1-printed").with_overrides(noise_free=True)
+    )
+    ok = _checks(run, "f1")["input_bound"]
+    assert ok.status == PASSED
+    traj = Trajectory(
+        **{f: getattr(run.trajectory, f) for f in run.trajectory.__dataclass_fields__}
+    )
+    traj.accel = traj.accel.copy()
+    traj.accel[15000, traj.column("f1"), 0] += 1.1 * ok.limit
+    bad = _checks(run, "f1", traj)["input_bound"]
+    assert bad.status == FAILED and math.isclose(bad.at, 150.0)
+
+
+def test_gain_without_alpha_is_not_verified_never_passed() -> None:
+    scn = scenario("paper-5.2-formation-case2-printed")
+    robots = tuple(
+        r.model_copy(update={"design": r.design.model_copy(update={"alpha": None, "b": None})})
+        for r in scn.robots
+    )
+    summary = summarise_in_process(run_in_process(scn.model_copy(update={"robots": robots})))
+    assert summary["verdict"] == "NOT VERIFIED" and summary["passed"] is False
+    assert summary["checks"] == []
+    assert all("claims no guarantee" in why for why in summary["not_verified"])
 
 
 def test_uncertified_gain_fails_the_run() -> None:
     # The §5.2 gain with Theorem 2's parameters does not certify (theory.md §5).
-    scn = _short(scenario("paper-5.2-formation-case2-printed"), 2.0)
+    scn = scenario("paper-5.2-formation-case2-printed")
     robots = tuple(
         r.model_copy(
             update={
@@ -112,14 +191,63 @@ def test_uncertified_gain_fails_the_run() -> None:
         for r in scn.robots
     )
     summary = summarise_in_process(run_in_process(scn.model_copy(update={"robots": robots})))
-    assert summary["passed"] is False
+    assert summary["verdict"] == "FAILED"
     assert "gain_certified:leader" in summary["failed_checks"]
 
 
-def test_assumption2_reports_violation_without_failing(case2_run: RunResult) -> None:
-    summary = summarise_in_process(case2_run)
-    a2 = [c for c in summary["checks"] if c["name"] == "assumption2"]
-    assert a2 and all(c["kind"] == "assumption" for c in a2)
-    # The leader accelerates from rest far harder than sigma = 0.05 at the start.
-    assert any(c["passed"] is False for c in a2)
-    assert np.isfinite([c["value"] for c in a2]).all()
+def test_odometry_noise_voids_every_window(case2: RunResult) -> None:
+    scn: Scenario = case2.scenario
+    noisy = scn.model_copy(
+        update={
+            "sensors": scn.sensors.model_copy(
+                update={
+                    "heading": scn.sensors.heading.model_copy(
+                        update={"dist": "normal", "std": 1e-4}
+                    )
+                }
+            )
+        }
+    )
+    designs = {r.id: _info(case2, r.id) for r in scn.robots}
+    checks, verdict, hyps = evaluate_run(noisy, case2.trajectory, designs)
+    assert verdict["verdict"] == "NOT VERIFIED"
+    assert all(c.status == NOT_EVALUATED for c in checks if c.name != "gain_certified")
+    assert all(h.coverage == 0.0 for h in hyps.values())
+    assert any("odometry failed on 100.0% of the run" in why for why in verdict["not_verified"])
+
+
+def _c(status: str, coverage: float = 1.0) -> Check:
+    return Check("lyapunov", "r", status, None, None, coverage, "why")
+
+
+@pytest.mark.parametrize(
+    ("checks", "claims", "expected"),
+    [
+        ([_c(PASSED)], {"r": None}, "PASSED"),
+        ([_c(PASSED), _c(FAILED)], {"r": None}, "FAILED"),
+        ([_c(PASSED), _c(NOT_EVALUATED, 0.0)], {"r": None}, "NOT VERIFIED"),
+        ([_c(FAILED), _c(NOT_EVALUATED, 0.0)], {"r": None}, "FAILED"),
+        ([_c(PASSED, MIN_COVERAGE / 2)], {"r": None}, "NOT VERIFIED"),
+        ([_c(PASSED, MIN_COVERAGE)], {"r": None}, "PASSED"),
+        ([_c(PASSED)], {"r": None, "s": "claims nothing"}, "NOT VERIFIED"),
+        ([], {"r": "claims nothing"}, "NOT VERIFIED"),
+        ([], {}, "NOT VERIFIED"),
+    ],
+)
+def test_verdict_rules(checks: list[Check], claims: dict[str, str | None], expected: str) -> None:
+    v = decide(checks, claims)
+    assert v.status == expected
+    if v.status == "NOT VERIFIED":
+        assert v.reasons  # NOT VERIFIED always says why
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_windows_are_the_maximal_runs_of_true(seed: int) -> None:
+    ok = np.random.default_rng(seed).random(200) < 0.8
+    got = hypotheses.windows_of(ok)
+    rebuilt = np.zeros_like(ok)
+    for w in got:
+        assert w.steps > 0
+        rebuilt[w.start : w.end] = True
+        assert (w.start == 0 or not ok[w.start - 1]) and (w.end == ok.size or not ok[w.end])
+    assert np.array_equal(rebuilt, ok)

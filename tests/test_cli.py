@@ -29,9 +29,9 @@ def _short_case2(tmp_path: Path, duration: float = 3.0) -> Path:
 
 def test_run_in_process_writes_summary_trajectory_and_plots(tmp_path: Path) -> None:
     out = tmp_path / "out"
-    res = run_cli("run", str(_short_case2(tmp_path)), "--in-process", "--out", str(out))
+    res = run_cli("run", str(CASE2), "--in-process", "--out", str(out))
     assert res.returncode == 0, res.stderr
-    assert "PASSED" in res.stdout
+    assert "\nPASSED: 12 of 12 guarantee checks evaluated, 12 held;" in res.stdout
     summary = json.loads((out / "summary.json").read_text())
     assert summary["mode"] == "in-process" and summary["passed"] is True
     with np.load(out / "trajectory.npz") as z:
@@ -51,7 +51,14 @@ def test_a_robot_never_under_control_is_named_even_when_the_run_passes(tmp_path:
     path = _short_case2(tmp_path)
     path.write_text(path.read_text() + '\n[[fault]]\nrobot = "f2"\nkind = "kill"\nstart = 0.0\n')
     res = run_cli(
-        "run", str(path), "--in-process", "-q", "--no-plots", "--out", str(tmp_path / "o")
+        "run",
+        "--allow-not-verified",
+        str(path),
+        "--in-process",
+        "-q",
+        "--no-plots",
+        "--out",
+        str(tmp_path / "o"),
     )
     warnings = [ln for ln in res.stdout.splitlines() if ln.startswith("WARNING:")]
     assert len(warnings) == 1 and warnings[0].startswith("WARNING: f2 never applied"), res.stdout
@@ -61,6 +68,7 @@ def test_a_robot_never_under_control_is_named_even_when_the_run_passes(tmp_path:
     # Without the fault, no warning.
     clean = run_cli(
         "run",
+        "--allow-not-verified",
         str(_short_case2(tmp_path)),
         "--in-process",
         "-q",
@@ -75,6 +83,7 @@ def test_run_seed_override_is_recorded(tmp_path: Path) -> None:
     out = tmp_path / "out"
     res = run_cli(
         "run",
+        "--allow-not-verified",
         str(_short_case2(tmp_path, 0.5)),
         "--in-process",
         "--out",
@@ -97,12 +106,21 @@ def test_failed_check_sets_exit_status_unless_allowed(tmp_path: Path) -> None:
     path = tmp_path / "uncertified.toml"
     path.write_text(text)
     res = run_cli(
-        "run", str(path), "--in-process", "--out", str(tmp_path / "a"), "--no-plots", "-q"
+        "run",
+        "--allow-not-verified",
+        str(path),
+        "--in-process",
+        "--out",
+        str(tmp_path / "a"),
+        "--no-plots",
+        "-q",
     )
-    assert res.returncode == 1
-    assert "FAILED" in res.stdout
+    assert res.returncode == 1  # --allow-not-verified never lets FAILED through
+    assert res.stdout.startswith("FAILED: ")
+    assert "  failed: gain_certified:leader" in res.stdout
     res = run_cli(
         "run",
+        "--allow-not-verified",
         str(path),
         "--in-process",
         "--out",
@@ -112,6 +130,28 @@ def test_failed_check_sets_exit_status_unless_allowed(tmp_path: Path) -> None:
         "--allow-failed-checks",
     )
     assert res.returncode == 0
+
+
+def test_not_verified_has_its_own_exit_status_and_flag(tmp_path: Path) -> None:
+    # 2 s of case 2: the followers' windows have barely begun and the noise level sets are
+    # not reached, so the claims cannot be evaluated on enough of the run.
+    path = _short_case2(tmp_path, 2.0)
+    res = run_cli("run", str(path), "--in-process", "--no-plots", "-q", "-o", str(tmp_path / "a"))
+    assert res.returncode == 8, res.stdout + res.stderr
+    lines = res.stdout.splitlines()
+    assert lines[0].startswith("NOT VERIFIED: ")
+    assert any(
+        ln.startswith("  not verified: noise_bound:leader not evaluated: V never entered")
+        for ln in lines
+    )
+    summary = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert summary["verdict"] == "NOT VERIFIED" and summary["passed"] is False
+    assert summary["not_verified"] and summary["failed_checks"] == []
+    for flag in ("--allow-not-verified", "--allow-failed-checks"):
+        res = run_cli(
+            "run", str(path), "--in-process", "--no-plots", "-q", "-o", str(tmp_path / "b"), flag
+        )
+        assert res.returncode == 0, flag
 
 
 @pytest.mark.parametrize(
@@ -126,14 +166,16 @@ def test_failed_check_sets_exit_status_unless_allowed(tmp_path: Path) -> None:
 def test_bad_scenario_is_one_line_exit_2(tmp_path: Path, mutation, expected: str) -> None:
     path = tmp_path / "bad.toml"
     path.write_text(mutation(CASE2.read_text()))
-    res = run_cli("run", str(path), "--in-process", "--out", str(tmp_path / "o"))
+    res = run_cli(
+        "run", "--allow-not-verified", str(path), "--in-process", "--out", str(tmp_path / "o")
+    )
     assert res.returncode == 2
     line = _one_line_error(res.stderr)
     assert "bad.toml" in line and expected.lower() in line.lower()
 
 
 def test_missing_scenario_file(tmp_path: Path) -> None:
-    res = run_cli("run", str(tmp_path / "nope.toml"), "--in-process")
+    res = run_cli("run", "--allow-not-verified", str(tmp_path / "nope.toml"), "--in-process")
     assert res.returncode == 2
     assert "nope.toml" in _one_line_error(res.stderr)
 
@@ -146,7 +188,9 @@ def test_infeasible_design_in_scenario_names_robot(tmp_path: Path) -> None:
     text = text.replace(f'method = "gain", {gain}', infeasible, 1)
     path = tmp_path / "infeasible.toml"
     path.write_text(text)
-    res = run_cli("run", str(path), "--in-process", "--out", str(tmp_path / "o"))
+    res = run_cli(
+        "run", "--allow-not-verified", str(path), "--in-process", "--out", str(tmp_path / "o")
+    )
     assert res.returncode == 3
     line = _one_line_error(res.stderr)
     assert "leader" in line and "eta" in line

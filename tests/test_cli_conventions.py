@@ -12,11 +12,11 @@ from helpers import run_cli, short_scenario
 from platoon.tools.cli import COMMANDS, cli
 
 #: Verbs that write a file or a directory, so take ``-o/--out``.
-WRITERS = {"run", "world", "record", "plot", "rerun", "export", "sweep", "bench"}
+WRITERS = {"run", "world", "record", "plot", "rerun", "export", "sweep", "bench", "check"}
 #: Verbs that serve a bus until the run ends: they report as status lines, not a result.
 SERVERS = {"world", "agent"}
 #: Verbs whose output is more than one final line (tables, lists), so ``-q`` means something.
-VERBOSE_OUTPUT = {"run", "rerun", "sweep", "bench"}
+VERBOSE_OUTPUT = {"run", "rerun", "sweep", "bench", "check"}
 
 
 def _options(verb: str) -> dict[str, click.Option]:
@@ -41,7 +41,16 @@ def test_every_verb_follows_the_convention(verb: str) -> None:
 def test_run_json_is_one_object_with_the_summary(tmp_path: Path) -> None:
     path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 2.0)
     out = tmp_path / "o"
-    res = run_cli("run", str(path), "--in-process", "--no-plots", "-o", str(out), "--json")
+    res = run_cli(
+        "run",
+        "--allow-not-verified",
+        str(path),
+        "--in-process",
+        "--no-plots",
+        "-o",
+        str(out),
+        "--json",
+    )
     assert res.returncode == 0, res.stderr
     (line,) = res.stdout.splitlines()
     summary = json.loads(line)

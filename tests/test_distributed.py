@@ -53,7 +53,7 @@ def test_lockstep_is_bit_identical_to_in_process(
 ) -> None:
     path = short_scenario(tmp_path, name, duration)
     out = tmp_path / "dist"
-    res = run_cli("run", str(path), "--out", str(out), "--no-plots", "-q")
+    res = run_cli("run", "--allow-not-verified", str(path), "--out", str(out), "--no-plots", "-q")
     assert res.returncode == 0, res.stderr
     dist = json.loads((out / "summary.json").read_text())
     assert dist["mode"] == "distributed"
@@ -81,6 +81,7 @@ def test_realtime_paces_at_100_hz_with_three_robots(tmp_path: Path) -> None:
     out = tmp_path / "rt"
     res = run_cli(
         "run",
+        "--allow-not-verified",
         str(path),
         "--out",
         str(out),
@@ -116,7 +117,9 @@ def test_agent_that_fails_to_start_is_named(tmp_path: Path) -> None:
     )
     text = text.replace('method = "gain", method = "input-bound"', 'method = "input-bound"')
     path.write_text(text)
-    res = run_cli("run", str(path), "--out", str(tmp_path / "o"), "--no-plots", "-q")
+    res = run_cli(
+        "run", "--allow-not-verified", str(path), "--out", str(tmp_path / "o"), "--no-plots", "-q"
+    )
     assert res.returncode == 3, res.stderr
     lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "Traceback" not in res.stderr
@@ -233,7 +236,15 @@ def test_two_runs_side_by_side(tmp_path: Path) -> None:
     path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 2.0)
     procs = [
         subprocess.Popen(
-            platoon_argv("run", str(path), "--out", str(tmp_path / f"r{i}"), "--no-plots", "-q"),
+            platoon_argv(
+                "run",
+                "--allow-not-verified",
+                str(path),
+                "--out",
+                str(tmp_path / f"r{i}"),
+                "--no-plots",
+                "-q",
+            ),
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
@@ -262,6 +273,7 @@ def test_sigterm_to_the_launcher_stops_every_child(tmp_path: Path) -> None:
     launcher = Child(
         platoon_argv(
             "run",
+            "--allow-not-verified",
             str(path),
             "--out",
             str(tmp_path / "o"),
@@ -311,7 +323,16 @@ def test_overrides_reach_the_agents_and_match_in_process(tmp_path: Path) -> None
     path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 5.0)
     out = tmp_path / "o"
     res = run_cli(
-        "run", str(path), "--out", str(out), "--no-plots", "-q", "--seed", "11", "--noise-free"
+        "run",
+        "--allow-not-verified",
+        str(path),
+        "--out",
+        str(out),
+        "--no-plots",
+        "-q",
+        "--seed",
+        "11",
+        "--noise-free",
     )
     assert res.returncode == 0, res.stderr
     ref = run_in_process(load_scenario(path).with_overrides(seed=11, noise_free=True)).trajectory

@@ -34,7 +34,7 @@ def _scenario(tmp_path: Path, tables: str, duration: float) -> Path:
 def test_every_link_fault_in_lockstep_is_bit_identical_and_recorded(tmp_path: Path) -> None:
     path = _scenario(tmp_path, ALL_LINK_FAULTS, 3.0)
     out = tmp_path / "out"
-    res = run_cli("run", str(path), "--out", str(out), "--no-plots", "-q")
+    res = run_cli("run", "--allow-not-verified", str(path), "--out", str(out), "--no-plots", "-q")
     assert res.returncode == 0, res.stderr
     ref = run_in_process(load_scenario(path))
     got = Trajectory.load(out / "trajectory.npz")
@@ -67,7 +67,7 @@ def test_kill_restart_and_freeze_in_lockstep_match_the_reference(tmp_path: Path)
     )
     path = _scenario(tmp_path, tables, 3.0)
     out = tmp_path / "out"
-    res = run_cli("run", str(path), "--out", str(out), "--no-plots", "-q")
+    res = run_cli("run", "--allow-not-verified", str(path), "--out", str(out), "--no-plots", "-q")
     assert res.returncode == 0, res.stderr
     got = Trajectory.load(out / "trajectory.npz")
     assert got.equal(run_in_process(load_scenario(path)).trajectory)
@@ -212,6 +212,7 @@ def test_loss_policy_flags_act_the_same_in_both_modes(tmp_path: Path) -> None:
         outs[mode] = tmp_path / mode
         extra = ("--in-process",) if mode == "in-process" else ("--no-record",)
         args = ("run", str(path), "--out", str(outs[mode]), "--no-plots", "-q", "--hold", "0.02")
+        args += ("--allow-not-verified",)
         res = run_cli(*args, *extra)
         assert res.returncode == 0, res.stderr
     a = Trajectory.load(outs["in-process"] / "trajectory.npz")
@@ -220,6 +221,7 @@ def test_loss_policy_flags_act_the_same_in_both_modes(tmp_path: Path) -> None:
     assert (a.fallback[:, 1] == FALLBACK_BRAKE).any()  # 3 ticks of hold, then brakes
     res = run_cli(
         "run",
+        "--allow-not-verified",
         str(path),
         "--in-process",
         "--policy",

@@ -94,6 +94,7 @@ def test_malformed_messages_on_the_worlds_keys_are_counted_and_change_nothing(
     run = Child(
         platoon_argv(
             "run",
+            "--allow-not-verified",
             str(path),
             "--out",
             str(out),

@@ -40,6 +40,7 @@ def test_killing_a_child_at_a_random_moment_leaves_nothing_behind(
     launcher = Child(
         platoon_argv(
             "run",
+            "--allow-not-verified",
             str(path),
             "--out",
             str(tmp_path / "o"),

@@ -40,7 +40,7 @@ def case2_log(recorded_case2: Path) -> Path:
 def test_recorded_counts_equal_published_counts(tmp_path: Path, name: str, duration: float) -> None:
     path = short_scenario(tmp_path, name, duration)
     out = tmp_path / "out"
-    res = run_cli("run", str(path), "--out", str(out), "-q", "--no-plots")
+    res = run_cli("run", "--allow-not-verified", str(path), "--out", str(out), "-q", "--no-plots")
     assert res.returncode == 0, res.stderr
     summary = json.loads((out / "summary.json").read_text())
     bus = summary["bus"]

@@ -24,50 +24,64 @@ def _check(summary: dict[str, Any], name: str, robot: str) -> dict[str, Any]:
     return found[0]
 
 
-def _no_failed_guarantee(summary: dict[str, Any]) -> None:
-    failed = [c for c in summary["checks"] if c["kind"] == "guarantee" and c["passed"] is False]
-    assert not failed, failed
-    assert summary["passed"]
+def _passed(summary: dict[str, Any]) -> None:
+    assert summary["verdict"] == "PASSED", (summary["failed_checks"], summary["not_verified"])
+    assert summary["passed"] and not summary["failed_checks"] and not summary["not_verified"]
+    for c in summary["checks"]:
+        assert c["status"] == "passed", c
+        if c["value"] is not None:
+            assert c["value"] <= c["limit"], c
 
 
-# (scenario, noise-free?, checks that must apply and pass)
+# (scenario, noise-free?, checks that must be among those evaluated, with their coverage)
 PAPER_CASES = [
     pytest.param(
         "paper-4.1-single-printed",
         False,
-        [("gain_certified", "leader"), ("feedback_bound", "leader")],
+        [
+            ("gain_certified", "leader"),
+            ("lyapunov", "leader"),
+            ("feedback_bound", "leader"),
+            ("input_bound", "leader"),
+        ],
         marks=pytest.mark.long,
     ),
     pytest.param(
         "paper-4.1-single-designed",
         True,
-        [("feedback_bound", "leader"), ("decay", "leader")],
+        [("lyapunov", "leader"), ("decay", "leader"), ("feedback_bound", "leader")],
         marks=pytest.mark.long,
     ),
     pytest.param(
         "paper-5.1-formation-case1-printed",
         False,
-        [("feedback_bound", "leader"), ("gain_certified", "f1")],
+        [("lyapunov", "f1"), ("feedback_bound", "f1"), ("input_bound", "f1")],
         marks=pytest.mark.long,
     ),
     pytest.param(
         "paper-5.1-formation-case1-designed",
         True,
-        [("feedback_bound", "leader"), ("decay", "leader")],
+        [("lyapunov", "f1"), ("decay", "f1"), ("input_bound", "f1")],
         marks=pytest.mark.long,
     ),
     pytest.param(
         "paper-5.2-formation-case2-printed",
         False,
-        [("noise_bound", "leader"), ("noise_bound", "f1"), ("noise_bound", "f2")],
+        [
+            ("noise_bound", "leader"),
+            ("noise_bound", "f1"),
+            ("noise_bound", "f2"),
+            ("lyapunov", "f2"),
+        ],
     ),
-    pytest.param("paper-5.2-formation-case2-printed", True, [("decay", "leader")]),
+    pytest.param("paper-5.2-formation-case2-printed", True, [("lyapunov", "f2")]),
     pytest.param(
         "paper-5.2-formation-case2-designed",
         False,
         [("noise_bound", "leader"), ("noise_bound", "f1"), ("noise_bound", "f2")],
     ),
-    pytest.param("paper-5.2-formation-case2-designed", True, [("decay", "leader")]),
+    pytest.param("paper-5.2-formation-case2-designed", True, [("lyapunov", "f2")]),
+    pytest.param("chain-10-lemniscate", False, [("noise_bound", "f9"), ("lyapunov", "f9")]),
 ]
 
 
@@ -77,26 +91,46 @@ def test_paper_guarantees_hold_in_closed_loop(
 ) -> None:
     scn = scenario(name).with_overrides(noise_free=noise_free)
     summary = _summary(scn)
-    _no_failed_guarantee(summary)
+    _passed(summary)
     for check_name, robot in expected:
         c = _check(summary, check_name, robot)
-        assert c["passed"] is True, c
-        if c["limit"] is not None and c["value"] is not None:
-            assert c["value"] <= c["limit"]
+        assert c["coverage"] >= 0.5, c
+    # Followers are checked through the formation change, not only after it (the offsets
+    # of §5.1 and §5.2 move for about 20 s).
+    for rid, r in summary["robots"].items():
+        if r["role"] == "follower":
+            assert r["hypotheses"]["windows"][0][0] < 10.0, (rid, r["hypotheses"])
 
 
 @pytest.mark.long
-def test_follower_decay_with_offset_feedforward() -> None:
-    # With feed-forward the offset term phi vanishes, so Theorem 4 applies to f1 too.
+def test_follower_checks_with_offset_feedforward() -> None:
+    # With feed-forward the offset term phi vanishes from the bound.
     base = scenario("paper-5.1-formation-case1-designed").with_overrides(noise_free=True)
     robots = tuple(
         r.model_copy(update={"feedforward": True}) if not r.is_leader else r for r in base.robots
     )
     scn = base.model_copy(update={"robots": robots})
     summary = _summary(scn)
-    _no_failed_guarantee(summary)
-    assert _check(summary, "decay", "f1")["passed"] is True
-    assert _check(summary, "assumption2", "f1")["passed"] is True
+    _passed(summary)
+    assert "offset term" not in _check(summary, "lyapunov", "f1")["note"]
+    assert summary["robots"]["f1"]["assumption2"]["held_fraction"] > 0.9
+
+
+def test_chain_at_the_papers_sigma_is_not_verified_and_its_errors_grow() -> None:
+    # sigma = 0.05 (the paper's): Assumption 2 fails for most of the run down the chain.
+    base = scenario("chain-10-lemniscate")
+    robots = tuple(
+        r if r.is_leader else r.model_copy(update={"sigma": 0.05, "rho": 0.001})
+        for r in base.robots
+    )
+    summary = _summary(base.model_copy(update={"robots": robots}))
+    assert summary["verdict"] == "NOT VERIFIED", summary["failed_checks"]
+    assert any(
+        "assumption2" in why or "evaluated on only" in why for why in summary["not_verified"]
+    )
+    links = summary["string"]["links"]
+    assert [ln["robot"] for ln in links] == [f"f{i}" for i in range(1, 10)]
+    assert links[-1]["peak_error"] > 2.0 * links[0]["peak_error"]
 
 
 def _short(scn: Scenario, duration: float) -> Scenario:

@@ -405,6 +405,7 @@ def test_a_secure_run_is_bit_identical_and_a_forger_with_f1s_credentials_changes
     run = Child(
         platoon_argv(
             "run",
+            "--allow-not-verified",
             str(path),
             "--out",
             str(out),

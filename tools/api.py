@@ -32,6 +32,7 @@ from platoon.tools.launch.launcher import LaunchOptions
 from platoon.tools.log.reader import LogFile
 from platoon.tools.log.reader import open_log as _open_log
 from platoon.tools.log.session import RecordedRun, load_run
+from platoon.tools.console import json_safe
 from platoon.tools.runner import execute
 
 __all__ = [
@@ -50,14 +51,21 @@ PathLike = str | os.PathLike[str]
 
 
 class Check(msgspec.Struct, frozen=True, kw_only=True):
-    """One check of the theory's guarantees or assumptions (docs/outputs.md)."""
+    """One check of a guarantee of the theory (docs/verdicts.md).
+
+    ``status`` is ``"passed"``, ``"failed"`` or ``"not evaluated"``; ``value ≤ limit`` is
+    what was enforced, on ``coverage`` of the run's steps; ``at`` is the sim time of the
+    first violation.
+    """
 
     name: str
-    robot: str | None
-    kind: str
+    robot: str
+    status: str
     passed: bool | None
     value: float | None
     limit: float | None
+    coverage: float
+    at: float | None
     note: str
 
 
@@ -84,6 +92,8 @@ class RobotSummary(msgspec.Struct, frozen=True, kw_only=True):
     held_ticks: int
     braked_ticks: int
     max_command_age_ticks: int
+    assumption2: dict[str, Any] | None
+    hypotheses: dict[str, Any]
 
 
 class Summary(msgspec.Struct, frozen=True, kw_only=True):
@@ -102,10 +112,13 @@ class Summary(msgspec.Struct, frozen=True, kw_only=True):
     sim_time: float
     wall_time: float
     noise_free: bool
+    verdict: str
     passed: bool
     robots: dict[str, RobotSummary]
     checks: list[Check]
-    failed_checks: list[Any]
+    failed_checks: list[str]
+    not_verified: list[str]
+    string: dict[str, Any] | None
     data: dict[str, Any] = msgspec.field(default_factory=dict)
 
     @classmethod
@@ -140,8 +153,13 @@ class RunResult:
 
     @property
     def passed(self) -> bool:
-        """Whether every guarantee check that applied held."""
+        """Whether the verdict is PASSED (docs/verdicts.md)."""
         return self.summary.passed
+
+    @property
+    def verdict(self) -> str:
+        """``"PASSED"``, ``"FAILED"`` or ``"NOT VERIFIED"`` (docs/verdicts.md)."""
+        return self.summary.verdict
 
     @property
     def log(self) -> Path | None:
@@ -332,6 +350,16 @@ class LogSession:
     def trajectory(self) -> Trajectory:
         """The true states and the applied and requested commands, per tick."""
         return self.recorded.trajectory()
+
+    def check(self) -> Summary:
+        """The run's metrics, checks and verdict, recomputed from the log alone.
+
+        What ``platoon check FILE`` prints (docs/verdicts.md); for a run made by
+        ``platoon run`` its checks and verdict equal the run's own.
+        """
+        from platoon.tools.log.check import summarise_log
+
+        return Summary.from_dict(json_safe(summarise_log(self.recorded)))
 
 
 def open_log(path: PathLike) -> LogSession:

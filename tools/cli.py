@@ -25,6 +25,7 @@ __all__ = ["cli", "main"]
 COMMANDS: dict[str, str] = {
     "agent": "agent",
     "bench": "bench",
+    "check": "check",
     "certs": "certs",
     "design": "design",
     "export": "export",

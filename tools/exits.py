@@ -4,15 +4,17 @@ Every error a user can cause ends as one line on stderr and a documented exit st
 (docs/cli.md), never a traceback:
 
 ====  ==========================================================
-0     success; every guarantee check passed
-1     a guarantee check failed (``run``), a gain did not certify (``design --verify-gain``),
-      a regression or rerun found a difference
+0     success; the verdict is PASSED (``run``, ``check``)
+1     the verdict is FAILED (``run``, ``check``), a gain did not certify
+      (``design --verify-gain``), a regression or rerun found a difference
 2     bad input: a bad scenario file, flag or value
 3     an LMI design is infeasible or its solver failed
 4     the run itself failed (a step-contract violation, the abort policy, a failed child)
 5     start-up timed out (the message names the missing agents), or no world answered
 6     the bus could not be opened (port in use, endpoint unreachable)
 7     an agent lost its world before the end of the run
+8     the verdict is NOT VERIFIED (``run``, ``check``): a claimed guarantee could not be
+      evaluated, or a robot claims none
 130   interrupted (Ctrl-C or SIGTERM); every child process has been stopped
 ====  ==========================================================
 
@@ -44,6 +46,7 @@ __all__ = [
     "EXIT_CHECKS_FAILED",
     "EXIT_DESIGN",
     "EXIT_INTERRUPTED",
+    "EXIT_NOT_VERIFIED",
     "EXIT_OK",
     "EXIT_RUNTIME",
     "EXIT_TIMEOUT",
@@ -51,6 +54,7 @@ __all__ = [
     "exit_on_error",
     "exit_status",
     "fail",
+    "verdict_exit",
     "zenoh_message",
 ]
 
@@ -62,7 +66,22 @@ EXIT_RUNTIME: Final[int] = 4
 EXIT_TIMEOUT: Final[int] = 5
 EXIT_BUS: Final[int] = 6
 EXIT_WORLD_LOST: Final[int] = 7
+EXIT_NOT_VERIFIED: Final[int] = 8
 EXIT_INTERRUPTED: Final[int] = 130
+
+
+def verdict_exit(verdict: str, *, allow_failed: bool, allow_not_verified: bool) -> int:
+    """The exit status of a verdict: 0, :data:`EXIT_CHECKS_FAILED` or :data:`EXIT_NOT_VERIFIED`.
+
+    ``allow_failed`` (``--allow-failed-checks``) accepts every verdict;
+    ``allow_not_verified`` (``--allow-not-verified``) accepts NOT VERIFIED only.
+    """
+    if verdict == "PASSED" or allow_failed:
+        return EXIT_OK
+    if verdict == "NOT VERIFIED":
+        return EXIT_OK if allow_not_verified else EXIT_NOT_VERIFIED
+    return EXIT_CHECKS_FAILED
+
 
 #: A row of the table: the exception class and its status (or a function of the exception).
 _Row = tuple[type[BaseException], int | Callable[[BaseException], int]]

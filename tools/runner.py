@@ -22,7 +22,14 @@ from platoon.tools.launch.launcher import launch as launch_run
 if TYPE_CHECKING:
     from platoon.tools.inprocess import RunResult
 
-__all__ = ["RunOutputs", "execute", "report", "summarise_in_process", "write_outputs"]
+__all__ = [
+    "RunOutputs",
+    "execute",
+    "report",
+    "summarise_in_process",
+    "verdict_lines",
+    "write_outputs",
+]
 
 
 def summarise_in_process(result: RunResult) -> dict[str, Any]:
@@ -79,11 +86,18 @@ def _fmt(x: Any) -> str:
     return str(x)
 
 
+_RESULT = {
+    "passed": "[green]pass[/]",
+    "failed": "[red]FAIL[/]",
+    "not evaluated": "[yellow]not evaluated[/]",
+}
+
+
 def print_summary(summary: dict[str, Any], console: Console) -> None:
     """Print the per-robot metrics and the checks as tables."""
     robots = Table(
         title=f"{summary['scenario']} — seed {summary['seed']}, {summary['ticks']} ticks, "
-        f"{summary['wall_time']:.2f} s wall"
+        + (f"{summary['wall_time']:.2f} s wall" if summary["mode"] != "log" else "from its log")
     )
     for col in (
         "robot",
@@ -114,18 +128,36 @@ def print_summary(summary: dict[str, Any], console: Console) -> None:
         )
     console.print(robots)
     checks = Table(title="checks")
-    for col in ("check", "robot", "kind", "result", "value", "limit", "note"):
+    for col in ("check", "robot", "result", "value", "limit", "coverage", "note"):
         checks.add_column(col)
     for c in summary["checks"]:
-        verdict = {True: "[green]pass[/]", False: "[red]FAIL[/]", None: "[yellow]n/a[/]"}[
-            c["passed"]
-        ]
-        if c["kind"] == "assumption" and c["passed"] is False:
-            verdict = "[yellow]violated[/]"
+        result = _RESULT[c["status"]]
         checks.add_row(
-            c["name"], c["robot"], c["kind"], verdict, _fmt(c["value"]), _fmt(c["limit"]), c["note"]
+            c["name"],
+            c["robot"],
+            result,
+            _fmt(c["value"]),
+            _fmt(c["limit"]),
+            f"{c['coverage']:.0%}",
+            c["note"],
         )
     console.print(checks)
+    string = summary.get("string")
+    if string:
+        chain = Table(title="string growth (position error, m)")
+        for col in ("robot", "follows", "peak", "peak ratio", "steady", "steady ratio", "slot"):
+            chain.add_column(col)
+        for link in string["links"]:
+            chain.add_row(
+                link["robot"],
+                link["follows"],
+                _fmt(link["peak_error"]),
+                _fmt(link["peak_ratio"]),
+                _fmt(link["steady_error"]),
+                _fmt(link["steady_ratio"]),
+                _fmt(string["slot_distance"][link["robot"]]["steady"]),
+            )
+        console.print(chain)
     links = summary.get("faults", {}).get("links", {})
     if links:
         actions = sorted({a for c in links.values() for a in c} - {"sent", "delivered"})
@@ -221,17 +253,30 @@ def execute(
     return RunOutputs(result.scenario, summary, result.trajectory, out, files)
 
 
-def report(summary: dict[str, Any], out: Path, quiet: bool) -> bool:
-    """Print a run's results (unless ``quiet``) and its verdict line; return whether it passed."""
+def verdict_lines(summary: dict[str, Any]) -> list[str]:
+    """The verdict line of a summary and, under it, what it rests on (docs/verdicts.md)."""
+    verdict = summary["verdict"]
+    checks = summary["checks"]
+    evaluated = [c for c in checks if c["status"] != "not evaluated"]
+    held = sum(1 for c in evaluated if c["status"] == "passed")
+    head = f"{verdict}: {len(evaluated)} of {len(checks)} guarantee checks evaluated, {held} held"
+    lines = [head]
+    by_name = {f"{c['name']}:{c['robot']}": c for c in checks}
+    for name in summary["failed_checks"]:
+        c = by_name[name]
+        at = "" if c["at"] is None else f" at t = {c['at']:.2f} s"
+        lines.append(f"  failed: {name}{at}: {_fmt(c['value'])} > {_fmt(c['limit'])}")
+    lines += [f"  not verified: {why}" for why in summary["not_verified"]]
+    return lines
+
+
+def report(summary: dict[str, Any], out: Path | None, quiet: bool) -> str:
+    """Print a run's results (unless ``quiet``) and its verdict; return the verdict."""
     out_console = wide_console()
     if not quiet:
         print_summary(summary, out_console)
-    n_pass = sum(1 for c in summary["checks"] if c["kind"] == "guarantee" and c["passed"] is True)
-    n_fail = len(summary["failed_checks"])
-    n_na = sum(1 for c in summary["checks"] if c["kind"] == "guarantee" and c["passed"] is None)
-    verdict = "PASSED" if summary["passed"] else "FAILED"
-    # A run in which a robot never applied a command of its own can still pass every check
-    # that applies (they are "not applicable"): say so, whatever the verdict.
+    # A run in which a robot never applied a command of its own has nothing to check
+    # for it: say so, whatever the verdict.
     idle = [
         rid
         for rid, r in summary["robots"].items()
@@ -243,9 +288,12 @@ def report(summary: dict[str, Any], out: Path, quiet: bool) -> bool:
             "held or braked by the loss policy); see the deadline misses and logs/",
             highlight=False,
         )
-    out_console.print(
-        f"{verdict}: {n_pass} guarantee checks passed, {n_fail} failed, {n_na} not applicable; "
-        f"{summary['ticks']} ticks in {summary['wall_time']:.2f} s; wrote {out}/summary.json",
-        highlight=False,
-    )
-    return bool(summary["passed"])
+    lines = verdict_lines(summary)
+    where = f"; wrote {out}/summary.json" if out is not None else ""
+    if summary["mode"] == "log":
+        lines[0] += f"; {summary['ticks']} ticks from {summary['log']}"
+    else:
+        lines[0] += f"; {summary['ticks']} ticks in {summary['wall_time']:.2f} s{where}"
+    for line in lines:
+        out_console.print(line, highlight=False, markup=False)
+    return str(summary["verdict"])

@@ -110,6 +110,22 @@ verbose_option = click.option(
 )
 
 
+#: ``--allow-failed-checks`` and ``--allow-not-verified``: which verdicts exit 0
+#: (:func:`platoon.tools.exits.verdict_exit`).
+def verdict_options(f: Any) -> Any:
+    """Add the two flags that let a script accept a verdict other than PASSED."""
+    f = click.option(
+        "--allow-not-verified",
+        is_flag=True,
+        help="Exit 0 when the verdict is NOT VERIFIED (FAILED still exits 1).",
+    )(f)
+    return click.option(
+        "--allow-failed-checks",
+        is_flag=True,
+        help="Exit 0 whatever the verdict (FAILED or NOT VERIFIED).",
+    )(f)
+
+
 #: ``--fetch-timeout`` of the clients that may fetch the scenario from the world.
 fetch_timeout_option = click.option(
     "--fetch-timeout",

@@ -17,8 +17,9 @@ from platoon.tools.commands.options import (
     secure_option,
     setup_logging,
     verbose_option,
+    verdict_options,
 )
-from platoon.tools.exits import EXIT_CHECKS_FAILED, exit_on_error
+from platoon.tools.exits import exit_on_error, verdict_exit
 
 __all__ = ["command"]
 
@@ -48,9 +49,7 @@ __all__ = ["command"]
 )
 @secure_option
 @click.option("--no-plots", is_flag=True, help="Skip the PNG figures.")
-@click.option(
-    "--allow-failed-checks", is_flag=True, help="Exit 0 even when a guarantee check fails."
-)
+@verdict_options
 @json_option
 @quiet_option
 @verbose_option
@@ -71,6 +70,7 @@ def command(
     secure: Path | None,
     no_plots: bool,
     allow_failed_checks: bool,
+    allow_not_verified: bool,
     as_json: bool,
     quiet: bool,
     verbose: bool,
@@ -106,8 +106,10 @@ def command(
         )
     if as_json:
         emit(result.summary.data, "", as_json=True)
-        passed = result.passed
     else:
-        passed = report(result.summary.data, result.out_dir, quiet)
-    if not passed and not allow_failed_checks:
-        sys.exit(EXIT_CHECKS_FAILED)
+        report(result.summary.data, result.out_dir, quiet)
+    status = verdict_exit(
+        result.verdict, allow_failed=allow_failed_checks, allow_not_verified=allow_not_verified
+    )
+    if status:
+        sys.exit(status)

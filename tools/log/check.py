@@ -1,0 +1,68 @@
+"""``platoon check``: a run's verdict recomputed from its session log alone.
+
+The log holds everything the checks need (docs/recording.md): the scenario (attached),
+each agent's published gains and certificate, every state and command the world
+applied, and its fault and bus events. A run made by hand (``platoon world``, agents
+started one by one on other machines, an agent in another language) gets its verdict
+from its recording exactly as ``platoon run`` computes it at the end of a run.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from platoon.protocol.trajectory import Trajectory
+from platoon.tools.log.session import RecordedRun
+from platoon.tools.report.summary import DesignInfo, build_summary
+
+__all__ = ["summarise_log"]
+
+
+def _design(rec: RecordedRun, robot: str) -> DesignInfo:
+    g = rec.gains.get(robot)
+    if g is None:  # claims nothing: the verdict names it as not verified
+        nan = np.full((4, 4), np.nan)
+        return DesignInfo("none (no gains message in the log)", nan[:2], nan, {})
+    return DesignInfo(g.method, np.array(g.K), np.array(g.P), dict(g.certificate))
+
+
+def _saturations(rec: RecordedRun, traj: Trajectory) -> dict[str, dict[str, int]]:
+    """Saturation counts from the applied and requested commands and the speeds."""
+    limit = rec.scenario.limits.speed
+    out = {}
+    for i, robot in enumerate(traj.robots):
+        clipped = traj.cmd[:, i, :] != traj.requested[:, i, :]
+        ok = ~np.isnan(traj.cmd[:, i, 0])
+        accel = int(np.count_nonzero(clipped[:, 0] & ok))
+        omega = int(np.count_nonzero(clipped[:, 1] & ok))
+        speed = int(np.count_nonzero(np.abs(traj.state[1:, i, 3]) >= limit))
+        out[robot] = {
+            "accel": accel,
+            "omega": omega,
+            "speed": speed,
+            "total": accel + omega + speed,
+        }
+    return out
+
+
+def summarise_log(rec: RecordedRun) -> dict[str, Any]:
+    """The summary (metrics, checks, verdict) of the run recorded in ``rec``."""
+    traj = rec.trajectory()
+    designs = {r.id: _design(rec, r.id) for r in rec.scenario.robots}
+    recorded = int(np.count_nonzero(~np.isnan(traj.cmd[:, :, 0]).any(axis=1)))
+    return build_summary(
+        rec.scenario,
+        traj,
+        designs,
+        _saturations(rec, traj),
+        mode="log",
+        wall_time=0.0,
+        extra={
+            "run_id": rec.run,
+            "log": str(rec.log.path),
+            "salvaged": not rec.log.complete,
+            "recorded_ticks": recorded,
+        },
+    )

@@ -1,0 +1,272 @@
+r"""The comparison bounds on ``V = eᵀPe`` that a certified design gives (theory-notes §12).
+
+On a window where the hypotheses hold (:mod:`platoon.tools.verdict.hypotheses`), every
+certified design gives, step by step,
+
+.. math:: \dot V \le -\alpha V + 2 g_k \sqrt{V} + c_k \qquad (t_k \le t < t_{k+1})
+
+with (theory.md §3–§4; docs/theory-notes.md §5, §6 and §12 for the derivations):
+
+- **Measurement error** ``δ'``: the sensors' ``δ`` (``max ‖δ‖² = Δe``) plus the
+  *sampled-data error* ``e_k − e(t)``: the world holds over the step the command computed
+  from tick ``k``'s measurement, which is the theorem's law evaluated with the measurement
+  error ``δ_k + (e_k − e(t))``. Its size is at most ``dt·max ‖ė‖`` over the step, with
+  ``ė`` from the error dynamics themselves: ``ė_p = e_v + φ_p`` and ``ė_v`` the robot's
+  applied Cartesian acceleration less ``a_r`` (a follower: less its predecessor's, and
+  ``d̈`` with feed-forward), taken at the larger of the step's two ends and widened by the
+  held-input drift below; so ``√Δe'_k = √Δe + dt·‖ė‖_k``. It is computed from the applied
+  commands and states, never from differences of the error itself, so an error that jumps
+  (a bug) does not widen its own allowance.
+- A design with ``b`` (the noise LMI, Lemma 1 with ``Q = P``): ``c_k ∋ b·λmax(P)·Δe'_k``.
+  Without ``b``: the cross term ``2eᵀPBKδ'`` gives ``g_k ∋ ‖P^{1/2}BK‖₂·√Δe'_k``.
+- A follower with ``σ > 0``: the robust term's allowance
+  ``γ_k = max(4σc, σ(ρ + c)²/(2ρ))``, ``c = ‖BᵀP‖₂·√Δe'_k``
+  (:func:`platoon.agents.lmi.robust_term_allowance`), in ``c_k``.
+- A follower whose offset moves without feed-forward: ``‖P^{1/2}φ‖``, ``φ = [−ḋ, 0, 0]``
+  (eq. (21)), in ``g_k``, bounded on the step by its larger end value (``‖ḋ‖`` is monotone
+  for the offsets there are).
+- **Held-input drift**: the robot's Cartesian acceleration ``M(θ, v)·(a, ω)`` rotates over
+  the step while ``(a, ω)`` is held, and so does a follower's predecessor's; a leader's
+  ``a_r`` (a feed-forward follower's ``d̈``) moves. Their changes over the step, times
+  ``‖P^{1/2}B‖₂``, are in ``g_k``.
+
+What follows from it:
+
+1. **Comparison.** ``√V(t) ≤ s(t) + √z(t)`` with ``ṡ = −(α/2)s + g``, ``s(t₀) = √V(t₀)``
+   and ``ż = −αz + c``, ``z(t₀) = 0`` (:meth:`LyapunovModel.comparison`, over a window;
+   :meth:`LyapunovModel.step`, over one step); where ``g = 0`` the exact
+   ``V(t) ≤ e^{−α(t−t₀)}V(t₀) + z(t)`` is used too.
+2. **Invariant level sets.** Over step ``k``, ``√V ≤ x`` is invariant for every
+   ``x ≥ x*_k = (g_k + √(g_k² + αc_k))/α`` (:meth:`LyapunovModel.invariant`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from platoon.agents.lmi import B as B_MATRIX
+from platoon.agents.lmi import robust_term_allowance, robust_term_allowance_at
+from platoon.agents.offsets import make_offset
+from platoon.agents.references import make_reference
+from platoon.protocol.scenario import Scenario
+from platoon.protocol.trajectory import Trajectory
+from platoon.tools.verdict.hypotheses import Window
+
+__all__ = ["ERROR_RESOLUTION", "LyapunovModel", "lyapunov_model"]
+
+#: Smallest error norm, m, that float64 resolves on positions of up to ~1e3 m (their
+#: spacing there is ~1e-13 m): comparisons below it are round-off, not dynamics.
+ERROR_RESOLUTION = 1e-12
+
+
+@dataclass(frozen=True)
+class LyapunovModel:
+    """``V̇ ≤ −αV + 2g_k√V + c_k`` for one robot, and what follows from it.
+
+    Attributes
+    ----------
+    P : ndarray, shape (4, 4)
+        The design's Lyapunov matrix.
+    alpha : float
+        Certified decay rate of ``V``.
+    c : ndarray, shape (T,)
+        Constant term on each step.
+    g : ndarray, shape (T,)
+        Upper bound of the ``√V`` coefficient on each step.
+    c_sensors : float
+        The constant term of the sensors' noise alone (no sampled-data error): the one the
+        certificate's noise bound is computed from.
+    lam_min, lam_max : float
+        Extreme eigenvalues of ``P``.
+    terms : tuple of str
+        What ``c`` and ``g`` contain, for the checks' notes.
+    """
+
+    P: np.ndarray
+    alpha: float
+    c: np.ndarray
+    g: np.ndarray
+    c_sensors: float
+    lam_min: float
+    lam_max: float
+    terms: tuple[str, ...]
+
+    def V(self, err: np.ndarray) -> np.ndarray:
+        """``eᵀPe`` of each row of ``err``."""
+        return np.einsum("ki,ij,kj->k", err, self.P, err)
+
+    @property
+    def floor(self) -> float:
+        """``V`` of an error at the resolution of float64 (:data:`ERROR_RESOLUTION`)."""
+        return self.lam_max * ERROR_RESOLUTION**2
+
+    def comparison(self, window: Window, v0: float, dt: float) -> np.ndarray:
+        """Upper bound on ``V`` at the window's states ``start … end``, from ``V(start) = v0``."""
+        n = window.steps
+        g = self.g[window.start : window.end]
+        c = self.c[window.start : window.end]
+        half = 0.5 * self.alpha
+        a_s, a_z = math.exp(-half * dt), math.exp(-self.alpha * dt)
+        gain_s, gain_z = (1.0 - a_s) / half, (1.0 - a_z) / self.alpha
+        s = np.empty(n + 1)
+        z = np.empty(n + 1)
+        s[0], z[0] = math.sqrt(max(v0, 0.0)), 0.0
+        for m in range(n):  # exact solutions over each step with g, c held at their bounds
+            s[m + 1] = a_s * s[m] + gain_s * g[m]
+            z[m + 1] = a_z * z[m] + gain_z * c[m]
+        y = (s + np.sqrt(z)) ** 2
+        if not np.any(g):
+            decay = np.exp(-self.alpha * dt * np.arange(n + 1))
+            y = np.minimum(y, decay * v0 + z)
+        return y
+
+    def step(self, k: np.ndarray | slice, root_v: np.ndarray | float, dt: float) -> np.ndarray:
+        """``φ_k(x)``: the bound on ``√V(t_{k+1})`` given ``√V(t_k) ≤ x``, over steps ``k``.
+
+        The comparison over one step: ``a·x + (1 − a)·2g_k/α + √((1 − e^{−α dt})c_k/α)``
+        with ``a = e^{−α dt/2}``; where ``g_k = 0`` the exact linear form
+        ``√(e^{−α dt}x² + (1 − e^{−α dt})c_k/α)``, which is smaller, is used.
+        """
+        half = 0.5 * self.alpha
+        a_s, a_z = math.exp(-half * dt), math.exp(-self.alpha * dt)
+        g, c = self.g[k], self.c[k]
+        x = np.asarray(root_v, dtype=np.float64)
+        w_form = a_s * x + (1.0 - a_s) / half * g + np.sqrt((1.0 - a_z) / self.alpha * c)
+        linear = np.sqrt(a_z * x * x + (1.0 - a_z) / self.alpha * c)
+        return np.where(g == 0.0, np.minimum(w_form, linear), w_form)
+
+    def carry(
+        self, start: int, end: int, x0: float, dt: float, root: np.ndarray | None = None
+    ) -> np.ndarray:
+        """A bound on ``√V`` at states ``start+1 … end`` from ``√V(t_start) ≤ x0``.
+
+        ``R_{k+1} = min(φ_k(R_k), max(R_k, x*_k))``: the one-step comparison, or the
+        invariance of ``√V ≤ R_k`` over a step where ``R_k ≥ x*_k`` (and of ``√V ≤ x*_k``
+        otherwise), whichever is smaller. Composing the one-step comparison alone would lose
+        ``√((1 − e^{−α dt})c/α)`` at every step. With ``root`` (``√V`` at the states
+        ``start … end−1``), a state inside a smaller invariant set, ``root_k ≤ x*_k < R_k``,
+        restarts the bound there: ``R_k = x*_k``.
+        """
+        half = 0.5 * self.alpha
+        a_s, a_z = math.exp(-half * dt), math.exp(-self.alpha * dt)
+        g = self.g[start:end]
+        c = self.c[start:end]
+        add = ((1.0 - a_s) / half * g + np.sqrt((1.0 - a_z) / self.alpha * c)).tolist()
+        cz = ((1.0 - a_z) / self.alpha * c).tolist()
+        zero = (g == 0.0).tolist()
+        xs = self.invariant(slice(start, end)).tolist()
+        data = None if root is None else root.tolist()
+        out = []
+        r = x0
+        for k in range(end - start):  # a recursion: floats, not numpy scalars, for speed
+            if data is not None and data[k] <= xs[k] < r:
+                r = xs[k]
+            step = a_s * r + add[k]
+            if zero[k]:
+                step = min(step, math.sqrt(a_z * r * r + cz[k]))
+            r = min(step, max(r, xs[k]))
+            out.append(r)
+        return np.array(out)
+
+    def invariant(self, k: np.ndarray | slice) -> np.ndarray:
+        """``x*_k = (g_k + √(g_k² + αc_k))/α``: ``√V ≤ x`` is invariant over step k iff x ≥ x*_k."""
+        g, c = self.g[k], self.c[k]
+        return (g + np.sqrt(g * g + self.alpha * c)) / self.alpha
+
+
+def _norms(x: np.ndarray) -> np.ndarray:
+    return np.sqrt(np.sum(x * x, axis=-1))
+
+
+def _rotation(traj: Trajectory, col: int) -> np.ndarray:
+    """``‖M(θ_{k+1}, v_{k+1})c_k − M(θ_k, v_k)c_k‖``: the held command's drift over step k."""
+    a, w = traj.cmd[:, col, 0], traj.cmd[:, col, 1]
+    th, v = traj.state[1:, col, 2], traj.state[1:, col, 3]
+    end = np.stack([a * np.cos(th) - v * w * np.sin(th), a * np.sin(th) + v * w * np.cos(th)], -1)
+    return _norms(end - traj.accel[:, col, :])
+
+
+def lyapunov_model(
+    scenario: Scenario,
+    traj: Trajectory,
+    robot_id: str,
+    K: np.ndarray,
+    P: np.ndarray,
+    certificate: dict[str, object],
+) -> LyapunovModel:
+    """The inequality ``V̇ ≤ −αV + 2g√V + c`` that robot ``robot_id``'s design gives.
+
+    Parameters
+    ----------
+    scenario, traj : Scenario, Trajectory
+        The run.
+    robot_id : str
+        Which robot.
+    K, P : ndarray
+        Its published gain and Lyapunov matrix.
+    certificate : dict
+        Its published certificate; must hold ``alpha``.
+    """
+    robot = scenario.robot(robot_id)
+    i = traj.column(robot_id)
+    alpha = float(certificate["alpha"])  # type: ignore[arg-type]
+    eigs = np.linalg.eigvalsh(P)
+    lam_min, lam_max = float(eigs[0]), float(eigs[-1])
+    P_half = np.linalg.cholesky(P).T
+    pb = float(np.linalg.norm(P_half @ B_MATRIX, 2))
+    noise = math.sqrt(scenario.sensors.delta_e())
+    dt = scenario.sim.dt
+    ev = _norms(traj.error[:, i, 2:])
+    drift = _rotation(traj, i)
+    accel = traj.accel[:, i, :].copy()
+    phi_p = np.zeros(traj.t.size)
+    if robot.is_leader:
+        ref = make_reference(robot.reference)
+        ff: np.ndarray | None = np.array([ref.sample(float(t))[2] for t in traj.t])
+    else:
+        j = traj.column(robot.follows)
+        drift = drift + _rotation(traj, j)
+        accel -= traj.accel[:, j, :]
+        offset = make_offset(robot.offset)
+        ff = np.array([offset.sample(float(t))[2] for t in traj.t]) if robot.feedforward else None
+        if not robot.feedforward:
+            phi_p = _norms(np.array([offset.sample(float(t))[1] for t in traj.t]))
+    if ff is not None:
+        accel -= ff[:-1]
+        drift = drift + _norms(np.diff(ff, axis=0))
+    e_p_rate = np.maximum(ev[:-1], ev[1:]) + np.maximum(phi_p[:-1], phi_p[1:])
+    e_v_rate = _norms(accel) + drift
+    # A missing tick (salvaged log) is outside every window; keep the arrays finite.
+    held = np.nan_to_num(dt * np.sqrt(e_p_rate**2 + e_v_rate**2), nan=0.0)
+    drift = np.nan_to_num(drift, nan=0.0)
+    root = noise + held  # √Δe'_k
+    b = certificate.get("b")
+    T = traj.ticks
+    c = np.zeros(T)
+    g = np.zeros(T)
+    c_sensors = 0.0
+    terms = ["sampled data"]
+    if b is not None:
+        c += float(b) * lam_max * root**2  # type: ignore[arg-type]
+        c_sensors += float(b) * lam_max * noise**2  # type: ignore[arg-type]
+        terms.append("noise LMI (b)")
+    else:
+        g += float(np.linalg.norm(P_half @ B_MATRIX @ K, 2)) * root
+        terms.append("noise cross term")
+    if not robot.is_leader:
+        if robot.sigma > 0.0:
+            bp = float(np.linalg.norm(B_MATRIX.T @ P, 2))  # c ≥ ‖BᵀPδ'‖
+            c += robust_term_allowance_at(robot.sigma, robot.rho, bp * root)
+            c_sensors += robust_term_allowance(P, robot.sigma, robot.rho, noise * noise)
+            terms.append("robust term")
+        if robot.offset.kind != "constant" and not robot.feedforward:
+            phi = np.zeros((traj.t.size, 4))
+            phi[:, :2] = [offset.sample(float(t))[1] for t in traj.t]
+            g_phi = np.sqrt(np.einsum("ki,ij,kj->k", phi, P, phi))  # ‖P^{1/2}φ‖
+            g += np.maximum(g_phi[:-1], g_phi[1:])
+            terms.append("offset term phi")
+    g += pb * drift
+    return LyapunovModel(P, alpha, c, g, c_sensors, lam_min, lam_max, tuple(terms))

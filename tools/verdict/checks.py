@@ -1,0 +1,371 @@
+"""One check per guarantee that a robot's design claims, evaluated on every window.
+
+A check is evaluated on the windows where the theorem's hypotheses hold
+(:mod:`platoon.tools.verdict.hypotheses`), each from the state at its start, and
+enforces exactly the limit it reports. Its ``status`` is ``"passed"`` (evaluated, held),
+``"failed"`` (evaluated, violated at ``at``) or ``"not evaluated"`` (``note`` says why);
+``coverage`` is the fraction of the run's steps it was evaluated on.
+
+=================  ==================================================  ==================
+check              claim (theory.md, docs/theory-notes.md §12)          value ≤ limit
+=================  ==================================================  ==================
+``gain_certified``  a scenario's pinned gain passes its LMIs             —
+``lyapunov``       ``V(t) ≤`` the comparison bound from the window's    max ``V/bound``, 1
+                   start (Theorem 1/4, Lemma 1, robust term, ``φ``)
+``decay``          ``‖e(t)‖ ≤`` the norm envelope, ``√κ`` form          max ``‖e‖/env``, 1
+``noise_bound``    once ``V`` enters its invariant level set it stays:  max ``‖e‖``, the
+                   ``‖e(t)‖ ≤ x*/√λmin``                                 level's radius
+``feedback_bound``  ``‖K e(t)‖ < η`` while ``E = {V ≤ 1}`` is invariant   max ``‖Ke‖``, ``η``
+                   (Theorem 2/5)
+``input_bound``    ``‖u‖ ≤ η + σ + ‖K‖√Δe`` on the same steps            max ``‖u‖``, limit
+                   (Theorem 5; the leader's ``u − a_r``)
+=================  ==================================================  ==================
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from platoon.agents.offsets import make_offset
+from platoon.agents.references import make_reference
+from platoon.protocol.scenario import Scenario
+from platoon.protocol.trajectory import Trajectory
+from platoon.tools.verdict.bounds import ERROR_RESOLUTION, LyapunovModel, lyapunov_model
+from platoon.tools.verdict.hypotheses import Hypotheses, Window
+
+__all__ = [
+    "FAILED",
+    "NOT_EVALUATED",
+    "PASSED",
+    "Check",
+    "DesignInfo",
+    "checks_for_robot",
+]
+
+#: Values of :attr:`Check.status`.
+PASSED, FAILED, NOT_EVALUATED = "passed", "failed", "not evaluated"
+
+
+@dataclass(frozen=True)
+class DesignInfo:
+    """What the checks need to know of one robot's design (from its gains message)."""
+
+    method: str
+    K: np.ndarray
+    P: np.ndarray
+    certificate: dict[str, Any]
+
+    @property
+    def certified(self) -> bool:
+        """The design published a certificate that holds, with a decay rate ``α``."""
+        return bool(self.certificate.get("certified")) and self.certificate.get("alpha") is not None
+
+
+@dataclass(frozen=True)
+class Check:
+    """One entry of ``summary["checks"]``."""
+
+    name: str
+    robot: str
+    status: str
+    value: float | None
+    limit: float | None
+    coverage: float
+    note: str = ""
+    at: float | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def passed(self) -> bool | None:
+        """``True``/``False`` when evaluated, ``None`` when not."""
+        return None if self.status == NOT_EVALUATED else self.status == PASSED
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-friendly form."""
+        return {
+            "name": self.name,
+            "robot": self.robot,
+            "status": self.status,
+            "passed": self.passed,
+            "value": self.value,
+            "limit": self.limit,
+            "coverage": self.coverage,
+            "at": self.at,
+            "note": self.note,
+            **self.extra,
+        }
+
+
+def _norms(x: np.ndarray) -> np.ndarray:
+    return np.sqrt(np.sum(x * x, axis=-1))
+
+
+@dataclass
+class _Tally:
+    """Accumulates one check over windows: the worst ratio, first violation, coverage."""
+
+    steps: int = 0
+    worst: float = -math.inf
+    value: float | None = None
+    limit: float | None = None
+    at: int | None = None
+    windows: int = 0
+
+    def add(
+        self, k0: int, values: np.ndarray, limits: np.ndarray | float, ratio: np.ndarray
+    ) -> None:
+        """Record states ``k0+1 …`` with their ``values``, ``limits`` and ``ratio = v/l``."""
+        if values.size == 0:
+            return
+        self.windows += 1
+        self.steps += values.size
+        m = int(np.argmax(ratio))
+        if ratio[m] > self.worst:
+            self.worst = float(ratio[m])
+            self.value = float(values[m])
+            self.limit = float(np.broadcast_to(limits, values.shape)[m])
+        over = np.flatnonzero(ratio > 1.0)
+        if over.size and self.at is None:
+            self.at = k0 + 1 + int(over[0])
+
+    def check(self, name: str, robot: str, ticks: int, dt: float, note: str, why_not: str) -> Check:
+        if self.steps == 0:
+            return Check(name, robot, NOT_EVALUATED, None, self.limit, 0.0, why_not)
+        status = FAILED if self.at is not None else PASSED
+        at = None if self.at is None else self.at * dt
+        if at is not None:
+            note = f"first violated at t = {at:.2f} s; " + note
+        return Check(name, robot, status, self.value, self.limit, self.steps / ticks, note, at)
+
+
+def checks_for_robot(
+    scenario: Scenario,
+    traj: Trajectory,
+    robot_id: str,
+    design: DesignInfo,
+    hyp: Hypotheses,
+) -> list[Check]:
+    """The checks of every guarantee robot ``robot_id``'s design claims, on this run.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario that was run.
+    traj : Trajectory
+        Its trajectory, with true errors filled in.
+    robot_id : str
+        Which robot.
+    design : DesignInfo
+        The robot's published gains and certificate.
+    hyp : Hypotheses
+        The robot's hypotheses on this run.
+
+    Returns
+    -------
+    list of Check
+        Empty when the design claims nothing (no certified ``α``).
+    """
+    cert = design.certificate
+    checks: list[Check] = []
+    if design.method == "gain" and cert.get("alpha") is not None:
+        ok = bool(cert.get("certified"))
+        checks.append(
+            Check(
+                "gain_certified",
+                robot_id,
+                PASSED if ok else FAILED,
+                None,
+                None,
+                1.0,
+                str(cert.get("message", "")),
+            )
+        )
+    if not design.certified:
+        return checks
+    model = lyapunov_model(scenario, traj, robot_id, design.K, design.P, cert)
+    ctx = _Context(scenario, traj, robot_id, design, hyp, model)
+    checks += [ctx.lyapunov(), ctx.decay()]
+    if cert.get("noise_bound") is not None and scenario.sensors.delta_e() > 0.0:
+        checks.append(ctx.noise_bound(float(cert["noise_bound"])))
+    if cert.get("eta") is not None:
+        checks += ctx.feedback_and_input(float(cert["eta"]))
+    return checks
+
+
+@dataclass
+class _Context:
+    scenario: Scenario
+    traj: Trajectory
+    robot_id: str
+    design: DesignInfo
+    hyp: Hypotheses
+    model: LyapunovModel
+
+    def __post_init__(self) -> None:
+        i = self.traj.column(self.robot_id)
+        self.err = self.traj.error[:, i, :]
+        self.V = self.model.V(self.err)
+        self.dt = self.scenario.sim.dt
+        self.ticks = self.traj.ticks
+        self.why_not = "the hypotheses never held: " + self.hyp.why_not()
+        self.terms = ", ".join(self.model.terms) or "none"
+
+    def _done(self, tally: _Tally, name: str, note: str, why_not: str | None = None) -> Check:
+        return tally.check(name, self.robot_id, self.ticks, self.dt, note, why_not or self.why_not)
+
+    def _coverage_note(self) -> str:
+        return f"{len(self.hyp.windows)} window(s) covering {self.hyp.coverage:.1%} of the run"
+
+    def lyapunov(self) -> Check:
+        m, tally = self.model, _Tally()
+        root = np.sqrt(np.maximum(self.V, 0.0))
+        for w in self.hyp.windows:
+            # The comparison restarted at every tick: V(t_{k+1}) against the bound from
+            # V(t_k). It implies the window's V(t) <= e^{-alpha (t - t0)} V(t0) + ... .
+            # And from the window's start, which accumulates the decay that one step
+            # cannot see near the residual set.
+            k = np.arange(w.start, w.end)
+            step = m.step(k, root[w.start : w.end], self.dt) ** 2
+            whole = m.comparison(w, float(self.V[w.start]), self.dt)[1:]
+            bound = np.minimum(step, whole)
+            ratio = self.V[w.start + 1 : w.end + 1] / (bound + m.floor)
+            tally.add(w.start, ratio, 1.0, ratio)
+        note = (
+            f"max V(t)/bound, V = e'Pe, the bound from V(t_k) one step back and from the "
+            f"window's start, every step of "
+            f"{self._coverage_note()}; alpha = {m.alpha:.4g}; terms: {self.terms}"
+        )
+        return self._done(tally, "lyapunov", note)
+
+    def decay(self) -> Check:
+        m, tally = self.model, _Tally()
+        e = _norms(self.err)
+        for w in self.hyp.windows:
+            y = m.comparison(w, m.lam_max * float(e[w.start]) ** 2, self.dt)
+            env = np.sqrt(y[1:] / m.lam_min)
+            v = e[w.start + 1 : w.end + 1]
+            tally.add(w.start, v / env, 1.0, v / (env + ERROR_RESOLUTION))
+        kappa = m.lam_max / m.lam_min
+        note = (
+            f"max ||e(t)||/envelope (sqrt(kappa) form, kappa = {kappa:.4g}) "
+            f"on {self._coverage_note()}"
+        )
+        return self._done(tally, "decay", note)
+
+    def _tracked(
+        self, w: Window, enter: np.ndarray, level: np.ndarray, restart: bool
+    ) -> tuple[int, np.ndarray]:
+        """The first state ``j`` of ``w`` with ``enter[j]``, and the bound on ``√V`` after it.
+
+        From ``√V(t_j) ≤ level[j]`` :meth:`LyapunovModel.carry` carries the bound forward
+        (restarting it in smaller invariant sets the state enters, with ``restart``).
+        Returns ``(-1, [])`` when no state enters.
+        """
+        idx = np.flatnonzero(enter[:-1])  # a window's last state starts no step
+        if not idx.size:
+            return -1, np.empty(0)
+        j0 = w.start + int(idx[0])
+        root = np.sqrt(np.maximum(self.V[j0 : w.end], 0.0)) if restart else None
+        j = int(idx[0])
+        return j, self.model.carry(j0, w.end, float(level[j]), self.dt, root)
+
+    def noise_bound(self, certified_bound: float) -> Check:
+        m, tally = self.model, _Tally()
+        e = _norms(self.err)
+        nominal = math.sqrt(m.c_sensors / (m.alpha * m.lam_min))
+        closest = math.inf
+        for w in self.hyp.windows:
+            root = np.sqrt(np.maximum(self.V[w.start : w.end + 1], 0.0))
+            xs = np.append(m.invariant(slice(w.start, w.end)), np.inf)
+            closest = min(closest, float(np.min(root[:-1] / xs[:-1])))
+            # Inside the invariant level set at t_j: from there the set's radius, carried
+            # forward step by step, bounds sqrt(V), hence ||e||.
+            j, bound = self._tracked(w, root <= xs, xs, restart=True)
+            if j < 0:
+                continue
+            limit = bound / math.sqrt(m.lam_min)
+            v = e[w.start + j + 1 : w.end + 1]
+            tally.add(w.start + j, v, limit, v / (limit + ERROR_RESOLUTION))
+        note = (
+            f"max ||e||/limit once V entered its invariant level set; the limit is the "
+            f"set's radius: the sensors' {nominal:.4g} (certificate: {certified_bound:.4g}) "
+            f"plus the sampled-data and offset allowances ({self.terms})"
+        )
+        why = (
+            "V never entered its invariant level set on any window "
+            f"(closest sqrt(V)/x* = {closest:.3g})"
+            if self.hyp.windows
+            else self.why_not
+        )
+        check = self._done(tally, "noise_bound", note, why)
+        return replace(check, extra={"certificate": certified_bound})
+
+    def feedback_and_input(self, eta: float) -> list[Check]:
+        K = self.design.K
+        fb, ub = _Tally(), _Tally()
+        u_limit, u = self._input()
+        for w in self.hyp.windows:
+            k0 = w.start
+            while k0 < w.end:
+                sub = Window(k0, w.end)
+                root = np.sqrt(np.maximum(self.V[k0 : w.end + 1], 0.0))
+                # E = {V <= 1}: entered at t_j, it stays invariant while the bound carried
+                # forward from sqrt(V) <= 1 stays <= 1; then it is re-entered, if ever.
+                j, bound = self._tracked(sub, root <= 1.0, np.ones(root.size), restart=False)
+                if j < 0:
+                    break
+                inside = np.flatnonzero(bound > 1.0)
+                stop = int(inside[0]) if inside.size else bound.size
+                first = k0 + j
+                kv = _norms(self.err[first + 1 : first + 1 + stop] @ K.T)
+                fb.add(first, kv, eta, kv / eta)
+                uk = u[first : first + stop]
+                ub.add(first - 1, uk, u_limit, uk / u_limit)
+                k0 = first + stop + 1
+        why = (
+            "E = {V <= 1} was never entered while invariant on a window (V > 1, or the "
+            "noise, robust, offset and sampled-data terms too large)"
+            if self.hyp.windows
+            else self.why_not
+        )
+        return [
+            self._done(
+                fb,
+                "feedback_bound",
+                f"max ||K e|| on the true error while E = {{V <= 1}} is invariant; "
+                f"{self._coverage_note()}",
+                why,
+            ),
+            self._done(
+                ub,
+                "input_bound",
+                "max ||u|| applied (the robot's Cartesian acceleration"
+                + (", less a_r" if self.scenario.robot(self.robot_id).is_leader else "")
+                + f") on the same steps; limit eta + sigma + ||K|| sqrt(Delta_e) = {u_limit:.4g}",
+                why,
+            ),
+        ]
+
+    def _input(self) -> tuple[float, np.ndarray]:
+        """Theorem 5's limit on ``‖u‖`` and the applied ``u`` per step (less the feed-forward)."""
+        robot = self.scenario.robot(self.robot_id)
+        i = self.traj.column(self.robot_id)
+        applied = self.traj.accel[:, i, :].copy()
+        ts = self.traj.t[:-1]
+        eta = float(self.design.certificate["eta"])
+        limit = eta + float(np.linalg.norm(self.design.K, 2)) * math.sqrt(
+            self.scenario.sensors.delta_e()
+        )
+        if robot.is_leader:
+            ref = make_reference(robot.reference)
+            applied -= np.array([ref.sample(float(t))[2] for t in ts])
+        else:
+            limit += robot.sigma
+            if robot.feedforward:
+                off = make_offset(robot.offset)
+                applied -= np.array([off.sample(float(t))[2] for t in ts])
+        return limit, _norms(applied)

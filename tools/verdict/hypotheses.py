@@ -1,0 +1,174 @@
+"""Where the error-dynamics theorems' hypotheses hold, tick by tick, and their windows.
+
+Theorems 1, 2, 4 and 5 and the noise bounds (theory.md §3–§4, docs/theory-notes.md §7)
+hold for the continuous-time error dynamics ``ė = Ae + Bu − Bs + φ`` with the law's own
+``u``. Over step ``k`` (``[t_k, t_{k+1})``) those dynamics are the run's when every
+hypothesis below holds for the robot:
+
+==================  ===============================================================
+name                holds over step ``k`` when
+==================  ===============================================================
+``recorded``        the step is in the trajectory (a salvaged log may miss ticks)
+``v_min``           ``|v(t_k)| ≥ v_min``: the (a, ω) map is exact (theory.md §2)
+``no_saturation``   the world applied the requested ``(a, ω)`` unclipped
+``speed_limit``     ``|v(t_{k+1})|`` is below the plant's speed limit (no clipping)
+``own_command``     the world applied the law's command, not its loss policy
+``fresh_command``   the command answers tick ``k``'s own measurement (age 0)
+``unbiased``        the command derives from an unbiased payload
+``odometry``        the robot's measured heading and speed are exact (no heading or
+                    speed noise: the noise model of the bounds is ``δ`` on ``e`` only)
+``assumption2``     follower only: the predecessor's ``‖s(t_k)‖ ≤ σ`` (Assumption 2)
+==================  ===============================================================
+
+The offset term ``φ = −ḋ`` is not a hypothesis: the bounds carry it
+(:mod:`platoon.tools.verdict.bounds`). A *window* is a maximal run of steps where every
+hypothesis holds; the checks restart on each window from the state at its start.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from platoon.protocol.scenario import Scenario
+from platoon.protocol.trajectory import FALLBACK_NONE, Trajectory
+
+__all__ = ["HYPOTHESES", "Hypotheses", "Window", "evaluate", "odometry_noise", "windows_of"]
+
+#: The hypotheses, in the order they are reported.
+HYPOTHESES: tuple[str, ...] = (
+    "recorded",
+    "v_min",
+    "no_saturation",
+    "speed_limit",
+    "own_command",
+    "fresh_command",
+    "unbiased",
+    "odometry",
+    "assumption2",
+)
+
+
+@dataclass(frozen=True)
+class Window:
+    """Steps ``start … end−1`` where every hypothesis holds; states ``start … end``."""
+
+    start: int
+    end: int
+
+    @property
+    def steps(self) -> int:
+        """Number of steps in the window."""
+        return self.end - self.start
+
+
+@dataclass(frozen=True)
+class Hypotheses:
+    """The hypotheses of one robot over one run.
+
+    Attributes
+    ----------
+    ok : ndarray of bool, shape (T,)
+        Every hypothesis holds over step ``k``.
+    failed : dict
+        Hypothesis name → number of steps on which it failed.
+    windows : tuple of Window
+        Maximal runs of ``ok`` steps, in order.
+    ticks : int
+        Steps in the run, ``T``.
+    """
+
+    ok: np.ndarray
+    failed: dict[str, int]
+    windows: tuple[Window, ...]
+    ticks: int
+
+    @property
+    def coverage(self) -> float:
+        """Fraction of the run's steps inside a window."""
+        return float(np.count_nonzero(self.ok)) / self.ticks if self.ticks else 0.0
+
+    def why_not(self) -> str:
+        """The failed hypotheses, most frequent first, as ``name on x % of the run``."""
+        parts = [
+            f"{name} failed on {n / self.ticks:.1%} of the run"
+            for name, n in sorted(self.failed.items(), key=lambda kv: -kv[1])
+            if n
+        ]
+        return "; ".join(parts) if parts else "every hypothesis held"
+
+    def to_dict(self, dt: float) -> dict[str, object]:
+        """JSON-friendly form, windows in seconds."""
+        return {
+            "coverage": self.coverage,
+            "failed_steps": dict(self.failed),
+            "windows": [[w.start * dt, w.end * dt] for w in self.windows],
+        }
+
+
+def _norms(x: np.ndarray) -> np.ndarray:
+    return np.sqrt(np.sum(x * x, axis=-1))
+
+
+def windows_of(ok: np.ndarray) -> tuple[Window, ...]:
+    """Maximal runs of ``True`` in ``ok``."""
+    padded = np.concatenate(([False], ok.astype(bool), [False]))
+    edges = np.flatnonzero(np.diff(padded.astype(np.int8)))
+    return tuple(Window(int(s), int(e)) for s, e in zip(edges[::2], edges[1::2], strict=True))
+
+
+def evaluate(scenario: Scenario, traj: Trajectory, robot_id: str) -> Hypotheses:
+    """Evaluate every hypothesis of robot ``robot_id`` on every step of ``traj``.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario that was run (limits, ``v_min``, ``σ``, the sensor model).
+    traj : Trajectory
+        The run, with true errors and accelerations filled in.
+    robot_id : str
+        Which robot.
+
+    Returns
+    -------
+    Hypotheses
+    """
+    robot = scenario.robot(robot_id)
+    i = traj.column(robot_id)
+    v_now = traj.state[:-1, i, 3]
+    v_next = traj.state[1:, i, 3]
+    # NaN compares False everywhere: a missing tick fails "recorded" and nothing else.
+    recorded = ~(
+        np.any(np.isnan(traj.state[:-1, i, :]), axis=1)
+        | np.any(np.isnan(traj.state[1:, i, :]), axis=1)
+        | np.any(np.isnan(traj.cmd[:, i, :]), axis=1)
+    )
+    holds = {
+        "recorded": recorded,
+        "v_min": ~(np.abs(v_now) < robot.v_min),
+        "no_saturation": ~np.any(traj.cmd[:, i, :] != traj.requested[:, i, :], axis=1),
+        "speed_limit": ~(np.abs(v_next) >= scenario.limits.speed),
+        "own_command": traj.fallback[:, i] == FALLBACK_NONE,
+        "fresh_command": traj.age[:, i] == 0,
+        "unbiased": ~traj.tainted[:, i],
+        "odometry": np.full(traj.ticks, not odometry_noise(scenario)),
+    }
+    if robot.is_leader:
+        holds["assumption2"] = np.ones(traj.ticks, dtype=bool)
+    else:
+        j = traj.column(robot.follows)
+        holds["assumption2"] = ~(_norms(traj.accel[:, j, :]) > robot.sigma)
+    ok = np.ones(traj.ticks, dtype=bool)
+    failed: dict[str, int] = {}
+    for name in HYPOTHESES:
+        h = holds[name] | ~recorded if name != "recorded" else holds[name]
+        failed[name] = int(np.count_nonzero(~h))
+        ok &= h
+    return Hypotheses(ok=ok, failed=failed, windows=windows_of(ok), ticks=traj.ticks)
+
+
+def odometry_noise(scenario: Scenario) -> bool:
+    """The sensors add noise to the robots' own heading or speed."""
+    s = scenario.sensors
+    return s.heading.dist != "none" or s.speed.dist != "none"

@@ -1,0 +1,73 @@
+"""How errors grow along a chain (string stability, theory.md §4).
+
+For every follower ``i`` with predecessor ``j``, the ratios of its peak and steady-state
+position errors to ``j``'s, and its distance from its ideal slot relative to the leader's
+reference: ``‖p_i(t) − (p_r(t) + Σ d(t))‖``, the sum of the offsets along the chain from
+the leader to ``i``. A ratio above 1 on every link is string instability; the slot
+distance is what a user of the whole platoon sees.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from platoon.protocol.scenario import Scenario
+from platoon.protocol.trajectory import Trajectory
+
+__all__ = ["string_growth"]
+
+
+def _norms(x: np.ndarray) -> np.ndarray:
+    return np.sqrt(np.sum(x * x, axis=-1))
+
+
+def _ratio(a: float, b: float) -> float | None:
+    return a / b if b > 0.0 else None
+
+
+def string_growth(scenario: Scenario, traj: Trajectory, steady_from: int) -> dict[str, Any] | None:
+    """The ``summary["string"]`` section, or ``None`` for a run without followers.
+
+    Parameters
+    ----------
+    scenario, traj : Scenario, Trajectory
+        The run, with true errors, targets and offsets filled in.
+    steady_from : int
+        First tick of the steady-state window.
+    """
+    followers = [r for r in scenario.robots if not r.is_leader]
+    if not followers:
+        return None
+    leader = next(r for r in scenario.robots if r.is_leader)
+    pos_err = _norms(traj.error[:, :, :2])
+    peak = np.nanmax(pos_err, axis=0)
+    steady = np.nanmax(pos_err[steady_from:], axis=0)
+    slot = {leader.id: traj.target[:, traj.column(leader.id), :]}
+    links = []
+    slots: dict[str, dict[str, float]] = {}
+    pending = list(followers)
+    while pending:  # scenario order need not be chain order
+        ready = [r for r in pending if r.follows in slot]
+        for r in ready:
+            i, j = traj.column(r.id), traj.column(r.follows)
+            slot[r.id] = slot[r.follows] + traj.offset[:, i, :]
+            dist = _norms(traj.state[:, i, :2] - slot[r.id])
+            links.append(
+                {
+                    "robot": r.id,
+                    "follows": r.follows,
+                    "peak_error": float(peak[i]),
+                    "steady_error": float(steady[i]),
+                    "peak_ratio": _ratio(float(peak[i]), float(peak[j])),
+                    "steady_ratio": _ratio(float(steady[i]), float(steady[j])),
+                }
+            )
+            slots[r.id] = {
+                "peak": float(np.nanmax(dist)),
+                "steady": float(np.nanmax(dist[steady_from:])),
+                "final": float(dist[-1]),
+            }
+            pending.remove(r)
+    return {"links": links, "slot_distance": slots}
