@@ -1296,6 +1296,20 @@ def robust_term_allowance_at(sigma: float, rho: float, c: Any) -> Any:
 
     The formula of :func:`robust_term_allowance`, for callers that bound ``c`` step by step
     (the verdict's sampled-data error, :mod:`platoon.tools.verdict.bounds`).
+
+    Parameters
+    ----------
+    sigma : float
+        Assumed bound on the predecessor's acceleration, ≥ 0.
+    rho : float
+        Boundary-layer width, > 0.
+    c : float or array_like
+        Bound on ``‖BᵀPδ‖``, ≥ 0.
+
+    Returns
+    -------
+    float or ndarray
+        ``γ``, of the shape of ``c``.
     """
     c = np.asarray(c, dtype=np.float64)
     return np.maximum(4.0 * sigma * c, sigma * (rho + c) ** 2 / (2.0 * rho))

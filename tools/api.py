@@ -28,11 +28,11 @@ from platoon.protocol.constants import (
 from platoon.protocol.errors import ScenarioError
 from platoon.protocol.scenario import Scenario, load_scenario, parse_design, parse_scenario
 from platoon.protocol.trajectory import Trajectory
+from platoon.tools.console import json_safe
 from platoon.tools.launch.launcher import LaunchOptions
 from platoon.tools.log.reader import LogFile
 from platoon.tools.log.reader import open_log as _open_log
 from platoon.tools.log.session import RecordedRun, load_run
-from platoon.tools.console import json_safe
 from platoon.tools.runner import execute
 
 __all__ = [

@@ -295,5 +295,5 @@ def report(summary: dict[str, Any], out: Path | None, quiet: bool) -> str:
     else:
         lines[0] += f"; {summary['ticks']} ticks in {summary['wall_time']:.2f} s{where}"
     for line in lines:
-        out_console.print(line, highlight=False, markup=False)
+        out_console.print(line, highlight=False, markup=False, soft_wrap=True)
     return str(summary["verdict"])
