@@ -1098,8 +1098,9 @@ def verify_gain(
 
     .. math:: R (A + BK)^\mathsf{T} + (A + BK) R + \alpha R \prec 0, \qquad R \succ 0 .
 
-    The search maximises the common margin (phase I), which decides certification; if `b`
-    is given it then minimises ``κ(R)`` for the noise bound (phase II). Not being
+    The search maximises the common margin (phase I), which decides certification; it then
+    minimises ``κ(R)`` (phase II), which sets the noise bound with `b` and the norm envelope
+    of the verdict's ``decay`` check in every case. Not being
     certified is a result, not an error: ``certified`` is ``False`` and the margins of the
     best attempt show how far `K` is from it. Decay alone is certified iff the spectral
     abscissa of ``A + BK`` is below ``-α/2``.
@@ -1143,7 +1144,9 @@ def verify_gain(
     gain = as_matrix(K, (_NU, _NX), "K")
     p = _make_problem("gain", alpha, margin, eta=eta, mu1=mu1, mu2=mu2, b=b, K=gain)
     delta = None if delta_e is None else _check_positive("delta_e", delta_e, allow_zero=True)
-    out = _search(p, "kappa" if p.b is not None else None)
+    # Minimise kappa(R) whatever the LMIs: the verdict's norm envelope scales with
+    # sqrt(kappa), and the noise bound with it (docs/verdicts.md).
+    out = _search(p, "kappa")
     if out.certified:
         return _result_from_lmi(p, out, delta, "gain")
 

@@ -163,7 +163,7 @@ def override_options(f: Any) -> Any:
     f = click.option(
         "--noise-free",
         is_flag=True,
-        help="Turn every sensor's noise off (enables the decay checks).",
+        help="Turn every sensor's noise off (the bounds are then noise-free).",
     )(f)
     return click.option(
         "--seed", type=click.IntRange(min=0), default=None, help="Override the scenario's seed."
