@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib
 import json
+import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -213,10 +214,11 @@ def main(name: str) -> None:
     if noise_free:
         scn = scn.with_overrides(noise_free=True)
     summary = summarise_in_process(run_in_process(scn))
-    first = None
+    first, first_at = None, math.inf
     for c in summary["checks"]:
-        if c["status"] == "failed" and (first is None or c["at"] < first["at"]):
-            first = c
+        at = 0.0 if c["at"] is None else c["at"]  # a claim about the design fails at once
+        if c["status"] == "failed" and at < first_at:
+            first, first_at = c, at
     print(
         json.dumps(
             {
@@ -224,7 +226,7 @@ def main(name: str) -> None:
                 "failed": summary["failed_checks"],
                 "first": None
                 if first is None
-                else {"check": f"{first['name']}:{first['robot']}", "at": first["at"]},
+                else {"check": f"{first['name']}:{first['robot']}", "at": first_at},
                 "dt": summary["dt"],
             }
         )

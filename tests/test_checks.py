@@ -232,6 +232,8 @@ def _c(status: str, coverage: float = 1.0) -> Check:
         ([_c(PASSED)], {"r": None, "s": "claims nothing"}, "NOT VERIFIED"),
         ([], {"r": "claims nothing"}, "NOT VERIFIED"),
         ([], {}, "NOT VERIFIED"),
+        ([_c(FAILED, MIN_COVERAGE / 10)], {"r": None}, "FAILED"),  # failed is failed
+        ([], {"r": None}, "NOT VERIFIED"),  # claims, but nothing was evaluated
     ],
 )
 def test_verdict_rules(checks: list[Check], claims: dict[str, str | None], expected: str) -> None:
@@ -251,3 +253,63 @@ def test_windows_are_the_maximal_runs_of_true(seed: int) -> None:
         rebuilt[w.start : w.end] = True
         assert (w.start == 0 or not ok[w.start - 1]) and (w.end == ok.size or not ok[w.end])
     assert np.array_equal(rebuilt, ok)
+
+
+def test_a_certificate_with_an_indefinite_p_fails(case41: RunResult) -> None:
+    good = _info(case41, "leader")
+    for P, why in ((-good.P, "not positive definite"), (np.full((4, 4), np.nan), "finite")):
+        bad = DesignInfo(good.method, good.K, P, good.certificate)
+        hyp = hypotheses.evaluate(case41.scenario, case41.trajectory, "leader")
+        got = checks_for_robot(case41.scenario, case41.trajectory, "leader", bad, hyp)
+        assert [(c.name, c.status) for c in got if c.name != "gain_certified"] == [
+            ("certificate", FAILED)
+        ]
+        assert why in got[-1].note
+
+
+def _exact_v(alpha: float, g: np.ndarray, c: np.ndarray, v0: float, dt: float) -> np.ndarray:
+    """The worst case V̇ = −αV + 2g√V + c, integrated with RK4 on 100 substeps a step."""
+    out, v, h = [v0], v0, dt / 100
+
+    def f(x: float, k: int) -> float:
+        return -alpha * x + 2 * g[k] * math.sqrt(max(x, 0.0)) + c[k]
+
+    for k in range(g.size):
+        for _ in range(100):
+            k1 = f(v, k)
+            k2 = f(v + h / 2 * k1, k)
+            k3 = f(v + h / 2 * k2, k)
+            k4 = f(v + h * k3, k)
+            v += h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        out.append(v)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_comparison_bounds_are_upper_bounds_of_the_worst_case(seed: int) -> None:
+    # The bounds of tools/verdict/bounds.py against the worst-case solution itself.
+    from platoon.tools.verdict.bounds import LyapunovModel
+    from platoon.tools.verdict.hypotheses import Window
+
+    rng = np.random.default_rng(seed)
+    n, dt, alpha = 400, 0.01, float(rng.uniform(0.02, 2.0))
+    g = rng.uniform(0, 0.05, n) * (rng.random(n) < 0.7)
+    c = rng.uniform(0, 1e-3, n) * (rng.random(n) < 0.7)
+    if seed == 0:
+        g[:] = 0.0  # the exact linear case
+    model = LyapunovModel(np.eye(4), alpha, c, g, 0.0, 1.0, 1.0, ())
+    v0 = float(rng.uniform(1e-4, 1.0))
+    exact = _exact_v(alpha, g, c, v0, dt)
+    whole = model.comparison(Window(0, n), v0, dt)
+    assert np.all(whole >= exact * (1 - 1e-9))
+    step = model.step(np.arange(n), np.sqrt(exact[:-1]), dt) ** 2
+    assert np.all(step >= exact[1:] * (1 - 1e-9))
+    carried = model.carry(0, n, math.sqrt(v0), dt) ** 2
+    assert np.all(carried >= exact[1:] * (1 - 1e-9))
+    if seed == 0:  # tight where the linear comparison is exact
+        np.testing.assert_allclose(whole, exact, rtol=1e-9)
+    # x* is invariant: from sqrt(V) = x*_k, the worst case does not leave it over step k.
+    xs = model.invariant(slice(0, n))
+    for k in rng.choice(n, 20, replace=False):
+        nxt = _exact_v(alpha, g[k : k + 1], c[k : k + 1], float(xs[k]) ** 2, dt)[-1]
+        assert nxt <= xs[k] ** 2 * (1 + 1e-9)

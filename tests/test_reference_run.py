@@ -168,8 +168,26 @@ def test_changing_one_design_leaves_other_robots_unchanged() -> None:
 
 def test_summary_has_the_documented_fields() -> None:
     summary = _summary(_short(scenario("paper-5.2-formation-case2-printed"), 2.0))
-    for key in ("scenario", "seed", "mode", "ticks", "sim_time", "wall_time", "robots", "checks"):
+    for key in (
+        "scenario",
+        "seed",
+        "mode",
+        "ticks",
+        "sim_time",
+        "wall_time",
+        "robots",
+        "checks",
+        "verdict",
+        "passed",
+        "failed_checks",
+        "not_verified",
+        "checks_evaluated",
+        "string",
+    ):
         assert key in summary
+    assert summary["verdict"] in ("PASSED", "FAILED", "NOT VERIFIED")
+    assert summary["passed"] == (summary["verdict"] == "PASSED")
+    assert [ln["robot"] for ln in summary["string"]["links"]] == ["f1", "f2"]
     assert summary["mode"] == "in-process"
     assert summary["ticks"] == 200
     for rid, r in summary["robots"].items():
@@ -185,8 +203,13 @@ def test_summary_has_the_documented_fields() -> None:
             "eta",
             "noise_bound",
             "saturations",
+            "assumption2",
+            "hypotheses",
         ):
             assert key in r, (rid, key)
+        assert set(r["hypotheses"]) == {"coverage", "failed_steps", "windows", "window_count"}
         assert np.array(r["K"]).shape == (2, 4)
     for c in summary["checks"]:
-        assert set(c) >= {"name", "robot", "passed", "value", "limit"}
+        assert set(c) >= {"name", "robot", "status", "passed", "value", "limit", "coverage", "at"}
+        assert c["status"] in ("passed", "failed", "not evaluated")
+        assert 0.0 <= c["coverage"] <= 1.0

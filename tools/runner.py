@@ -264,8 +264,13 @@ def verdict_lines(summary: dict[str, Any]) -> list[str]:
     by_name = {f"{c['name']}:{c['robot']}": c for c in checks}
     for name in summary["failed_checks"]:
         c = by_name[name]
-        at = "" if c["at"] is None else f" at t = {c['at']:.2f} s"
-        lines.append(f"  failed: {name}{at}: {_fmt(c['value'])} > {_fmt(c['limit'])}")
+        if c["value"] is None:  # a claim about the design itself
+            lines.append(f"  failed: {name}: {c['note']}")
+        else:
+            lines.append(
+                f"  failed: {name}: first at t = {c['at']:.2f} s; worst {_fmt(c['value'])} "
+                f"against the limit {_fmt(c['limit'])}"
+            )
     lines += [f"  not verified: {why}" for why in summary["not_verified"]]
     return lines
 

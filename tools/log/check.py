@@ -16,6 +16,7 @@ import numpy as np
 from platoon.protocol.trajectory import Trajectory
 from platoon.tools.log.session import RecordedRun
 from platoon.tools.report.summary import DesignInfo, build_summary
+from platoon.tools.verdict.hypotheses import speed_clipped
 
 __all__ = ["summarise_log"]
 
@@ -37,7 +38,7 @@ def _saturations(rec: RecordedRun, traj: Trajectory) -> dict[str, dict[str, int]
         ok = ~np.isnan(traj.cmd[:, i, 0])
         accel = int(np.count_nonzero(clipped[:, 0] & ok))
         omega = int(np.count_nonzero(clipped[:, 1] & ok))
-        speed = int(np.count_nonzero(np.abs(traj.state[1:, i, 3]) >= limit))
+        speed = int(np.count_nonzero(speed_clipped(traj, i, limit)))
         out[robot] = {
             "accel": accel,
             "omega": omega,

@@ -13,8 +13,9 @@ with (theory.md §3–§4; docs/theory-notes.md §5, §6 and §12 for the deriva
   error ``δ_k + (e_k − e(t))``. Its size is at most ``dt·max ‖ė‖`` over the step, with
   ``ė`` from the error dynamics themselves: ``ė_p = e_v + φ_p`` and ``ė_v`` the robot's
   applied Cartesian acceleration less ``a_r`` (a follower: less its predecessor's, and
-  ``d̈`` with feed-forward), taken at the larger of the step's two ends and widened by the
-  held-input drift below; so ``√Δe'_k = √Δe + dt·‖ė‖_k``. It is computed from the applied
+  ``d̈`` with feed-forward) at the step's start, widened by the held-input drift below
+  (``‖e_v‖`` over the step is at most its start value plus ``dt`` times that rate); so
+  ``√Δe'_k = √Δe + dt·‖ė‖_k``. It is computed from the applied
   commands and states, never from differences of the error itself, so an error that jumps
   (a bug) does not widen its own allowance.
 - A design with ``b`` (the noise LMI, Lemma 1 with ``Q = P``): ``c_k ∋ b·λmax(P)·Δe'_k``.
@@ -53,7 +54,7 @@ from platoon.agents.offsets import make_offset
 from platoon.agents.references import make_reference
 from platoon.protocol.scenario import Scenario
 from platoon.protocol.trajectory import Trajectory
-from platoon.tools.verdict.hypotheses import Window
+from platoon.tools.verdict.hypotheses import Window, norms
 
 __all__ = ["ERROR_RESOLUTION", "LyapunovModel", "lyapunov_model"]
 
@@ -177,16 +178,12 @@ class LyapunovModel:
         return (g + np.sqrt(g * g + self.alpha * c)) / self.alpha
 
 
-def _norms(x: np.ndarray) -> np.ndarray:
-    return np.sqrt(np.sum(x * x, axis=-1))
-
-
 def _rotation(traj: Trajectory, col: int) -> np.ndarray:
     """``‖M(θ_{k+1}, v_{k+1})c_k − M(θ_k, v_k)c_k‖``: the held command's drift over step k."""
     a, w = traj.cmd[:, col, 0], traj.cmd[:, col, 1]
     th, v = traj.state[1:, col, 2], traj.state[1:, col, 3]
     end = np.stack([a * np.cos(th) - v * w * np.sin(th), a * np.sin(th) + v * w * np.cos(th)], -1)
-    return _norms(end - traj.accel[:, col, :])
+    return norms(end - traj.accel[:, col, :])
 
 
 def lyapunov_model(
@@ -219,7 +216,7 @@ def lyapunov_model(
     pb = float(np.linalg.norm(P_half @ B_MATRIX, 2))
     noise = math.sqrt(scenario.sensors.delta_e())
     dt = scenario.sim.dt
-    ev = _norms(traj.error[:, i, 2:])
+    ev = norms(traj.error[:, i, 2:])
     drift = _rotation(traj, i)
     accel = traj.accel[:, i, :].copy()
     phi_p = np.zeros(traj.t.size)
@@ -233,12 +230,14 @@ def lyapunov_model(
         offset = make_offset(robot.offset)
         ff = np.array([offset.sample(float(t))[2] for t in traj.t]) if robot.feedforward else None
         if not robot.feedforward:
-            phi_p = _norms(np.array([offset.sample(float(t))[1] for t in traj.t]))
+            phi_p = norms(np.array([offset.sample(float(t))[1] for t in traj.t]))
     if ff is not None:
         accel -= ff[:-1]
-        drift = drift + _norms(np.diff(ff, axis=0))
-    e_p_rate = np.maximum(ev[:-1], ev[1:]) + np.maximum(phi_p[:-1], phi_p[1:])
-    e_v_rate = _norms(accel) + drift
+        drift = drift + norms(np.diff(ff, axis=0))
+    e_v_rate = norms(accel) + drift
+    # ‖e_v‖ over the step from its start and the rate bound, not from the step's end state:
+    # an error that jumps must not widen its own allowance.
+    e_p_rate = ev[:-1] + dt * e_v_rate + np.maximum(phi_p[:-1], phi_p[1:])
     # A missing tick (salvaged log) is outside every window; keep the arrays finite.
     held = np.nan_to_num(dt * np.sqrt(e_p_rate**2 + e_v_rate**2), nan=0.0)
     drift = np.nan_to_num(drift, nan=0.0)

@@ -2,24 +2,33 @@
 
 A check is evaluated on the windows where the theorem's hypotheses hold
 (:mod:`platoon.tools.verdict.hypotheses`), each from the state at its start, and
-enforces exactly the limit it reports. Its ``status`` is ``"passed"`` (evaluated, held),
+enforces the limit it reports. Its ``status`` is ``"passed"`` (evaluated, held),
 ``"failed"`` (evaluated, violated at ``at``) or ``"not evaluated"`` (``note`` says why);
 ``coverage`` is the fraction of the run's steps it was evaluated on.
 
-=================  ==================================================  ==================
-check              claim (theory.md, docs/theory-notes.md §12)          value ≤ limit
-=================  ==================================================  ==================
-``gain_certified``  a scenario's pinned gain passes its LMIs             —
-``lyapunov``       ``V(t) ≤`` the comparison bound from the window's    max ``V/bound``, 1
-                   start (Theorem 1/4, Lemma 1, robust term, ``φ``)
-``decay``          ``‖e(t)‖ ≤`` the norm envelope, ``√κ`` form          max ``‖e‖/env``, 1
-``noise_bound``    once ``V`` enters its invariant level set it stays:  max ``‖e‖``, the
-                   ``‖e(t)‖ ≤ x*/√λmin``                                 level's radius
-``feedback_bound``  ``‖K e(t)‖ < η`` while ``E = {V ≤ 1}`` is invariant   max ``‖Ke‖``, ``η``
-                   (Theorem 2/5)
-``input_bound``    ``‖u‖ ≤ η + σ + ‖K‖√Δe`` on the same steps            max ``‖u‖``, limit
-                   (Theorem 5; the leader's ``u − a_r``)
-=================  ==================================================  ==================
+==================  =================================================  ====================
+check               claim (theory.md, docs/theory-notes.md §12)         value ≤ limit
+==================  =================================================  ====================
+``gain_certified``  a scenario's pinned gain passes its LMIs            —
+``certificate``     the published ``α``, ``b``, ``η``, ``K`` and ``P``  —
+                    can be what they claim (only reported when not)
+``lyapunov``        ``V(t)`` within the comparison bound from one step  max ``V/bound``, 1
+                    back and from the window's start (Theorem 1/4,
+                    Lemma 1, robust term, ``φ``, sampled data)
+``decay``           ``‖e(t)‖ ≤`` the norm envelope, ``√κ`` form (looser  max ``‖e‖/env``, 1
+                    than ``lyapunov``: it fails only if that fails)
+``noise_bound``     once ``√V`` enters its invariant level set it       max ``‖e‖``, the
+                    stays: ``‖e(t)‖ ≤ R/√λmin``                         carried radius
+``feedback_bound``  ``‖K e(t)‖ < η`` while ``E = {V ≤ 1}`` is           max ``‖Ke‖``, ``η``
+                    invariant (Theorem 2/5)
+``input_bound``     ``‖u‖ ≤ η + σ + ‖K‖√Δe`` on the same steps           max ``‖u‖``, limit
+                    (Theorem 5; the leader's ``u − a_r``)
+==================  =================================================  ====================
+
+The comparisons add :data:`~platoon.tools.verdict.bounds.ERROR_RESOLUTION` (1e-12 m) to
+each limit, float64's resolution of the error, and the value reported is at the step with
+the largest ratio; ``at`` is the time of the first state (for ``input_bound``, the first
+step) where the limit was exceeded.
 """
 
 from __future__ import annotations
@@ -35,7 +44,7 @@ from platoon.agents.references import make_reference
 from platoon.protocol.scenario import Scenario
 from platoon.protocol.trajectory import Trajectory
 from platoon.tools.verdict.bounds import ERROR_RESOLUTION, LyapunovModel, lyapunov_model
-from platoon.tools.verdict.hypotheses import Hypotheses, Window
+from platoon.tools.verdict.hypotheses import Hypotheses, Window, norms
 
 __all__ = [
     "FAILED",
@@ -100,10 +109,6 @@ class Check:
         }
 
 
-def _norms(x: np.ndarray) -> np.ndarray:
-    return np.sqrt(np.sum(x * x, axis=-1))
-
-
 @dataclass
 class _Tally:
     """Accumulates one check over windows: the worst ratio, first violation, coverage."""
@@ -113,22 +118,33 @@ class _Tally:
     value: float | None = None
     limit: float | None = None
     at: int | None = None
-    windows: int = 0
+    last_limit: float | None = None
 
     def add(
-        self, k0: int, values: np.ndarray, limits: np.ndarray | float, ratio: np.ndarray
+        self,
+        k0: int,
+        values: np.ndarray,
+        limits: np.ndarray | float,
+        ratio: np.ndarray,
+        steps: int | None = None,
     ) -> None:
-        """Record states ``k0+1 …`` with their ``values``, ``limits`` and ``ratio = v/l``."""
+        """Record states ``k0+1 …`` with their ``values``, ``limits`` and ``ratio = v/l``.
+
+        ``steps`` is the number of the run's steps these values cover (default: one each).
+        """
         if values.size == 0:
             return
-        self.windows += 1
-        self.steps += values.size
+        self.steps += values.size if steps is None else steps
+        # A non-finite ratio (a NaN in a bound or a state) is a violation, never a pass.
+        ratio = np.where(np.isfinite(ratio), ratio, np.inf)
         m = int(np.argmax(ratio))
+        limits = np.broadcast_to(limits, values.shape)
         if ratio[m] > self.worst:
             self.worst = float(ratio[m])
             self.value = float(values[m])
-            self.limit = float(np.broadcast_to(limits, values.shape)[m])
-        over = np.flatnonzero(ratio > 1.0)
+            self.limit = float(limits[m])
+        self.last_limit = float(limits[-1])
+        over = np.flatnonzero(~(ratio <= 1.0))
         if over.size and self.at is None:
             self.at = k0 + 1 + int(over[0])
 
@@ -186,6 +202,9 @@ def checks_for_robot(
         )
     if not design.certified:
         return checks
+    bad = _malformed(design)
+    if bad:  # a certificate that claims alpha with a P no Lyapunov function can have
+        return [*checks, Check("certificate", robot_id, FAILED, None, None, 1.0, bad)]
     model = lyapunov_model(scenario, traj, robot_id, design.K, design.P, cert)
     ctx = _Context(scenario, traj, robot_id, design, hyp, model)
     checks += [ctx.lyapunov(), ctx.decay()]
@@ -194,6 +213,35 @@ def checks_for_robot(
     if cert.get("eta") is not None:
         checks += ctx.feedback_and_input(float(cert["eta"]))
     return checks
+
+
+def _malformed(design: DesignInfo) -> str:
+    """Why a certified design cannot be what it claims, or ``""``.
+
+    A foreign agent publishes any certificate (docs/protocol.md): its numbers are checked
+    here before any bound is computed from them.
+    """
+    cert = design.certificate
+    for name, strict in (("alpha", True), ("b", False), ("eta", True), ("noise_bound", False)):
+        x = cert.get(name)
+        if name != "alpha" and x is None:
+            continue
+        if not isinstance(x, int | float) or isinstance(x, bool) or not math.isfinite(x):
+            return f"the certificate's {name} is not a finite number ({x!r})"
+        if x < 0 or (strict and x == 0):
+            return f"the certificate's {name} must be {'>' if strict else '>='} 0, got {x!r}"
+    K, P = np.asarray(design.K, dtype=np.float64), np.asarray(design.P, dtype=np.float64)
+    if (
+        K.shape != (2, 4)
+        or P.shape != (4, 4)
+        or not (np.all(np.isfinite(K)) and np.all(np.isfinite(P)))
+    ):
+        return "the published K or P is not a finite 2x4 / 4x4 matrix"
+    if not np.allclose(P, P.T, rtol=1e-9, atol=1e-12):
+        return "the published P is not symmetric"
+    if float(np.linalg.eigvalsh(P)[0]) <= 0.0:
+        return "the published P is not positive definite: V = e'Pe is no Lyapunov function"
+    return ""
 
 
 @dataclass
@@ -221,13 +269,13 @@ class _Context:
         return f"{len(self.hyp.windows)} window(s) covering {self.hyp.coverage:.1%} of the run"
 
     def lyapunov(self) -> Check:
+        """``V(t_{k+1})`` against the smaller comparison bound, on every window."""
         m, tally = self.model, _Tally()
         root = np.sqrt(np.maximum(self.V, 0.0))
         for w in self.hyp.windows:
-            # The comparison restarted at every tick: V(t_{k+1}) against the bound from
-            # V(t_k). It implies the window's V(t) <= e^{-alpha (t - t0)} V(t0) + ... .
-            # And from the window's start, which accumulates the decay that one step
-            # cannot see near the residual set.
+            # Two valid bounds on V(t_{k+1}): the comparison restarted at t_k (one step,
+            # catches a jump at once) and from the window's start (accumulates the decay
+            # that one step cannot see near the residual set); the smaller is enforced.
             k = np.arange(w.start, w.end)
             step = m.step(k, root[w.start : w.end], self.dt) ** 2
             whole = m.comparison(w, float(self.V[w.start]), self.dt)[1:]
@@ -242,8 +290,9 @@ class _Context:
         return self._done(tally, "lyapunov", note)
 
     def decay(self) -> Check:
+        """``‖e(t)‖`` against the ``√κ`` envelope from each window's start."""
         m, tally = self.model, _Tally()
-        e = _norms(self.err)
+        e = norms(self.err)
         for w in self.hyp.windows:
             y = m.comparison(w, m.lam_max * float(e[w.start]) ** 2, self.dt)
             env = np.sqrt(y[1:] / m.lam_min)
@@ -274,8 +323,9 @@ class _Context:
         return j, self.model.carry(j0, w.end, float(level[j]), self.dt, root)
 
     def noise_bound(self, certified_bound: float) -> Check:
+        """``‖e‖`` within the invariant level set once ``√V`` has entered it."""
         m, tally = self.model, _Tally()
-        e = _norms(self.err)
+        e = norms(self.err)
         nominal = math.sqrt(m.c_sensors / (m.alpha * m.lam_min))
         closest = math.inf
         for w in self.hyp.windows:
@@ -302,9 +352,12 @@ class _Context:
             else self.why_not
         )
         check = self._done(tally, "noise_bound", note, why)
-        return replace(check, extra={"certificate": certified_bound})
+        return replace(
+            check, extra={"certificate": certified_bound, "final_limit": tally.last_limit}
+        )
 
     def feedback_and_input(self, eta: float) -> list[Check]:
+        """Theorem 2/5 on the steps where ``E = {V ≤ 1}`` is entered and stays invariant."""
         K = self.design.K
         fb, ub = _Tally(), _Tally()
         u_limit, u = self._input()
@@ -321,8 +374,8 @@ class _Context:
                 inside = np.flatnonzero(bound > 1.0)
                 stop = int(inside[0]) if inside.size else bound.size
                 first = k0 + j
-                kv = _norms(self.err[first + 1 : first + 1 + stop] @ K.T)
-                fb.add(first, kv, eta, kv / eta)
+                kv = norms(self.err[first : first + 1 + stop] @ K.T)  # the entry state too
+                fb.add(first - 1, kv, eta, kv / eta, steps=stop)
                 uk = u[first : first + stop]
                 ub.add(first - 1, uk, u_limit, uk / u_limit)
                 k0 = first + stop + 1
@@ -368,4 +421,4 @@ class _Context:
             if robot.feedforward:
                 off = make_offset(robot.offset)
                 applied -= np.array([off.sample(float(t))[2] for t in ts])
-        return limit, _norms(applied)
+        return limit, norms(applied)

@@ -11,7 +11,9 @@ name                holds over step ``k`` when
 ``recorded``        the step is in the trajectory (a salvaged log may miss ticks)
 ``v_min``           ``|v(t_k)| ≥ v_min``: the (a, ω) map is exact (theory.md §2)
 ``no_saturation``   the world applied the requested ``(a, ω)`` unclipped
-``speed_limit``     ``|v(t_{k+1})|`` is below the plant's speed limit (no clipping)
+``speed_limit``     ``|v(t_{k+1})|`` is below the plant's speed limit (no clipping), and
+                    so is a follower's predecessor's (its ``s`` is ``M(θ,v)·(a, ω)``
+                    only while its speed is not clipped)
 ``own_command``     the world applied the law's command, not its loss policy
 ``fresh_command``   the command answers tick ``k``'s own measurement (age 0)
 ``unbiased``        the command derives from an unbiased payload
@@ -34,7 +36,16 @@ import numpy as np
 from platoon.protocol.scenario import Scenario
 from platoon.protocol.trajectory import FALLBACK_NONE, Trajectory
 
-__all__ = ["HYPOTHESES", "Hypotheses", "Window", "evaluate", "odometry_noise", "windows_of"]
+__all__ = [
+    "HYPOTHESES",
+    "Hypotheses",
+    "Window",
+    "evaluate",
+    "norms",
+    "odometry_noise",
+    "speed_clipped",
+    "windows_of",
+]
 
 #: The hypotheses, in the order they are reported.
 HYPOTHESES: tuple[str, ...] = (
@@ -107,8 +118,14 @@ class Hypotheses:
         }
 
 
-def _norms(x: np.ndarray) -> np.ndarray:
+def norms(x: np.ndarray) -> np.ndarray:
+    """Euclidean norms along the last axis (``‖e‖`` of every row)."""
     return np.sqrt(np.sum(x * x, axis=-1))
+
+
+def speed_clipped(traj: Trajectory, col: int, limit: float) -> np.ndarray:
+    """Steps after which robot ``col``'s ``|v|`` sits at the plant's speed limit (clipped)."""
+    return np.abs(traj.state[1:, col, 3]) >= limit
 
 
 def windows_of(ok: np.ndarray) -> tuple[Window, ...]:
@@ -137,7 +154,6 @@ def evaluate(scenario: Scenario, traj: Trajectory, robot_id: str) -> Hypotheses:
     robot = scenario.robot(robot_id)
     i = traj.column(robot_id)
     v_now = traj.state[:-1, i, 3]
-    v_next = traj.state[1:, i, 3]
     # NaN compares False everywhere: a missing tick fails "recorded" and nothing else.
     recorded = ~(
         np.any(np.isnan(traj.state[:-1, i, :]), axis=1)
@@ -148,7 +164,7 @@ def evaluate(scenario: Scenario, traj: Trajectory, robot_id: str) -> Hypotheses:
         "recorded": recorded,
         "v_min": ~(np.abs(v_now) < robot.v_min),
         "no_saturation": ~np.any(traj.cmd[:, i, :] != traj.requested[:, i, :], axis=1),
-        "speed_limit": ~(np.abs(v_next) >= scenario.limits.speed),
+        "speed_limit": ~speed_clipped(traj, i, scenario.limits.speed),
         "own_command": traj.fallback[:, i] == FALLBACK_NONE,
         "fresh_command": traj.age[:, i] == 0,
         "unbiased": ~traj.tainted[:, i],
@@ -158,7 +174,8 @@ def evaluate(scenario: Scenario, traj: Trajectory, robot_id: str) -> Hypotheses:
         holds["assumption2"] = np.ones(traj.ticks, dtype=bool)
     else:
         j = traj.column(robot.follows)
-        holds["assumption2"] = ~(_norms(traj.accel[:, j, :]) > robot.sigma)
+        holds["assumption2"] = ~(norms(traj.accel[:, j, :]) > robot.sigma)
+        holds["speed_limit"] &= ~speed_clipped(traj, j, scenario.limits.speed)
     ok = np.ones(traj.ticks, dtype=bool)
     failed: dict[str, int] = {}
     for name in HYPOTHESES:

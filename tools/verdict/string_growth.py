@@ -15,12 +15,9 @@ import numpy as np
 
 from platoon.protocol.scenario import Scenario
 from platoon.protocol.trajectory import Trajectory
+from platoon.tools.verdict.hypotheses import norms
 
 __all__ = ["string_growth"]
-
-
-def _norms(x: np.ndarray) -> np.ndarray:
-    return np.sqrt(np.sum(x * x, axis=-1))
 
 
 def _ratio(a: float, b: float) -> float | None:
@@ -37,37 +34,35 @@ def string_growth(scenario: Scenario, traj: Trajectory, steady_from: int) -> dic
     steady_from : int
         First tick of the steady-state window.
     """
-    followers = [r for r in scenario.robots if not r.is_leader]
-    if not followers:
+    if all(r.is_leader for r in scenario.robots):
         return None
     leader = next(r for r in scenario.robots if r.is_leader)
-    pos_err = _norms(traj.error[:, :, :2])
+    pos_err = norms(traj.error[:, :, :2])
     peak = np.nanmax(pos_err, axis=0)
     steady = np.nanmax(pos_err[steady_from:], axis=0)
     slot = {leader.id: traj.target[:, traj.column(leader.id), :]}
     links = []
     slots: dict[str, dict[str, float]] = {}
-    pending = list(followers)
-    while pending:  # scenario order need not be chain order
-        ready = [r for r in pending if r.follows in slot]
-        for r in ready:
-            i, j = traj.column(r.id), traj.column(r.follows)
-            slot[r.id] = slot[r.follows] + traj.offset[:, i, :]
-            dist = _norms(traj.state[:, i, :2] - slot[r.id])
-            links.append(
-                {
-                    "robot": r.id,
-                    "follows": r.follows,
-                    "peak_error": float(peak[i]),
-                    "steady_error": float(steady[i]),
-                    "peak_ratio": _ratio(float(peak[i]), float(peak[j])),
-                    "steady_ratio": _ratio(float(steady[i]), float(steady[j])),
-                }
-            )
-            slots[r.id] = {
-                "peak": float(np.nanmax(dist)),
-                "steady": float(np.nanmax(dist[steady_from:])),
-                "final": float(dist[-1]),
+    for rid in scenario.chain_order():  # each robot after its predecessor
+        r = scenario.robot(rid)
+        if r.is_leader:
+            continue
+        i, j = traj.column(r.id), traj.column(r.follows)
+        slot[r.id] = slot[r.follows] + traj.offset[:, i, :]
+        dist = norms(traj.state[:, i, :2] - slot[r.id])
+        links.append(
+            {
+                "robot": r.id,
+                "follows": r.follows,
+                "peak_error": float(peak[i]),
+                "steady_error": float(steady[i]),
+                "peak_ratio": _ratio(float(peak[i]), float(peak[j])),
+                "steady_ratio": _ratio(float(steady[i]), float(steady[j])),
             }
-            pending.remove(r)
+        )
+        slots[r.id] = {
+            "peak": float(np.nanmax(dist)),
+            "steady": float(np.nanmax(dist[steady_from:])),
+            "final": float(dist[-1]),
+        }
     return {"links": links, "slot_distance": slots}
