@@ -171,6 +171,13 @@ def test_sigkill_of_the_recorder_leaves_a_salvageable_file(tmp_path: Path) -> No
     # Every message up to the salvage point is whole and in order.
     ks = [s.k for s in rec.states["f1"]]
     assert ks == list(range(len(ks)))
+    # The verdict from a salvaged log: the missing ticks are outside every window.
+    checked = run_cli("check", str(mcap), "-q", "--json")
+    assert checked.returncode in (0, 1, 8), checked.stderr
+    summary = json.loads(checked.stdout)
+    assert summary["salvaged"] is True and summary["recorded_ticks"] <= last + 1
+    for r in summary["robots"].values():
+        assert r["hypotheses"]["failed_steps"]["recorded"] >= summary["ticks"] - last - 1
 
 
 def test_info_on_a_bad_file_is_one_line(tmp_path: Path) -> None:
