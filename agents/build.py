@@ -2,18 +2,16 @@
 
 This is what an agent does at start-up. It uses only the robot's own entry of the
 scenario (and the sensor model, for the noise bound): the controllers are fully
-decentralised.
+decentralised. The controller is the robot's ``controller`` (a user's class,
+:mod:`platoon.agents.controller`), or the paper's law (:class:`platoon.agents.builtin.Paper`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
+from typing import Any
 
-from platoon.agents.control import FollowerLaw, LeaderLaw
-from platoon.agents.lmi import GainResult, design_from_spec, follower_noise_bound
-from platoon.agents.offsets import make_offset
-from platoon.agents.references import make_reference
-from platoon.protocol.errors import DesignError
+from platoon.agents.controller import ControllerBase, check_design, make_controller
 from platoon.protocol.scenario import Scenario
 
 __all__ = ["Controller", "build_controller"]
@@ -21,15 +19,18 @@ __all__ = ["Controller", "build_controller"]
 
 @dataclass(frozen=True)
 class Controller:
-    """A robot's control law together with the design that produced its gains."""
+    """A robot's controller together with the design that produced its gains.
+
+    ``law`` is the controller itself: ``law.step(meas)`` answers a measurement.
+    """
 
     robot: str
-    law: LeaderLaw | FollowerLaw
-    design: GainResult
+    law: ControllerBase
+    design: Any  # platoon.agents.lmi.GainResult
 
 
-def build_controller(scenario: Scenario, robot_id: str) -> Controller:
-    """Solve robot ``robot_id``'s LMI design and build its control law.
+def build_controller(scenario: Scenario, robot_id: str, reference: str | None = None) -> Controller:
+    """Make robot ``robot_id``'s controller and run its design step.
 
     Parameters
     ----------
@@ -37,6 +38,8 @@ def build_controller(scenario: Scenario, robot_id: str) -> Controller:
         The validated scenario.
     robot_id : str
         Which robot.
+    reference : str, optional
+        A controller reference that overrides the robot's (``platoon agent --controller``).
 
     Returns
     -------
@@ -44,45 +47,13 @@ def build_controller(scenario: Scenario, robot_id: str) -> Controller:
 
     Raises
     ------
+    platoon.agents.controller.ControllerError
+        A bad controller reference or parameters (the message names the robot).
     platoon.protocol.errors.DesignError
         If the design is infeasible or the solver fails; the message names the robot.
     """
-    robot = scenario.robot(robot_id)
-    try:
-        design = design_from_spec(robot.design, delta_e=scenario.sensors.delta_e())
-    except DesignError as exc:
-        raise type(exc)(f"robot {robot_id}: {exc}") from exc
-    if not robot.is_leader:
-        design = _with_follower_bound(design, scenario.sensors.delta_e(), robot.sigma, robot.rho)
-    dt = scenario.sim.dt
-    law: LeaderLaw | FollowerLaw
-    if robot.is_leader:
-        law = LeaderLaw(design.K, make_reference(robot.reference), dt, robot.v_min)
-    else:
-        law = FollowerLaw(
-            design.K,
-            design.P,
-            sigma=robot.sigma,
-            rho=robot.rho,
-            offset=make_offset(robot.offset),
-            dt=dt,
-            v_min=robot.v_min,
-            feedforward=robot.feedforward,
-        )
-    return Controller(robot=robot_id, law=law, design=design)
-
-
-def _with_follower_bound(
-    design: GainResult, delta_e: float, sigma: float, rho: float
-) -> GainResult:
-    """Replace the linear-loop noise bound by the follower's (robust term included).
-
-    The design's bound covers ``ė = (A+BK)e + BKδ`` only; a follower's law (22) adds the
-    robust term, whose effect :func:`platoon.agents.lmi.follower_noise_bound` accounts for.
-    """
-    cert = design.certificate
-    if cert.noise_bound is None or sigma == 0.0:
-        return design
-    bound = follower_noise_bound(design.P, cert.alpha, cert.b, delta_e, sigma, rho)
-    message = f"{cert.message}; follower bound with sigma={sigma:g}, rho={rho:g}: {bound:.4g}"
-    return replace(design, certificate=replace(cert, noise_bound=bound, message=message))
+    controller = make_controller(scenario, robot_id, reference)
+    design = controller.design()
+    if reference is not None or scenario.robot(robot_id).controller is not None:
+        check_design(robot_id, reference or str(scenario.robot(robot_id).controller), design)
+    return Controller(robot=robot_id, law=controller, design=design)

@@ -65,11 +65,14 @@ class AgentOptions:
         Run id; None asks the bus and requires exactly one run to answer.
     fetch_timeout_s : float
         Wall time to wait for the world's scenario and liveliness.
+    controller : str or None
+        A controller reference that overrides the robot's (``--controller``).
     """
 
     robot: str
     run: str | None = None
     fetch_timeout_s: float = 30.0
+    controller: str | None = None
 
 
 class _Agent:
@@ -276,7 +279,7 @@ def serve(
             raise AgentFailure(
                 f"robot {opts.robot!r} is not in scenario {scenario.name!r} (ids: {ids})"
             ) from None
-        controller = build_controller(scenario, opts.robot)
+        controller = build_controller(scenario, opts.robot, opts.controller)
         agent = _Agent(session, run, scenario, controller, time.perf_counter() - t0)
         try:
             freeze_startup_heap()

@@ -618,6 +618,12 @@ class Start(_Model):
     v: FiniteFloat = 0.0
 
 
+#: A controller reference: ``package.module:Class`` or ``path/to/file.py:Class``.
+CONTROLLER_PATTERN = (
+    r"^(?:[A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z_][A-Za-z0-9_]*)*|[^:]+\.py):[A-Za-z_][A-Za-z0-9_]*$"
+)
+
+
 class Robot(_Model):
     """One ``[[robot]]`` table.
 
@@ -646,8 +652,14 @@ class Robot(_Model):
         Feed the offset's derivatives forward (theory.md §4; followers only).
     v_min : float
         Low-speed regularisation of the (u1, u2) → (a, ω) map, m/s (> 0).
-    design : Design
-        How the gain ``K`` is obtained.
+    design : Design or None
+        How the gain ``K`` is obtained (required by the paper's law, the default
+        controller; a user's controller may use it or not).
+    controller : str or None
+        ``"package.module:Class"`` or ``"path/to/file.py:Class"`` of a user's controller
+        (:mod:`platoon.agents.controller`); ``None`` runs the paper's law.
+    params : dict
+        The ``[robot.params]`` table, validated by the controller's own schema.
     """
 
     id: Annotated[str, Strict(), Field(pattern=ROBOT_ID_PATTERN)]
@@ -659,10 +671,19 @@ class Robot(_Model):
     rho: PositiveFloat = DEFAULT_RHO
     feedforward: Annotated[bool, Strict()] = False
     v_min: PositiveFloat = DEFAULT_V_MIN
-    design: Design
+    design: Design | None = None
+    controller: Annotated[str, Strict(), Field(pattern=CONTROLLER_PATTERN)] | None = None
+    params: dict[str, Any] = Field(default_factory=dict)
 
     @model_validator(mode="after")
     def _role_fields(self) -> Self:
+        if self.controller is None:
+            if self.design is None:
+                raise _FieldError(
+                    "design", "required: the paper's law (no 'controller') designs its gain"
+                )
+            if self.params:
+                raise _FieldError("params", "only for a 'controller' (the paper's law has none)")
         if self.follows is None:
             if self.reference is None:
                 raise _FieldError(

@@ -216,9 +216,12 @@ def execute(
     (the launcher's are in ``launch``). ``progress`` shows a progress bar on a terminal
     (in-process only).
     """
+    from platoon.agents.controller import check_controllers
+
     scenario = source if isinstance(source, Scenario) else load_scenario(source)
     if seed is not None or noise_free:
         scenario = scenario.with_overrides(seed=seed, noise_free=noise_free)
+    check_controllers(scenario)  # a bad controller reference fails before anything starts
     out = out_dir if out_dir is not None else Path("out") / scenario.name
     if launch is not None:
         if isinstance(source, Scenario):

@@ -28,6 +28,13 @@ __all__ = ["command"]
 @connect_timeout_option
 @secure_option
 @click.option("--run", "run_id", default=None, help="Run id [default: the only run that answers].")
+@click.option(
+    "--controller",
+    default=None,
+    metavar="MODULE:CLASS",
+    help="Run this controller instead of the scenario's (package.module:Class or "
+    "file.py:Class; docs/controllers.md).",
+)
 @override_options
 @fetch_timeout_option
 @verbose_option
@@ -38,6 +45,7 @@ def command(
     connect_timeout_s: float,
     secure: Path | None,
     run_id: str | None,
+    controller: str | None,
     seed: int | None,
     noise_free: bool,
     fetch_timeout_s: float,
@@ -56,6 +64,10 @@ def command(
     die_with_parent()
     setup_logging(verbose)
     with exit_on_error(f"agent {robot}: "):
+        if controller is not None:  # fail before waiting for a world, not after
+            from platoon.agents.controller import load_controller
+
+            load_controller(controller, Path.cwd())
         scen = None if scenario is None else scenario_with_overrides(scenario, seed, noise_free)
         identity = None if secure is None else robot_identity(robot)
         conf = client_config(
@@ -64,5 +76,7 @@ def command(
             secure=secure,
             identity=identity,
         )
-        opts = AgentOptions(robot=robot, run=run_id, fetch_timeout_s=fetch_timeout_s)
+        opts = AgentOptions(
+            robot=robot, run=run_id, fetch_timeout_s=fetch_timeout_s, controller=controller
+        )
         serve(conf, opts, scen, status=lambda word: click.echo(f"platoon-agent {robot}: {word}"))

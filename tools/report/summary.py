@@ -35,7 +35,7 @@ def _norms(x: np.ndarray) -> np.ndarray:
 
 
 def _max(x: np.ndarray) -> float:
-    return float(np.nanmax(x)) if x.size else 0.0
+    return float(hypotheses.nanmax(x)) if x.size else 0.0
 
 
 def _no_claim(design: DesignInfo) -> str | None:

@@ -29,6 +29,7 @@ hypothesis holds; the checks restart on each window from the state at its start.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,6 +42,7 @@ __all__ = [
     "Hypotheses",
     "Window",
     "evaluate",
+    "nanmax",
     "norms",
     "odometry_noise",
     "speed_clipped",
@@ -121,6 +123,13 @@ class Hypotheses:
 def norms(x: np.ndarray) -> np.ndarray:
     """Euclidean norms along the last axis (``‖e‖`` of every row)."""
     return np.sqrt(np.sum(x * x, axis=-1))
+
+
+def nanmax(x: np.ndarray, axis: int | None = None) -> np.ndarray | float:
+    """``np.nanmax`` that gives NaN for an all-NaN slice (a log without ticks) silently."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmax(x, axis=axis)
 
 
 def speed_clipped(traj: Trajectory, col: int, limit: float) -> np.ndarray:

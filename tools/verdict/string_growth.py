@@ -11,11 +11,9 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
-
 from platoon.protocol.scenario import Scenario
 from platoon.protocol.trajectory import Trajectory
-from platoon.tools.verdict.hypotheses import norms
+from platoon.tools.verdict.hypotheses import nanmax, norms
 
 __all__ = ["string_growth"]
 
@@ -38,8 +36,8 @@ def string_growth(scenario: Scenario, traj: Trajectory, steady_from: int) -> dic
         return None
     leader = next(r for r in scenario.robots if r.is_leader)
     pos_err = norms(traj.error[:, :, :2])
-    peak = np.nanmax(pos_err, axis=0)
-    steady = np.nanmax(pos_err[steady_from:], axis=0)
+    peak = nanmax(pos_err, axis=0)
+    steady = nanmax(pos_err[steady_from:], axis=0)
     slot = {leader.id: traj.target[:, traj.column(leader.id), :]}
     links = []
     slots: dict[str, dict[str, float]] = {}
@@ -61,8 +59,8 @@ def string_growth(scenario: Scenario, traj: Trajectory, steady_from: int) -> dic
             }
         )
         slots[r.id] = {
-            "peak": float(np.nanmax(dist)),
-            "steady": float(np.nanmax(dist[steady_from:])),
+            "peak": float(nanmax(dist)),
+            "steady": float(nanmax(dist[steady_from:])),
             "final": float(dist[-1]),
         }
     return {"links": links, "slot_distance": slots}

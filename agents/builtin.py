@@ -1,0 +1,74 @@
+"""The built-in controllers, through the same interface as a user's (docs/controllers.md).
+
+:class:`Paper` is the paper's design and laws (theory.md §3–§4): the robot's LMI design
+(``[robot.design]``), then law (9) for the leader or law (22) with the boundary layer for a
+follower. It is what a robot without ``controller`` runs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
+
+from platoon.agents.control import FollowerLaw, LeaderLaw
+from platoon.agents.controller import ControllerBase
+from platoon.agents.lmi import GainResult, design_from_spec, follower_noise_bound
+from platoon.agents.offsets import make_offset
+from platoon.agents.references import make_reference
+from platoon.protocol.errors import DesignError
+from platoon.protocol.messages import Command, Measurement
+
+__all__ = ["Paper"]
+
+
+class Paper(ControllerBase):
+    """The paper's LMI design and its leader or follower law, by the robot's role."""
+
+    law: LeaderLaw | FollowerLaw
+
+    def design(self) -> GainResult:
+        """Solve ``[robot.design]`` and build the law with its ``K`` (and ``P``)."""
+        ctx = self.context
+        robot = ctx.robot
+        if robot.design is None:  # the schema requires it when no controller is named
+            raise DesignError(f"robot {robot.id}: the paper's law needs a [robot.design] table")
+        try:
+            design = design_from_spec(robot.design, delta_e=ctx.delta_e)
+        except DesignError as exc:
+            raise type(exc)(f"robot {robot.id}: {exc}") from exc
+        if robot.is_leader:
+            self.law = LeaderLaw(design.K, make_reference(robot.reference), ctx.dt, robot.v_min)
+            return design
+        design = _with_follower_bound(design, ctx.delta_e, robot.sigma, robot.rho)
+        self.law = FollowerLaw(
+            design.K,
+            design.P,
+            sigma=robot.sigma,
+            rho=robot.rho,
+            offset=make_offset(robot.offset),
+            dt=ctx.dt,
+            v_min=robot.v_min,
+            feedforward=robot.feedforward,
+        )
+        return design
+
+    def step(self, meas: Measurement) -> Command:
+        """Law (9) or (22) on ``meas``."""
+        return self.law.step(meas)
+
+
+def _with_follower_bound(
+    design: GainResult, delta_e: float, sigma: float, rho: float
+) -> GainResult:
+    """Replace the linear-loop noise bound by the follower's (robust term included).
+
+    The design's bound covers ``ė = (A+BK)e + BKδ`` only; a follower's law (22) adds the
+    robust term, whose effect :func:`platoon.agents.lmi.follower_noise_bound` accounts for.
+    """
+    cert = design.certificate
+    if cert.noise_bound is None or sigma == 0.0:
+        return design
+    bound = follower_noise_bound(design.P, cert.alpha, cert.b, delta_e, sigma, rho)
+    message = f"{cert.message}; follower bound with sigma={sigma:g}, rho={rho:g}: {bound:.4g}"
+    result: Any = replace(design, certificate=replace(cert, noise_bound=bound, message=message))
+    return result

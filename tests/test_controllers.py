@@ -1,0 +1,126 @@
+"""The controller interface: a user's class, named by the scenario, runs like ours.
+
+docs/controllers.md. The example controller is docs/examples/pd_controller.py, run by
+docs/examples/pd-case2.toml; the built-in is platoon.agents.builtin:Paper.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from helpers import ROOT, SCENARIOS, run_cli
+
+from platoon.agents.build import build_controller
+from platoon.agents.controller import ControllerError, load_controller
+from platoon.protocol.errors import ScenarioError
+from platoon.protocol.scenario import load_scenario, parse_scenario
+from platoon.protocol.trajectory import Trajectory
+from platoon.tools.inprocess import run_in_process
+
+EXAMPLE = ROOT / "docs" / "examples" / "pd-case2.toml"
+CASE2 = SCENARIOS / "paper-5.2-formation-case2-printed.toml"
+
+
+def test_naming_the_built_in_is_bit_identical_to_the_default(tmp_path: Path) -> None:
+    text = CASE2.read_text().replace(
+        'id = "f1"\n', 'id = "f1"\ncontroller = "platoon.agents.builtin:Paper"\n'
+    )
+    named = parse_scenario(text, "named.toml")
+    assert named.robot("f1").controller == "platoon.agents.builtin:Paper"
+    a = run_in_process(named).trajectory
+    b = run_in_process(load_scenario(CASE2)).trajectory
+    assert a.equal(b)
+
+
+def test_a_users_controller_runs_in_process_and_distributed_alike(tmp_path: Path) -> None:
+    runs = {}
+    for mode, extra in (("in", ("--in-process",)), ("dist", ())):
+        out = tmp_path / mode
+        res = run_cli("run", str(EXAMPLE), *extra, "-o", str(out), "-q", "--no-plots")
+        # It claims no guarantee: NOT VERIFIED (exit 8), never PASSED.
+        assert res.returncode == 8, res.stdout + res.stderr
+        assert "  not verified: f1: its design (pd) claims no guarantee" in res.stdout
+        runs[mode] = out
+    a = Trajectory.load(runs["in"] / "trajectory.npz")
+    b = Trajectory.load(runs["dist"] / "trajectory.npz")
+    assert a.equal(b), "the user's controller is not bit-identical across modes"
+    summary = json.loads((runs["dist"] / "summary.json").read_text())
+    assert summary["robots"]["f1"]["design"]["method"] == "pd"
+    assert summary["robots"]["f2"]["steady_state_position_error"] < 0.01  # it does control
+    checked = run_cli("check", str(runs["dist"] / "session.mcap"), "--json")
+    assert checked.returncode == 8
+    assert json.loads(checked.stdout)["checks"] == summary["checks"]
+
+
+@pytest.mark.parametrize(
+    ("controller", "params", "expected"),
+    [
+        (
+            "nosuchpkg.mod:PD",
+            "",
+            "robot f1: controller 'nosuchpkg.mod:PD': no module named 'nosuchpkg'",
+        ),
+        ("pd_controller.py:Nope", "", "'pd_controller.py' has no 'Nope'"),
+        ("missing.py:PD", "", "no such file"),
+        (
+            "platoon.agents.lmi:GainResult",
+            "",
+            "is not a subclass of platoon.agents.controller.ControllerBase",
+        ),
+        ("pd_controller.py:PD", "kp = 1.0\n", "params.kv: Field required"),
+        (
+            "pd_controller.py:PD",
+            "kp = -1.0\nkv = 1.0\n",
+            "params.kp: Input should be greater than 0",
+        ),
+        (
+            "pd_controller.py:PD",
+            "kp = 1.0\nkv = 1.0\nkd = 2\n",
+            "params.kd: Extra inputs are not permitted",
+        ),
+    ],
+)
+def test_bad_controller_references_are_one_line_and_exit_2(
+    tmp_path: Path, controller: str, params: str, expected: str
+) -> None:
+    text = EXAMPLE.read_text()
+    first = text.index('controller = "pd_controller.py:PD"')
+    head, tail = text[:first], text[first:]
+    tail = tail.replace('controller = "pd_controller.py:PD"', f'controller = "{controller}"', 1)
+    tail = tail.replace("kp = 1.0\nkv = 1.5\n", params, 1)
+    path = tmp_path / "bad.toml"
+    (tmp_path / "pd_controller.py").write_text((EXAMPLE.parent / "pd_controller.py").read_text())
+    path.write_text(head + tail)
+    for extra in (("--in-process",), ()):
+        res = run_cli("run", str(path), *extra, "-o", str(tmp_path / "o"), "-q", "--no-plots")
+        assert res.returncode == 2, res.stdout + res.stderr
+        (line,) = res.stderr.strip().splitlines()
+        assert expected in line, line
+        assert not (tmp_path / "o" / "logs").exists()  # nothing was started
+
+
+def test_a_malformed_reference_is_a_scenario_error() -> None:
+    text = CASE2.read_text().replace('id = "f1"\n', 'id = "f1"\ncontroller = "no colon"\n')
+    with pytest.raises(ScenarioError, match="controller"):
+        parse_scenario(text, "bad.toml")
+    text = CASE2.read_text().replace('id = "f1"\n', 'id = "f1"\nparams = { kp = 1 }\n')
+    with pytest.raises(ScenarioError, match="params: only for a 'controller'"):
+        parse_scenario(text, "bad.toml")
+
+
+def test_the_agent_override_and_its_early_error(tmp_path: Path) -> None:
+    pd = str(EXAMPLE.parent / "pd_controller.py") + ":PD"
+    scn = load_scenario(EXAMPLE)
+    c = build_controller(scn, "f1", pd)  # the same class, named on the command line
+    assert c.design.method == "pd" and not c.design.certificate.certified
+    # Case 2's f1 has no [robot.params]: the override's schema rejects that.
+    with pytest.raises(ControllerError, match=r"robot f1: controller .*params\.kp: Field required"):
+        build_controller(load_scenario(CASE2), "f1", pd)
+    # platoon agent --controller fails before it waits for any world.
+    res = run_cli("agent", "--robot", "f1", "--controller", "nosuchpkg:X", str(CASE2))
+    assert res.returncode == 2
+    (line,) = res.stderr.strip().splitlines()
+    assert "no module named 'nosuchpkg'" in line
+    assert load_controller("platoon.agents.builtin:Paper").__name__ == "Paper"
