@@ -35,6 +35,7 @@ from __future__ import annotations
 import difflib
 import functools
 import itertools
+import json
 import math
 import os
 import re
@@ -706,6 +707,11 @@ class Robot(_Model):
                     "reference", "not allowed on a follower (only the leader has one)"
                 )
         return self
+
+    def __hash__(self) -> int:
+        """Hash the fields; ``params`` (a TOML table, a dict) through its canonical JSON."""
+        fields = {**self.__dict__, "params": json.dumps(self.params, sort_keys=True, default=str)}
+        return hash((type(self), *fields.values()))
 
     @property
     def is_leader(self) -> bool:

@@ -32,6 +32,8 @@ def test_naming_the_built_in_is_bit_identical_to_the_default(tmp_path: Path) -> 
     a = run_in_process(named).trajectory
     b = run_in_process(load_scenario(CASE2)).trajectory
     assert a.equal(b)
+    ex = load_scenario(EXAMPLE)  # a scenario with [robot.params] hashes and compares
+    assert hash(ex) == hash(load_scenario(EXAMPLE)) and ex == load_scenario(EXAMPLE)
 
 
 def test_a_users_controller_runs_in_process_and_distributed_alike(tmp_path: Path) -> None:
