@@ -126,3 +126,57 @@ def test_the_agent_override_and_its_early_error(tmp_path: Path) -> None:
     (line,) = res.stderr.strip().splitlines()
     assert "no module named 'nosuchpkg'" in line
     assert load_controller("platoon.agents.builtin:Paper").__name__ == "Paper"
+
+
+def test_agent_command_runs_a_foreign_process_as_one_of_ours(tmp_path: Path) -> None:
+    # The "foreign" agent here is our own agent started through the route a user's
+    # program takes: same start-up wait, logs, exit status and verdict.
+    out = tmp_path / "o"
+    cmd = "f1=platoon agent --robot {robot} --run {run} --connect {connect} {scenario}"
+    res = run_cli("run", str(CASE2), "--agent-command", cmd, "-o", str(out), "-q", "--no-plots")
+    assert res.returncode == 0, res.stdout + res.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["verdict"] == "PASSED" and summary["exit_codes"]["agent-f1"] == 0
+    assert "platoon-agent f1: ready" in (out / "logs" / "agent-f1.log").read_text()
+    ref = run_in_process(load_scenario(CASE2)).trajectory
+    assert Trajectory.load(out / "trajectory.npz").equal(ref)
+
+
+def test_agent_command_that_never_publishes_gains_times_out_and_is_stopped(
+    tmp_path: Path,
+) -> None:
+    res = run_cli(
+        "run",
+        str(CASE2),
+        "--agent-command",
+        "f2=sleep 600",
+        "--startup-timeout",
+        "3",
+        "-o",
+        str(tmp_path / "o"),
+        "-q",
+        "--no-plots",
+    )
+    assert res.returncode == 5, res.stdout + res.stderr
+    assert "no agent for f2" in res.stderr.strip().splitlines()[-1]
+    # The conftest fixture fails the test if the `sleep` outlived it.
+
+
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        (("--agent-command", "ghost=sleep 1"), "no robot 'ghost' in the scenario"),
+        (("--agent-command", "f1"), "'f1' is not ROBOT=COMMAND"),
+        (("--agent-command", "f1=sleep 'x"), "No closing quotation"),
+        (("--agent-command", "f1=sleep 1", "--agent-command", "f1=sleep 2"), "given twice"),
+        (("--agent-command", "f1=sleep 1", "--in-process"), "--in-process starts none"),
+    ],
+)
+def test_bad_agent_commands_are_one_line_and_exit_2(
+    tmp_path: Path, args: tuple[str, ...], expected: str
+) -> None:
+    res = run_cli("run", str(CASE2), *args, "-o", str(tmp_path / "o"), "-q", "--no-plots")
+    assert res.returncode == 2, res.stdout + res.stderr
+    (line,) = res.stderr.strip().splitlines()
+    assert expected in line, line
+    assert not (tmp_path / "o" / "logs").exists()

@@ -186,6 +186,7 @@ def run(
     run_id: str | None = None,
     listen: str | None = None,
     secure: PathLike | None = None,
+    agent_commands: Mapping[str, str] | None = None,
     progress: bool = False,
 ) -> RunResult:
     """Run a scenario, as ``platoon run`` does (it calls this), and return its results.
@@ -219,6 +220,10 @@ def run(
         Distributed: the run id of the bus keys [default: ``<name>-<random>``], where the
         world listens [default: a free port on 127.0.0.1], and the credentials directory
         of ``--secure`` (docs/security.md).
+    agent_commands : mapping, optional
+        Distributed: robot id → a command to start instead of our agent for that robot,
+        with ``{robot}``, ``{run}``, ``{connect}`` and ``{scenario}`` substituted
+        (``--agent-command``, docs/controllers.md).
     progress : bool
         Show a progress bar on a terminal (in-process runs).
 
@@ -236,6 +241,8 @@ def run(
     """
     if in_process and secure is not None:
         raise ScenarioError("--secure secures the bus, and --in-process has none")
+    if in_process and agent_commands:
+        raise ScenarioError("--agent-command starts a process, and --in-process starts none")
     out_dir = None if out is None else Path(out)
     source: Path | Scenario = scenario if isinstance(scenario, Scenario) else Path(scenario)
     launch = None
@@ -254,6 +261,7 @@ def run(
             hold_s=hold_s,
             record=record,
             secure=None if secure is None else Path(secure),
+            agent_commands=tuple((agent_commands or {}).items()),
         )
     outputs = execute(
         source,

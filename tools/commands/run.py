@@ -49,6 +49,14 @@ __all__ = ["command"]
 )
 @secure_option
 @click.option("--no-plots", is_flag=True, help="Skip the PNG figures.")
+@click.option(
+    "--agent-command",
+    "agent_commands",
+    multiple=True,
+    metavar="ROBOT=COMMAND",
+    help="Distributed: start COMMAND instead of our agent for ROBOT (repeatable); "
+    "{robot}, {run}, {connect} and {scenario} are substituted (docs/controllers.md).",
+)
 @verdict_options
 @json_option
 @quiet_option
@@ -69,6 +77,7 @@ def command(
     no_record: bool,
     secure: Path | None,
     no_plots: bool,
+    agent_commands: tuple[str, ...],
     allow_failed_checks: bool,
     allow_not_verified: bool,
     as_json: bool,
@@ -86,6 +95,9 @@ def command(
     setup_logging(verbose)
 
     with exit_on_error(interrupted="interrupted; every child process was stopped"):
+        commands = dict(_agent_command(item) for item in agent_commands)
+        if len(commands) != len(agent_commands):
+            raise click.BadParameter("a robot is given twice", param_hint="--agent-command")
         result = run(
             scenario,
             in_process=in_process,
@@ -102,6 +114,7 @@ def command(
             run_id=run_id,
             listen=listen,
             secure=secure,
+            agent_commands=commands,
             progress=not (quiet or as_json),
         )
     if as_json:
@@ -113,3 +126,11 @@ def command(
     )
     if status:
         sys.exit(status)
+
+
+def _agent_command(item: str) -> tuple[str, str]:
+    """``ROBOT=COMMAND`` → ``(robot, command)``."""
+    robot, sep, command = item.partition("=")
+    if not sep or not robot or not command.strip():
+        raise click.BadParameter(f"{item!r} is not ROBOT=COMMAND", param_hint="--agent-command")
+    return robot, command

@@ -18,6 +18,7 @@ import os
 import queue
 import re
 import secrets
+import shlex
 import signal
 import subprocess
 import threading
@@ -44,7 +45,7 @@ from platoon.protocol.trajectory import Trajectory
 from platoon.tools.bus.config import free_loopback_endpoint
 from platoon.tools.launch.children import DIE_WITH_PARENT_ENV, platoon_exe
 
-__all__ = ["LaunchError", "LaunchOptions", "launch"]
+__all__ = ["LaunchError", "LaunchOptions", "agent_command_argv", "launch"]
 
 #: Wall time the launcher waits for children to stop after asking them to.
 STOP_GRACE_S = 5.0
@@ -74,6 +75,35 @@ class LaunchOptions:
     hold_s: float = DEFAULT_HOLD_S
     record: bool = True
     secure: Path | None = None
+    #: ``(robot, command)`` pairs: start ``command`` instead of our agent for ``robot``
+    #: (``--agent-command``), with ``{robot}``, ``{run}``, ``{connect}`` and ``{scenario}``
+    #: substituted (:func:`agent_command_argv`).
+    agent_commands: tuple[tuple[str, str], ...] = ()
+
+
+def agent_command_argv(
+    template: str, robot: str, run: str, connect: str, scenario: str
+) -> list[str]:
+    """The argv of a foreign agent: ``template`` split as a shell would, placeholders filled.
+
+    Raises
+    ------
+    LaunchError
+        The command is empty or its quoting is unbalanced (exit status 2).
+    """
+    try:
+        words = shlex.split(template)
+    except ValueError as exc:
+        raise LaunchError(f"--agent-command for {robot}: {exc}: {template!r}", 2) from None
+    if not words:
+        raise LaunchError(f"--agent-command for {robot}: the command is empty", 2)
+    values = {"{robot}": robot, "{run}": run, "{connect}": connect, "{scenario}": scenario}
+    out = []
+    for w in words:
+        for key, value in values.items():
+            w = w.replace(key, value)
+        out.append(w)
+    return out
 
 
 @dataclass
@@ -316,7 +346,10 @@ class _Launcher:
                 ],
             )
 
+        foreign = dict(o.agent_commands)
         for robot in self.scenario.robots:
+            if robot.id in foreign:
+                continue
             self.spawn(
                 f"agent-{robot.id}",
                 [
@@ -334,6 +367,17 @@ class _Launcher:
                     *self._secure(),
                 ],
             )
+        if foreign:
+            # A foreign agent need not retry its connection as ours do: start it once the
+            # world listens.
+            world = self.children["world"]
+            self.wait_for(lambda: world.ready_at is not None, o.startup_timeout_s, "the world")
+            for robot in self.scenario.robots:
+                if robot.id in foreign:
+                    argv = agent_command_argv(
+                        foreign[robot.id], robot.id, self.run_id, self.endpoint, scen
+                    )
+                    self.spawn(f"agent-{robot.id}", argv)
         self.wait_for(
             lambda: self.world_running_at is not None, o.startup_timeout_s + 10.0, "tick 0"
         )
@@ -412,6 +456,18 @@ def launch(scenario_path: Path, scenario: Scenario, opts: LaunchOptions) -> dict
     KeyboardInterrupt
         Ctrl-C or SIGTERM; every child has been stopped when it propagates.
     """
+    ids = {r.id for r in scenario.robots}
+    seen: set[str] = set()
+    for robot, command in opts.agent_commands:
+        if robot not in ids:
+            known = ", ".join(sorted(ids))
+            raise LaunchError(
+                f"--agent-command: no robot {robot!r} in the scenario (ids: {known})", 2
+            )
+        if robot in seen:
+            raise LaunchError(f"--agent-command: robot {robot!r} is given twice", 2)
+        seen.add(robot)
+        agent_command_argv(command, robot, "run", "endpoint", "scenario")  # checks its form
     launcher = _Launcher(scenario_path, scenario, opts)
     previous = signal.signal(signal.SIGTERM, _on_signal)
     clean = False
