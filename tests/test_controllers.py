@@ -7,6 +7,7 @@ docs/examples/pd-case2.toml; the built-in is platoon.agents.builtin:Paper.
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import pytest
@@ -139,6 +140,25 @@ def test_agent_command_runs_a_foreign_process_as_one_of_ours(tmp_path: Path) -> 
     assert summary["verdict"] == "PASSED" and summary["exit_codes"]["agent-f1"] == 0
     assert "platoon-agent f1: ready" in (out / "logs" / "agent-f1.log").read_text()
     ref = run_in_process(load_scenario(CASE2)).trajectory
+    assert Trajectory.load(out / "trajectory.npz").equal(ref)
+
+
+def test_an_agent_written_from_the_protocol_alone_is_bit_identical(tmp_path: Path) -> None:
+    # docs/examples/minimal_agent.py imports zenoh and msgpack only, and runs the same PD
+    # arithmetic as docs/examples/pd_controller.py: the lockstep run must not change.
+    agent = ROOT / "docs" / "examples" / "minimal_agent.py"
+    assert "platoon" not in {
+        line.split()[1].split(".")[0]
+        for line in agent.read_text().splitlines()
+        if line.startswith(("import ", "from "))
+    }
+    out = tmp_path / "o"
+    cmd = f"f1={sys.executable} {agent} {{robot}} {{run}} {{connect}} {{scenario}}"
+    res = run_cli("run", str(EXAMPLE), "--agent-command", cmd, "-o", str(out), "-q", "--no-plots")
+    assert res.returncode == 8, res.stdout + res.stderr  # claims nothing: NOT VERIFIED
+    assert "  not verified: f1: its design (pd-minimal) claims no guarantee" in res.stdout
+    assert "minimal-agent f1: done: 6000 commands" in (out / "logs" / "agent-f1.log").read_text()
+    ref = run_in_process(load_scenario(EXAMPLE)).trajectory
     assert Trajectory.load(out / "trajectory.npz").equal(ref)
 
 
