@@ -11,7 +11,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from platoon.agents.controller import ControllerBase, check_design, make_controller
+from platoon.agents.controller import (
+    ControllerBase,
+    ControllerError,
+    check_design,
+    make_controller,
+)
+from platoon.protocol.errors import DesignError
 from platoon.protocol.scenario import Scenario
 
 __all__ = ["Controller", "build_controller"]
@@ -53,7 +59,17 @@ def build_controller(scenario: Scenario, robot_id: str, reference: str | None = 
         If the design is infeasible or the solver fails; the message names the robot.
     """
     controller = make_controller(scenario, robot_id, reference)
-    design = controller.design()
-    if reference is not None or scenario.robot(robot_id).controller is not None:
-        check_design(robot_id, reference or str(scenario.robot(robot_id).controller), design)
+    assert controller is not None  # only validate_only returns None
+    user = reference or scenario.robot(robot_id).controller
+    if user is None:
+        return Controller(robot=robot_id, law=controller, design=controller.design())
+    try:
+        design = controller.design()
+    except (DesignError, ControllerError):
+        raise
+    except Exception as exc:  # the user's design() failed: one line, exit 2
+        raise ControllerError(
+            f"robot {robot_id}: controller {user!r}: design() raised {exc!r}"
+        ) from exc
+    check_design(robot_id, user, design)
     return Controller(robot=robot_id, law=controller, design=design)

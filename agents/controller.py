@@ -41,8 +41,10 @@ from platoon.protocol.scenario import Robot, Scenario
 __all__ = [
     "ControllerBase",
     "ControllerError",
+    "ControllerStepError",
     "NoParams",
     "RobotContext",
+    "answer",
     "check_controllers",
     "check_design",
     "load_controller",
@@ -53,6 +55,20 @@ __all__ = [
 
 class ControllerError(PlatoonError, ValueError):
     """A controller reference or its parameters are wrong (exit status 2)."""
+
+
+class ControllerStepError(PlatoonError, RuntimeError):
+    """A controller's ``step()`` raised during the run (exit status 4)."""
+
+
+def answer(controller: ControllerBase, meas: Measurement) -> Command:
+    """``controller.step(meas)``; an exception from it becomes a :class:`ControllerStepError`."""
+    try:
+        return controller.step(meas)
+    except Exception as exc:
+        raise ControllerStepError(
+            f"robot {meas.robot}: its controller's step() raised {exc!r} at tick {meas.k}"
+        ) from exc
 
 
 class NoParams(BaseModel):
@@ -171,7 +187,10 @@ def _import(module: str, base_dir: Path | None) -> Any:
             path = base_dir / path
         if not path.is_file():
             raise ControllerError(f"no such file {str(path)!r}")
+        # One module per file and process, as for an imported package (loaded once).
         name = f"platoon_user_controller_{abs(hash(str(path.resolve())))}"
+        if name in sys.modules:
+            return sys.modules[name]
         spec = importlib.util.spec_from_file_location(name, path)
         if spec is None or spec.loader is None:
             raise ControllerError(f"cannot load {str(path)!r} as a Python module")
@@ -180,6 +199,7 @@ def _import(module: str, base_dir: Path | None) -> Any:
         try:
             spec.loader.exec_module(mod)
         except Exception as exc:  # the user's module failed: say how, in one line
+            del sys.modules[name]
             raise ControllerError(f"importing {str(path)!r} failed: {exc!r}") from exc
         return mod
     try:
@@ -216,8 +236,8 @@ def load_controller(reference: str, base_dir: Path | None = None) -> type[Contro
 
 
 def make_controller(
-    scenario: Scenario, robot_id: str, reference: str | None = None
-) -> ControllerBase:
+    scenario: Scenario, robot_id: str, reference: str | None = None, *, validate_only: bool = False
+) -> ControllerBase | None:
     """Instantiate robot ``robot_id``'s controller with its validated parameters.
 
     Parameters
@@ -229,7 +249,10 @@ def make_controller(
     reference : str, optional
         Overrides the robot's ``controller`` (``platoon agent --controller``); a file
         path in it is relative to the working directory, one in the scenario to the
-        scenario file.
+        scenario file (to the working directory for a scenario fetched from the world).
+    validate_only : bool
+        Resolve the class and validate the parameters, and return ``None`` without
+        instantiating it (``platoon run``'s check before it starts anything).
 
     Raises
     ------
@@ -251,7 +274,12 @@ def make_controller(
             first = exc.errors()[0]
             where = ".".join(str(x) for x in first["loc"]) or "params"
             raise ControllerError(f"params.{where}: {first['msg']}") from None
-        return cls(RobotContext(scenario, robot), params)
+        if validate_only:
+            return None
+        try:
+            return cls(RobotContext(scenario, robot), params)
+        except Exception as exc:  # the user's __init__ failed: one line, exit 2
+            raise ControllerError(f"__init__ raised {exc!r}") from exc
     except ControllerError as exc:
         raise ControllerError(f"robot {robot_id}: controller {ref!r}: {exc}") from None
 
@@ -277,11 +305,13 @@ def check_design(robot_id: str, reference: str, design: Any) -> None:
             )
 
 
-def check_controllers(scenario: Scenario) -> None:
+def check_controllers(scenario: Scenario, skip: frozenset[str] = frozenset()) -> None:
     """Resolve every user's controller of ``scenario`` and validate its parameters.
 
     ``platoon run`` calls it before anything starts, so a bad reference is one line and
-    exit 2, not a failed agent. The paper's law (no ``controller``) needs no check.
+    exit 2, not a failed agent. The paper's law (no ``controller``) needs no check, nor do
+    the robots in ``skip`` (run by a foreign agent, ``--agent-command``). No controller is
+    instantiated: ``__init__`` and ``design()`` run in the agent only.
 
     Raises
     ------
@@ -289,5 +319,5 @@ def check_controllers(scenario: Scenario) -> None:
         The first robot whose controller reference or parameters are wrong.
     """
     for robot in scenario.robots:
-        if robot.controller is not None:
-            make_controller(scenario, robot.id)
+        if robot.controller is not None and robot.id not in skip:
+            make_controller(scenario, robot.id, validate_only=True)

@@ -21,6 +21,7 @@ from typing import Any
 import zenoh
 
 from platoon.agents.build import Controller, build_controller
+from platoon.agents.controller import answer
 from platoon.protocol.bus import CMD_QOS, DATA_QOS, Inbox
 from platoon.protocol.discovery import NoWorld, fetch_scenario
 from platoon.protocol.errors import PlatoonError
@@ -219,7 +220,7 @@ class _Agent:
                 msg, others = self._newest_measurement(item)
                 if msg is not None:
                     self.last_k = msg.k
-                    cmd = self.law.step(msg.meas)
+                    cmd = answer(self.law, msg.meas)
                     self.cmd_pub.put(encode(CmdMsg(run=self.run, seq=self.seq_cmd, cmd=cmd)))
                     self.seq_cmd += 1
             else:

@@ -35,7 +35,6 @@ from __future__ import annotations
 import difflib
 import functools
 import itertools
-import json
 import math
 import os
 import re
@@ -709,8 +708,11 @@ class Robot(_Model):
         return self
 
     def __hash__(self) -> int:
-        """Hash the fields; ``params`` (a TOML table, a dict) through its canonical JSON."""
-        fields = {**self.__dict__, "params": json.dumps(self.params, sort_keys=True, default=str)}
+        """Hash the fields; of ``params`` (a dict) only its keys, consistently with ``==``.
+
+        ``{"kp": 1} == {"kp": 1.0}``, so the values cannot be hashed as written.
+        """
+        fields = {**self.__dict__, "params": tuple(sorted(self.params))}
         return hash((type(self), *fields.values()))
 
     @property

@@ -10,8 +10,9 @@ import json
 import sys
 from pathlib import Path
 
+import psutil
 import pytest
-from helpers import ROOT, SCENARIOS, run_cli
+from helpers import ROOT, SCENARIOS, platoon_argv, run_cli
 
 from platoon.agents.build import build_controller
 from platoon.agents.controller import ControllerError, load_controller
@@ -34,7 +35,8 @@ def test_naming_the_built_in_is_bit_identical_to_the_default(tmp_path: Path) -> 
     b = run_in_process(load_scenario(CASE2)).trajectory
     assert a.equal(b)
     ex = load_scenario(EXAMPLE)  # a scenario with [robot.params] hashes and compares
-    assert hash(ex) == hash(load_scenario(EXAMPLE)) and ex == load_scenario(EXAMPLE)
+    as_int = parse_scenario(EXAMPLE.read_text().replace("kp = 1.0", "kp = 1"), str(EXAMPLE))
+    assert ex == as_int and hash(ex) == hash(as_int)  # 1 == 1.0: equal, so equal hashes
 
 
 def test_a_users_controller_runs_in_process_and_distributed_alike(tmp_path: Path) -> None:
@@ -101,7 +103,43 @@ def test_bad_controller_references_are_one_line_and_exit_2(
         assert res.returncode == 2, res.stdout + res.stderr
         (line,) = res.stderr.strip().splitlines()
         assert expected in line, line
-        assert not (tmp_path / "o" / "logs").exists()  # nothing was started
+        if not extra:  # distributed: nothing was started
+            assert not (tmp_path / "o" / "logs").exists()
+
+
+@pytest.mark.parametrize(
+    ("where", "status", "expected"),
+    [
+        ("init", 2, "__init__ raised RuntimeError('boom in init')"),
+        ("design", 2, "design() raised RuntimeError('boom in design')"),
+        ("step", 4, "its controller's step() raised RuntimeError('boom in step') at tick 0"),
+    ],
+)
+def test_a_controller_that_raises_is_one_line(
+    tmp_path: Path, where: str, status: int, expected: str
+) -> None:
+    (tmp_path / "boom.py").write_text(
+        "from platoon.agents.controller import ControllerBase, uncertified\n"
+        "class Boom(ControllerBase):\n"
+        "    def __init__(self, context, params):\n"
+        "        super().__init__(context, params)\n"
+        f"        if {where == 'init'}: raise RuntimeError('boom in init')\n"
+        "    def design(self):\n"
+        f"        if {where == 'design'}: raise RuntimeError('boom in design')\n"
+        "        return uncertified('boom')\n"
+        "    def step(self, meas):\n"
+        "        raise RuntimeError('boom in step')\n"
+    )
+    (tmp_path / "pd_controller.py").write_text((EXAMPLE.parent / "pd_controller.py").read_text())
+    path = tmp_path / "boom.toml"
+    text = EXAMPLE.read_text().replace(
+        'controller = "pd_controller.py:PD"', 'controller = "boom.py:Boom"', 1
+    )
+    path.write_text(text.replace("kp = 1.0\nkv = 1.5\n", "", 1))
+    res = run_cli("run", str(path), "--in-process", "-o", str(tmp_path / "o"), "-q", "--no-plots")
+    assert res.returncode == status, res.stdout + res.stderr
+    (line,) = res.stderr.strip().splitlines()
+    assert expected in line and "robot f1" in line, line
 
 
 def test_a_malformed_reference_is_a_scenario_error() -> None:
@@ -130,15 +168,18 @@ def test_the_agent_override_and_its_early_error(tmp_path: Path) -> None:
 
 
 def test_agent_command_runs_a_foreign_process_as_one_of_ours(tmp_path: Path) -> None:
-    # The "foreign" agent here is our own agent started through the route a user's
-    # program takes: same start-up wait, logs, exit status and verdict.
+    # A wrapper that leaves its mark, then our own agent: same start-up wait, logs, exit
+    # status and verdict as the agent the launcher would have started itself.
     out = tmp_path / "o"
-    cmd = "f1=platoon agent --robot {robot} --run {run} --connect {connect} {scenario}"
+    exe = platoon_argv()[0]
+    agent = f"exec {exe} agent --robot {{robot}} --run {{run}} --connect {{connect}} {{scenario}}"
+    cmd = f"f1=sh -c 'echo FOREIGN-MARK; {agent}'"
     res = run_cli("run", str(CASE2), "--agent-command", cmd, "-o", str(out), "-q", "--no-plots")
     assert res.returncode == 0, res.stdout + res.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["verdict"] == "PASSED" and summary["exit_codes"]["agent-f1"] == 0
-    assert "platoon-agent f1: ready" in (out / "logs" / "agent-f1.log").read_text()
+    log = (out / "logs" / "agent-f1.log").read_text()
+    assert log.startswith("FOREIGN-MARK\n") and "platoon-agent f1: ready" in log
     ref = run_in_process(load_scenario(CASE2)).trajectory
     assert Trajectory.load(out / "trajectory.npz").equal(ref)
 
@@ -169,7 +210,7 @@ def test_agent_command_that_never_publishes_gains_times_out_and_is_stopped(
         "run",
         str(CASE2),
         "--agent-command",
-        "f2=sleep 600",
+        "f2=sh -c 'sleep 617; true'",  # a wrapper whose child outlives a signal to it
         "--startup-timeout",
         "3",
         "-o",
@@ -179,7 +220,8 @@ def test_agent_command_that_never_publishes_gains_times_out_and_is_stopped(
     )
     assert res.returncode == 5, res.stdout + res.stderr
     assert "no agent for f2" in res.stderr.strip().splitlines()[-1]
-    # The conftest fixture fails the test if the `sleep` outlived it.
+    left = [p.info["cmdline"] for p in psutil.process_iter(["cmdline"])]
+    assert ["sleep", "617"] not in left, "the foreign agent's process group was not stopped"
 
 
 @pytest.mark.parametrize(
@@ -190,6 +232,8 @@ def test_agent_command_that_never_publishes_gains_times_out_and_is_stopped(
         (("--agent-command", "f1=sleep 'x"), "No closing quotation"),
         (("--agent-command", "f1=sleep 1", "--agent-command", "f1=sleep 2"), "given twice"),
         (("--agent-command", "f1=sleep 1", "--in-process"), "--in-process starts none"),
+        (("--agent-command", "f1=no-such-program-x"), "no program 'no-such-program-x'"),
+        (("--agent-command", "f1=sleep 1", "--secure", "/nonexistent"), "not with --secure"),
     ],
 )
 def test_bad_agent_commands_are_one_line_and_exit_2(

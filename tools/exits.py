@@ -96,6 +96,7 @@ def _table() -> tuple[_Row, ...]:
     """
     import zenoh
 
+    from platoon.agents.controller import ControllerStepError
     from platoon.agents.process import WorldLost
     from platoon.protocol.discovery import NoWorld
     from platoon.tools.launch.launcher import LaunchError
@@ -114,6 +115,7 @@ def _table() -> tuple[_Row, ...]:
         (NoWorld, EXIT_TIMEOUT),
         (WorldLost, EXIT_WORLD_LOST),
         (StepContractError, EXIT_RUNTIME),
+        (ControllerStepError, EXIT_RUNTIME),
         (WorldFailure, EXIT_RUNTIME),
         (PolicyAbort, EXIT_RUNTIME),
         (zenoh.ZError, EXIT_BUS),

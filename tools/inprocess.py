@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from platoon.agents.build import Controller, build_controller
+from platoon.agents.controller import answer
 from platoon.agents.offsets import make_offset
 from platoon.agents.references import make_reference
 from platoon.protocol.constants import DEFAULT_HOLD_S, DEFAULT_POLICY
@@ -140,7 +141,7 @@ def run_in_process(
         for act in ticker.process_actions():
             _model_process_action(act.action, act.robot, killed, frozen)
         answered = [
-            laws[r.robot].step(r.item.payload)  # type: ignore[arg-type]
+            answer(laws[r.robot], r.item.payload)  # type: ignore[arg-type]
             for r in ticker.measure(lambda robot: robot not in killed)
             if r.valid and r.robot not in frozen
         ]

@@ -221,7 +221,10 @@ def execute(
     scenario = source if isinstance(source, Scenario) else load_scenario(source)
     if seed is not None or noise_free:
         scenario = scenario.with_overrides(seed=seed, noise_free=noise_free)
-    check_controllers(scenario)  # a bad controller reference fails before anything starts
+    # A bad controller reference fails before anything starts (a foreign agent's robot
+    # is that program's business).
+    foreign = frozenset(r for r, _ in (launch.agent_commands if launch is not None else ()))
+    check_controllers(scenario, skip=foreign)
     out = out_dir if out_dir is not None else Path("out") / scenario.name
     if launch is not None:
         if isinstance(source, Scenario):

@@ -19,6 +19,7 @@ import queue
 import re
 import secrets
 import shlex
+import shutil
 import signal
 import subprocess
 import threading
@@ -116,7 +117,18 @@ class _Child:
     tail: deque[str] = field(default_factory=lambda: deque(maxlen=20))
     ready_at: float | None = None
     returncode: int | None = None
+    group: bool = False  # in its own process group: signals go to the whole group
     eofs: int = 0  # pipes (stdout, stderr) read to their end
+
+    def send(self, sig: int) -> None:
+        """Send ``sig`` to the child (to its whole process group if it has one)."""
+        try:
+            if self.group:
+                os.killpg(self.proc.pid, sig)
+            elif self.proc.returncode is None:  # not reaped: the pid is still this child's
+                self.proc.send_signal(sig)
+        except ProcessLookupError:
+            pass  # already gone
 
     def last_error(self) -> str:
         for line in reversed(self.tail):
@@ -173,7 +185,14 @@ class _Launcher:
             args.append("--noise-free")
         return args
 
-    def spawn(self, name: str, argv: list[str], log_name: str | None = None) -> _Child:
+    def spawn(
+        self, name: str, argv: list[str], log_name: str | None = None, group: bool = False
+    ) -> _Child:
+        """Start a child; ``group``: in its own process group, signalled as a whole.
+
+        A foreign agent (``--agent-command``) may be a wrapper (``sh -c …``) whose own
+        children would outlive a signal to it alone.
+        """
         env = dict(os.environ, **{DIE_WITH_PARENT_ENV: str(os.getpid())})
         log = (self.logs / f"{log_name or name}.log").open("w")
         proc = subprocess.Popen(
@@ -184,8 +203,11 @@ class _Launcher:
             text=True,
             bufsize=1,
             env=env,
+            start_new_session=group,
         )
-        child = _Child(name=name, argv=argv, proc=proc, started=time.perf_counter(), log=log)
+        child = _Child(
+            name=name, argv=argv, proc=proc, started=time.perf_counter(), log=log, group=group
+        )
         self.children[name] = child
         for stream, kind in ((proc.stdout, "out"), (proc.stderr, "err")):
             threading.Thread(target=self._pump, args=(child, stream, kind), daemon=True).start()
@@ -240,14 +262,14 @@ class _Launcher:
                 outcome = f"error: no running agent process for {robot}"
             elif action == "kill":
                 self._thaw(child)
-                child.proc.kill()
+                child.send(signal.SIGKILL)
                 child.proc.wait()
             elif action == "restart":
                 n = self.restarts[robot] = self.restarts.get(robot, 0) + 1
                 self.replaced.append(child)
-                self.spawn(name, child.argv, log_name=f"{name}.restart{n}")
+                self.spawn(name, child.argv, log_name=f"{name}.restart{n}", group=child.group)
             elif action == "freeze":
-                os.kill(child.proc.pid, signal.SIGSTOP)
+                child.send(signal.SIGSTOP)
                 self.frozen.add(name)
                 _wait_stopped(child.proc.pid)
             elif action == "thaw":
@@ -267,7 +289,7 @@ class _Launcher:
         if child.name in self.frozen:
             self.frozen.discard(child.name)
             if child.proc.poll() is None:
-                os.kill(child.proc.pid, signal.SIGCONT)
+                child.send(signal.SIGCONT)
 
     def wait_for(self, predicate: Any, timeout: float, what: str) -> None:
         deadline = time.monotonic() + timeout
@@ -377,7 +399,7 @@ class _Launcher:
                     argv = agent_command_argv(
                         foreign[robot.id], robot.id, self.run_id, self.endpoint, scen
                     )
-                    self.spawn(f"agent-{robot.id}", argv)
+                    self.spawn(f"agent-{robot.id}", argv, group=True)
         self.wait_for(
             lambda: self.world_running_at is not None, o.startup_timeout_s + 10.0, "tick 0"
         )
@@ -401,13 +423,16 @@ class _Launcher:
             try:
                 child.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                child.proc.terminate()
+                child.send(signal.SIGTERM)
         for child in alive:
             try:
                 child.proc.wait(timeout=STOP_GRACE_S)
             except subprocess.TimeoutExpired:
-                child.proc.kill()
+                child.send(signal.SIGKILL)
                 child.proc.wait()
+        for child in (*self.children.values(), *self.replaced):
+            if child.group:  # whatever a foreign agent left behind in its group
+                child.send(signal.SIGKILL)
         # Their last lines (an agent's "done:" counts) may still be in the pipes.
         deadline = time.monotonic() + STOP_GRACE_S
         while any(c.eofs < 2 for c in (*self.children.values(), *self.replaced)):
@@ -420,14 +445,14 @@ class _Launcher:
             child.log.close()
         for child in self.replaced:
             if child.proc.poll() is None:
-                child.proc.kill()
+                child.send(signal.SIGKILL)
             child.proc.wait()
             child.log.close()
 
     def terminate_all(self) -> None:
         for child in self.children.values():
             if child.proc.poll() is None:
-                child.proc.terminate()
+                child.send(signal.SIGTERM)
         self.stop_all()
 
 
@@ -467,7 +492,13 @@ def launch(scenario_path: Path, scenario: Scenario, opts: LaunchOptions) -> dict
         if robot in seen:
             raise LaunchError(f"--agent-command: robot {robot!r} is given twice", 2)
         seen.add(robot)
-        agent_command_argv(command, robot, "run", "endpoint", "scenario")  # checks its form
+        argv = agent_command_argv(command, robot, "run", "endpoint", "scenario")
+        if shutil.which(argv[0]) is None:
+            raise LaunchError(f"--agent-command for {robot}: no program {argv[0]!r}", 2)
+    if opts.agent_commands and opts.secure is not None:
+        raise LaunchError(
+            "--agent-command runs a program without our credentials; not with --secure", 2
+        )
     launcher = _Launcher(scenario_path, scenario, opts)
     previous = signal.signal(signal.SIGTERM, _on_signal)
     clean = False
