@@ -8,6 +8,7 @@ decentralised. The controller is the robot's ``controller`` (a user's class,
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -15,9 +16,11 @@ from platoon.agents.controller import (
     ControllerBase,
     ControllerError,
     check_design,
+    guarded,
     make_controller,
 )
 from platoon.protocol.errors import DesignError
+from platoon.protocol.messages import Command, Measurement
 from platoon.protocol.scenario import Scenario
 
 __all__ = ["Controller", "build_controller"]
@@ -27,12 +30,14 @@ __all__ = ["Controller", "build_controller"]
 class Controller:
     """A robot's controller together with the design that produced its gains.
 
-    ``law`` is the controller itself: ``law.step(meas)`` answers a measurement.
+    ``law`` is the controller itself; ``step(meas)`` answers a measurement (``law.step``,
+    guarded for a user's controller: :func:`platoon.agents.controller.guarded`).
     """
 
     robot: str
     law: ControllerBase
     design: Any  # platoon.agents.lmi.GainResult
+    step: Callable[[Measurement], Command]
 
 
 def build_controller(scenario: Scenario, robot_id: str, reference: str | None = None) -> Controller:
@@ -62,7 +67,8 @@ def build_controller(scenario: Scenario, robot_id: str, reference: str | None = 
     assert controller is not None  # only validate_only returns None
     user = reference or scenario.robot(robot_id).controller
     if user is None:
-        return Controller(robot=robot_id, law=controller, design=controller.design())
+        design = controller.design()
+        return Controller(robot=robot_id, law=controller, design=design, step=controller.step)
     try:
         design = controller.design()
     except (DesignError, ControllerError):
@@ -72,4 +78,4 @@ def build_controller(scenario: Scenario, robot_id: str, reference: str | None = 
             f"robot {robot_id}: controller {user!r}: design() raised {exc!r}"
         ) from exc
     check_design(robot_id, user, design)
-    return Controller(robot=robot_id, law=controller, design=design)
+    return Controller(robot=robot_id, law=controller, design=design, step=guarded(controller))

@@ -38,6 +38,7 @@ class Paper(ControllerBase):
             raise type(exc)(f"robot {robot.id}: {exc}") from exc
         if robot.is_leader:
             self.law = LeaderLaw(design.K, make_reference(robot.reference), ctx.dt, robot.v_min)
+            self._bind()
             return design
         design = _with_follower_bound(design, ctx.delta_e, robot.sigma, robot.rho)
         self.law = FollowerLaw(
@@ -50,10 +51,16 @@ class Paper(ControllerBase):
             v_min=robot.v_min,
             feedforward=robot.feedforward,
         )
+        self._bind()
         return design
 
+    def _bind(self) -> None:
+        # The law's own step replaces the delegating method on this instance: it is called
+        # once per robot and tick, and the hop cost about 0.35 µs of a 2.6 µs step.
+        self.step = self.law.step  # type: ignore[method-assign]
+
     def step(self, meas: Measurement) -> Command:
-        """Law (9) or (22) on ``meas``."""
+        """Law (9) or (22) on ``meas`` (replaced by the law's own ``step`` once designed)."""
         return self.law.step(meas)
 
 

@@ -27,6 +27,7 @@ import importlib.util
 import inspect
 import sys
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
@@ -44,9 +45,9 @@ __all__ = [
     "ControllerStepError",
     "NoParams",
     "RobotContext",
-    "answer",
     "check_controllers",
     "check_design",
+    "guarded",
     "load_controller",
     "make_controller",
     "uncertified",
@@ -61,14 +62,24 @@ class ControllerStepError(PlatoonError, RuntimeError):
     """A controller's ``step()`` raised during the run (exit status 4)."""
 
 
-def answer(controller: ControllerBase, meas: Measurement) -> Command:
-    """``controller.step(meas)``; an exception from it becomes a :class:`ControllerStepError`."""
-    try:
-        return controller.step(meas)
-    except Exception as exc:
-        raise ControllerStepError(
-            f"robot {meas.robot}: its controller's step() raised {exc!r} at tick {meas.k}"
-        ) from exc
+def guarded(controller: ControllerBase) -> Callable[[Measurement], Command]:
+    """``controller.step``, with an exception from it turned into a :class:`ControllerStepError`.
+
+    For a user's controller: its failure is one line naming the robot and the tick, not a
+    traceback. The built-in's ``step`` is called bare (a bug there should show its
+    traceback, and the wrapper costs a call per robot and tick).
+    """
+    step = controller.step
+
+    def guarded_step(meas: Measurement) -> Command:
+        try:
+            return step(meas)
+        except Exception as exc:
+            raise ControllerStepError(
+                f"robot {meas.robot}: its controller's step() raised {exc!r} at tick {meas.k}"
+            ) from exc
+
+    return guarded_step
 
 
 class NoParams(BaseModel):

@@ -21,7 +21,6 @@ from typing import Any
 import zenoh
 
 from platoon.agents.build import Controller, build_controller
-from platoon.agents.controller import answer
 from platoon.protocol.bus import CMD_QOS, DATA_QOS, Inbox
 from platoon.protocol.discovery import NoWorld, fetch_scenario
 from platoon.protocol.errors import PlatoonError
@@ -89,7 +88,7 @@ class _Agent:
         self.run = run
         self.keys = RunKeys(run)
         self.robot = controller.robot
-        self.law = controller.law
+        self.step = controller.step
         self.inbox = Inbox()
         self.seq_cmd = 0
         self.rejected = 0
@@ -220,7 +219,7 @@ class _Agent:
                 msg, others = self._newest_measurement(item)
                 if msg is not None:
                     self.last_k = msg.k
-                    cmd = answer(self.law, msg.meas)
+                    cmd = self.step(msg.meas)
                     self.cmd_pub.put(encode(CmdMsg(run=self.run, seq=self.seq_cmd, cmd=cmd)))
                     self.seq_cmd += 1
             else:

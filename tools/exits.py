@@ -39,6 +39,7 @@ from platoon.protocol.errors import (
     PlatoonError,
     StepContractError,
 )
+from platoon.tools.verdict.status import NOT_VERIFIED, VERDICT_PASSED
 
 __all__ = [
     "EXIT_BAD_INPUT",
@@ -76,9 +77,9 @@ def verdict_exit(verdict: str, *, allow_failed: bool, allow_not_verified: bool) 
     ``allow_failed`` (``--allow-failed-checks``) accepts every verdict;
     ``allow_not_verified`` (``--allow-not-verified``) accepts NOT VERIFIED only.
     """
-    if verdict == "PASSED" or allow_failed:
+    if verdict == VERDICT_PASSED or allow_failed:
         return EXIT_OK
-    if verdict == "NOT VERIFIED":
+    if verdict == NOT_VERIFIED:
         return EXIT_OK if allow_not_verified else EXIT_NOT_VERIFIED
     return EXIT_CHECKS_FAILED
 

@@ -20,7 +20,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from platoon.agents.build import Controller, build_controller
-from platoon.agents.controller import answer
 from platoon.agents.offsets import make_offset
 from platoon.agents.references import make_reference
 from platoon.protocol.constants import DEFAULT_HOLD_S, DEFAULT_POLICY
@@ -132,7 +131,7 @@ def run_in_process(
     design_time = time.perf_counter() - t0
     ticker = Ticker(scenario, policy=policy, hold_s=hold_s)
     ticks = scenario.ticks
-    laws = {rid: controllers[rid].law for rid in ticker.robots}
+    steps = {rid: controllers[rid].step for rid in ticker.robots}
     killed: set[str] = set()
     frozen: set[str] = set()
     every = max(1, ticks // 100)
@@ -141,7 +140,7 @@ def run_in_process(
         for act in ticker.process_actions():
             _model_process_action(act.action, act.robot, killed, frozen)
         answered = [
-            answer(laws[r.robot], r.item.payload)  # type: ignore[arg-type]
+            steps[r.robot](r.item.payload)  # type: ignore[arg-type]
             for r in ticker.measure(lambda robot: robot not in killed)
             if r.valid and r.robot not in frozen
         ]

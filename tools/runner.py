@@ -18,6 +18,7 @@ from platoon.protocol.trajectory import Trajectory
 from platoon.tools.console import json_safe, wide_console
 from platoon.tools.launch.launcher import LaunchOptions
 from platoon.tools.launch.launcher import launch as launch_run
+from platoon.tools.verdict.status import FAILED, NOT_EVALUATED, PASSED
 
 if TYPE_CHECKING:
     from platoon.tools.inprocess import RunResult
@@ -87,9 +88,9 @@ def _fmt(x: Any) -> str:
 
 
 _RESULT = {
-    "passed": "[green]pass[/]",
-    "failed": "[red]FAIL[/]",
-    "not evaluated": "[yellow]not evaluated[/]",
+    PASSED: "[green]pass[/]",
+    FAILED: "[red]FAIL[/]",
+    NOT_EVALUATED: "[yellow]not evaluated[/]",
 }
 
 
@@ -263,8 +264,8 @@ def verdict_lines(summary: dict[str, Any]) -> list[str]:
     """The verdict line of a summary and, under it, what it rests on (docs/verdicts.md)."""
     verdict = summary["verdict"]
     checks = summary["checks"]
-    evaluated = [c for c in checks if c["status"] != "not evaluated"]
-    held = sum(1 for c in evaluated if c["status"] == "passed")
+    evaluated = [c for c in checks if c["status"] != NOT_EVALUATED]
+    held = sum(1 for c in evaluated if c["status"] == PASSED)
     head = f"{verdict}: {len(evaluated)} of {len(checks)} guarantee checks evaluated, {held} held"
     lines = [head]
     by_name = {f"{c['name']}:{c['robot']}": c for c in checks}

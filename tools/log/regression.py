@@ -109,8 +109,8 @@ def regress(
     recorded = {c.cmd.k: c.cmd for c in rec.cmds.get(robot, [])}
     scn = scenario if scenario is not None else rec.scenario
     if in_process:
-        law = build_controller(scn, robot).law
-        replies = (law.step(m.meas) for m in measurements)
+        step = build_controller(scn, robot).step
+        replies = (step(m.meas) for m in measurements)
         return _compare(robot, measurements, recorded, replies)
     return _regress_on_bus(rec, robot, measurements, recorded, scn, scenario_file)
 

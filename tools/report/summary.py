@@ -177,7 +177,6 @@ def build_summary(
         "robots": robots,
         "checks": [c.to_dict() for c in checks],
         **verdict,
-        "passed": verdict["verdict"] == "PASSED",
         "string": string_growth(scenario, traj, steady_state_start(traj.ticks)),
         "faults": {
             "scheduled": [f.model_dump(exclude_none=True) for f in scenario.faults],

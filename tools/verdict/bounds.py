@@ -63,6 +63,17 @@ __all__ = ["ERROR_RESOLUTION", "LyapunovModel", "lyapunov_model"]
 ERROR_RESOLUTION = 1e-12
 
 
+def _coefficients(alpha: float, dt: float) -> tuple[float, float, float, float]:
+    """``(a_s, a_z, gain_s, gain_z)`` of the exact one-step solutions of the comparison ODEs.
+
+    ``s' = −(α/2)s + g`` gives ``s_{k+1} = a_s·s_k + gain_s·g_k``; ``z' = −αz + c`` gives
+    ``z_{k+1} = a_z·z_k + gain_z·c_k`` (``g``, ``c`` held over the step).
+    """
+    half = 0.5 * alpha
+    a_s, a_z = math.exp(-half * dt), math.exp(-alpha * dt)
+    return a_s, a_z, (1.0 - a_s) / half, (1.0 - a_z) / alpha
+
+
 @dataclass(frozen=True)
 class LyapunovModel:
     """``V̇ ≤ −αV + 2g_k√V + c_k`` for one robot, and what follows from it.
@@ -84,6 +95,9 @@ class LyapunovModel:
         Extreme eigenvalues of ``P``.
     terms : tuple of str
         What ``c`` and ``g`` contain, for the checks' notes.
+    feedforward : ndarray, shape (T+1, 2), or None
+        What the law adds to ``u`` besides its feedback and robust term, per tick: the
+        leader's ``a_r``, a feed-forward follower's ``d̈``; ``None`` for neither.
     """
 
     P: np.ndarray
@@ -94,6 +108,7 @@ class LyapunovModel:
     lam_min: float
     lam_max: float
     terms: tuple[str, ...]
+    feedforward: np.ndarray | None = None
 
     def V(self, err: np.ndarray) -> np.ndarray:
         """``eᵀPe`` of each row of ``err``."""
@@ -109,9 +124,7 @@ class LyapunovModel:
         n = window.steps
         g = self.g[window.start : window.end]
         c = self.c[window.start : window.end]
-        half = 0.5 * self.alpha
-        a_s, a_z = math.exp(-half * dt), math.exp(-self.alpha * dt)
-        gain_s, gain_z = (1.0 - a_s) / half, (1.0 - a_z) / self.alpha
+        a_s, a_z, gain_s, gain_z = _coefficients(self.alpha, dt)
         s = np.empty(n + 1)
         z = np.empty(n + 1)
         s[0], z[0] = math.sqrt(max(v0, 0.0)), 0.0
@@ -131,12 +144,11 @@ class LyapunovModel:
         with ``a = e^{−α dt/2}``; where ``g_k = 0`` the exact linear form
         ``√(e^{−α dt}x² + (1 − e^{−α dt})c_k/α)``, which is smaller, is used.
         """
-        half = 0.5 * self.alpha
-        a_s, a_z = math.exp(-half * dt), math.exp(-self.alpha * dt)
+        a_s, a_z, gain_s, gain_z = _coefficients(self.alpha, dt)
         g, c = self.g[k], self.c[k]
         x = np.asarray(root_v, dtype=np.float64)
-        w_form = a_s * x + (1.0 - a_s) / half * g + np.sqrt((1.0 - a_z) / self.alpha * c)
-        linear = np.sqrt(a_z * x * x + (1.0 - a_z) / self.alpha * c)
+        w_form = a_s * x + gain_s * g + np.sqrt(gain_z * c)
+        linear = np.sqrt(a_z * x * x + gain_z * c)
         return np.where(g == 0.0, np.minimum(w_form, linear), w_form)
 
     def carry(
@@ -151,12 +163,11 @@ class LyapunovModel:
         ``start … end−1``), a state inside a smaller invariant set, ``root_k ≤ x*_k < R_k``,
         restarts the bound there: ``R_k = x*_k``.
         """
-        half = 0.5 * self.alpha
-        a_s, a_z = math.exp(-half * dt), math.exp(-self.alpha * dt)
+        a_s, a_z, gain_s, gain_z = _coefficients(self.alpha, dt)
         g = self.g[start:end]
         c = self.c[start:end]
-        add = ((1.0 - a_s) / half * g + np.sqrt((1.0 - a_z) / self.alpha * c)).tolist()
-        cz = ((1.0 - a_z) / self.alpha * c).tolist()
+        add = (gain_s * g + np.sqrt(gain_z * c)).tolist()
+        cz = (gain_z * c).tolist()
         zero = (g == 0.0).tolist()
         xs = self.invariant(slice(start, end)).tolist()
         data = None if root is None else root.tolist()
@@ -220,17 +231,23 @@ def lyapunov_model(
     drift = _rotation(traj, i)
     accel = traj.accel[:, i, :].copy()
     phi_p = np.zeros(traj.t.size)
+    d_dot: np.ndarray | None = None  # ḋ per tick, for a moving offset without feed-forward
+    ff: np.ndarray | None = None
     if robot.is_leader:
         ref = make_reference(robot.reference)
-        ff: np.ndarray | None = np.array([ref.sample(float(t))[2] for t in traj.t])
+        ff = np.array([ref.sample(float(t))[2] for t in traj.t])
     else:
         j = traj.column(robot.follows)
         drift = drift + _rotation(traj, j)
         accel -= traj.accel[:, j, :]
-        offset = make_offset(robot.offset)
-        ff = np.array([offset.sample(float(t))[2] for t in traj.t]) if robot.feedforward else None
-        if not robot.feedforward:
-            phi_p = norms(np.array([offset.sample(float(t))[1] for t in traj.t]))
+        if robot.feedforward or robot.offset.kind != "constant":
+            offset = make_offset(robot.offset)
+            samples = [offset.sample(float(t)) for t in traj.t]  # once: (d, ḋ, d̈) per tick
+            if robot.feedforward:
+                ff = np.array([x[2] for x in samples])
+            else:
+                d_dot = np.array([x[1] for x in samples])
+                phi_p = norms(d_dot)
     if ff is not None:
         accel -= ff[:-1]
         drift = drift + norms(np.diff(ff, axis=0))
@@ -261,11 +278,11 @@ def lyapunov_model(
             c += robust_term_allowance_at(robot.sigma, robot.rho, bp * root)
             c_sensors += robust_term_allowance(P, robot.sigma, robot.rho, noise * noise)
             terms.append("robust term")
-        if robot.offset.kind != "constant" and not robot.feedforward:
+        if d_dot is not None:
             phi = np.zeros((traj.t.size, 4))
-            phi[:, :2] = [offset.sample(float(t))[1] for t in traj.t]
+            phi[:, :2] = d_dot  # φ = [−ḋ, 0, 0]; the sign does not change ‖P^{1/2}φ‖
             g_phi = np.sqrt(np.einsum("ki,ij,kj->k", phi, P, phi))  # ‖P^{1/2}φ‖
             g += np.maximum(g_phi[:-1], g_phi[1:])
             terms.append("offset term phi")
     g += pb * drift
-    return LyapunovModel(P, alpha, c, g, c_sensors, lam_min, lam_max, tuple(terms))
+    return LyapunovModel(P, alpha, c, g, c_sensors, lam_min, lam_max, tuple(terms), ff)

@@ -39,12 +39,11 @@ from typing import Any
 
 import numpy as np
 
-from platoon.agents.offsets import make_offset
-from platoon.agents.references import make_reference
 from platoon.protocol.scenario import Scenario
 from platoon.protocol.trajectory import Trajectory
 from platoon.tools.verdict.bounds import ERROR_RESOLUTION, LyapunovModel, lyapunov_model
 from platoon.tools.verdict.hypotheses import Hypotheses, Window, norms
+from platoon.tools.verdict.status import FAILED, NOT_EVALUATED, PASSED
 
 __all__ = [
     "FAILED",
@@ -54,9 +53,6 @@ __all__ = [
     "DesignInfo",
     "checks_for_robot",
 ]
-
-#: Values of :attr:`Check.status`.
-PASSED, FAILED, NOT_EVALUATED = "passed", "failed", "not evaluated"
 
 
 @dataclass(frozen=True)
@@ -257,6 +253,7 @@ class _Context:
         i = self.traj.column(self.robot_id)
         self.err = self.traj.error[:, i, :]
         self.V = self.model.V(self.err)
+        self.root = np.sqrt(np.maximum(self.V, 0.0))  # √V, clipped at round-off below 0
         self.dt = self.scenario.sim.dt
         self.ticks = self.traj.ticks
         self.why_not = "the hypotheses never held: " + self.hyp.why_not()
@@ -270,8 +267,7 @@ class _Context:
 
     def lyapunov(self) -> Check:
         """``V(t_{k+1})`` against the smaller comparison bound, on every window."""
-        m, tally = self.model, _Tally()
-        root = np.sqrt(np.maximum(self.V, 0.0))
+        m, tally, root = self.model, _Tally(), self.root
         for w in self.hyp.windows:
             # Two valid bounds on V(t_{k+1}): the comparison restarted at t_k (one step,
             # catches a jump at once) and from the window's start (accumulates the decay
@@ -318,7 +314,7 @@ class _Context:
         if not idx.size:
             return -1, np.empty(0)
         j0 = w.start + int(idx[0])
-        root = np.sqrt(np.maximum(self.V[j0 : w.end], 0.0)) if restart else None
+        root = self.root[j0 : w.end] if restart else None
         j = int(idx[0])
         return j, self.model.carry(j0, w.end, float(level[j]), self.dt, root)
 
@@ -329,7 +325,7 @@ class _Context:
         nominal = math.sqrt(m.c_sensors / (m.alpha * m.lam_min))
         closest = math.inf
         for w in self.hyp.windows:
-            root = np.sqrt(np.maximum(self.V[w.start : w.end + 1], 0.0))
+            root = self.root[w.start : w.end + 1]
             xs = np.append(m.invariant(slice(w.start, w.end)), np.inf)
             closest = min(closest, float(np.min(root[:-1] / xs[:-1])))
             # Inside the invariant level set at t_j: from there the set's radius, carried
@@ -365,7 +361,7 @@ class _Context:
             k0 = w.start
             while k0 < w.end:
                 sub = Window(k0, w.end)
-                root = np.sqrt(np.maximum(self.V[k0 : w.end + 1], 0.0))
+                root = self.root[k0 : w.end + 1]
                 # E = {V <= 1}: entered at t_j, it stays invariant while the bound carried
                 # forward from sqrt(V) <= 1 stays <= 1; then it is re-entered, if ever.
                 j, bound = self._tracked(sub, root <= 1.0, np.ones(root.size), restart=False)
@@ -407,18 +403,13 @@ class _Context:
         """Theorem 5's limit on ``‖u‖`` and the applied ``u`` per step (less the feed-forward)."""
         robot = self.scenario.robot(self.robot_id)
         i = self.traj.column(self.robot_id)
-        applied = self.traj.accel[:, i, :].copy()
-        ts = self.traj.t[:-1]
+        applied = self.traj.accel[:, i, :]
+        if self.model.feedforward is not None:  # a_r, or d̈ (sampled once, in the model)
+            applied = applied - self.model.feedforward[:-1]
         eta = float(self.design.certificate["eta"])
         limit = eta + float(np.linalg.norm(self.design.K, 2)) * math.sqrt(
             self.scenario.sensors.delta_e()
         )
-        if robot.is_leader:
-            ref = make_reference(robot.reference)
-            applied -= np.array([ref.sample(float(t))[2] for t in ts])
-        else:
+        if not robot.is_leader:
             limit += robot.sigma
-            if robot.feedforward:
-                off = make_offset(robot.offset)
-                applied -= np.array([off.sample(float(t))[2] for t in ts])
         return limit, norms(applied)

@@ -185,12 +185,10 @@ def evaluate(scenario: Scenario, traj: Trajectory, robot_id: str) -> Hypotheses:
         j = traj.column(robot.follows)
         holds["assumption2"] = ~(norms(traj.accel[:, j, :]) > robot.sigma)
         holds["speed_limit"] &= ~speed_clipped(traj, j, scenario.limits.speed)
-    ok = np.ones(traj.ticks, dtype=bool)
-    failed: dict[str, int] = {}
-    for name in HYPOTHESES:
-        h = holds[name] | ~recorded if name != "recorded" else holds[name]
-        failed[name] = int(np.count_nonzero(~h))
-        ok &= h
+    ok = np.logical_and.reduce([holds[name] for name in HYPOTHESES])
+    # A missing step counts against "recorded" only, not against what could not be seen.
+    failed = {name: int(np.count_nonzero(recorded & ~holds[name])) for name in HYPOTHESES}
+    failed["recorded"] = int(np.count_nonzero(~recorded))
     return Hypotheses(ok=ok, failed=failed, windows=windows_of(ok), ticks=traj.ticks)
 
 

@@ -14,12 +14,19 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
-from platoon.tools.verdict.checks import FAILED, NOT_EVALUATED, Check
+from platoon.tools.verdict.checks import Check
+from platoon.tools.verdict.status import (
+    FAILED,
+    NOT_EVALUATED,
+    NOT_VERIFIED,
+    VERDICT_FAILED,
+    VERDICT_PASSED,
+)
 
 __all__ = ["MIN_COVERAGE", "VERDICTS", "Verdict", "decide"]
 
 #: The verdicts, best first.
-VERDICTS: tuple[str, ...] = ("PASSED", "NOT VERIFIED", "FAILED")
+VERDICTS: tuple[str, ...] = (VERDICT_PASSED, NOT_VERIFIED, VERDICT_FAILED)
 
 #: A claim counts as verified only if its check was evaluated on at least this fraction
 #: of the run's steps: a guarantee checked on a sliver of the run (a follower whose
@@ -39,12 +46,13 @@ class Verdict:
     @property
     def passed(self) -> bool:
         """Only ``PASSED`` passes."""
-        return self.status == "PASSED"
+        return self.status == VERDICT_PASSED
 
     def to_dict(self) -> dict[str, object]:
         """JSON-friendly form."""
         return {
             "verdict": self.status,
+            "passed": self.passed,
             "failed_checks": list(self.failed),
             "not_verified": list(self.reasons),
             "checks_evaluated": self.evaluated,
@@ -74,11 +82,11 @@ def decide(checks: Iterable[Check], robots: Mapping[str, str | None]) -> Verdict
                 f"(< {MIN_COVERAGE:.0%})"
             )
     if failed:
-        status = "FAILED"
+        status = VERDICT_FAILED
     elif reasons or evaluated == 0:
-        status = "NOT VERIFIED"
+        status = NOT_VERIFIED
         if evaluated == 0 and not reasons:
             reasons.append("no guarantee was evaluated")
     else:
-        status = "PASSED"
+        status = VERDICT_PASSED
     return Verdict(status, failed, tuple(reasons), evaluated)
