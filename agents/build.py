@@ -32,12 +32,16 @@ class Controller:
 
     ``law`` is the controller itself; ``step(meas)`` answers a measurement (``law.step``,
     guarded for a user's controller: :func:`platoon.agents.controller.guarded`).
+    ``lead`` is ``law.predecessor_command`` for a follower whose controller takes its
+    predecessor's command, and ``None`` otherwise; ``follows`` is that predecessor.
     """
 
     robot: str
     law: ControllerBase
     design: Any  # platoon.agents.lmi.GainResult
     step: Callable[[Measurement], Command]
+    lead: Callable[[Command], None] | None = None
+    follows: str | None = None
 
 
 def build_controller(scenario: Scenario, robot_id: str, reference: str | None = None) -> Controller:
@@ -65,10 +69,15 @@ def build_controller(scenario: Scenario, robot_id: str, reference: str | None = 
     """
     controller = make_controller(scenario, robot_id, reference)
     assert controller is not None  # only validate_only returns None
-    user = reference or scenario.robot(robot_id).controller
+    robot = scenario.robot(robot_id)
+    user = reference or robot.controller
+    lead = controller.predecessor_command if controller.uses_predecessor_command else None
+    v2v = {"lead": None if robot.is_leader else lead, "follows": robot.follows}
     if user is None:
         design = controller.design()
-        return Controller(robot=robot_id, law=controller, design=design, step=controller.step)
+        return Controller(
+            robot=robot_id, law=controller, design=design, step=controller.step, **v2v
+        )
     try:
         design = controller.design()
     except (DesignError, ControllerError):
@@ -78,4 +87,6 @@ def build_controller(scenario: Scenario, robot_id: str, reference: str | None = 
             f"robot {robot_id}: controller {user!r}: design() raised {exc!r}"
         ) from exc
     check_design(robot_id, user, design)
-    return Controller(robot=robot_id, law=controller, design=design, step=guarded(controller))
+    return Controller(
+        robot=robot_id, law=controller, design=design, step=guarded(controller), **v2v
+    )

@@ -3,12 +3,16 @@
 :class:`Paper` is the paper's design and laws (theory.md §3–§4): the robot's LMI design
 (``[robot.design]``), then law (9) for the leader or law (22) with the boundary layer for a
 follower. It is what a robot without ``controller`` runs.
+
+:class:`StringStable` is the same design and law (22) with the predecessor's command fed
+forward (theory-notes §14): the link's error no longer sees the predecessor's
+acceleration, only what its command did not announce, so errors do not grow along a chain.
 """
 
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Any
+from typing import Any, ClassVar
 
 from platoon.agents.control import FollowerLaw, LeaderLaw
 from platoon.agents.controller import ControllerBase
@@ -18,13 +22,15 @@ from platoon.agents.references import make_reference
 from platoon.protocol.errors import DesignError
 from platoon.protocol.messages import Command, Measurement
 
-__all__ = ["Paper"]
+__all__ = ["Paper", "StringStable"]
 
 
 class Paper(ControllerBase):
     """The paper's LMI design and its leader or follower law, by the robot's role."""
 
     law: LeaderLaw | FollowerLaw
+    #: Feed the predecessor's command forward (:class:`StringStable`).
+    lead_feedforward: ClassVar[bool] = False
 
     def design(self) -> GainResult:
         """Solve ``[robot.design]`` and build the law with its ``K`` (and ``P``)."""
@@ -41,6 +47,8 @@ class Paper(ControllerBase):
             self._bind()
             return design
         design = _with_follower_bound(design, ctx.delta_e, robot.sigma, robot.rho)
+        if self.lead_feedforward:
+            design = _with_disturbance(design, "unannounced")
         self.law = FollowerLaw(
             design.K,
             design.P,
@@ -50,6 +58,7 @@ class Paper(ControllerBase):
             dt=ctx.dt,
             v_min=robot.v_min,
             feedforward=robot.feedforward,
+            lead_feedforward=self.lead_feedforward,
         )
         self._bind()
         return design
@@ -62,6 +71,34 @@ class Paper(ControllerBase):
     def step(self, meas: Measurement) -> Command:
         """Law (9) or (22) on ``meas`` (replaced by the law's own ``step`` once designed)."""
         return self.law.step(meas)
+
+
+class StringStable(Paper):
+    """The paper's design with law (22) plus the predecessor's command (theory-notes §14).
+
+    A follower adds ``u^{i−1}``, its predecessor's Cartesian command of the same tick, to
+    law (22). Its error then obeys ``ė = (A+BK)e + BKδ − B(s^{i−1} − u^{i−1})`` plus the
+    robust term: the same LMI certifies it, with Assumption 2 on the unannounced part
+    ``s^{i−1} − u^{i−1}`` (zero while the predecessor's command is applied exactly, fresh
+    and unsaturated), so ``σ`` can be small. The leader runs law (9) as in :class:`Paper`.
+    """
+
+    lead_feedforward = True
+    uses_predecessor_command = True
+
+    def predecessor_command(self, cmd: Command) -> None:
+        """Feed ``cmd.u`` forward in the next step."""
+        self.law.lead = cmd.u  # type: ignore[union-attr]  # only followers are handed one
+
+
+def _with_disturbance(design: GainResult, disturbance: str) -> GainResult:
+    """The design with its certificate's Assumption 2 on ``disturbance``."""
+    cert = design.certificate
+    message = f"{cert.message}; Assumption 2 on the predecessor's unannounced acceleration"
+    result: Any = replace(
+        design, certificate=replace(cert, disturbance=disturbance, message=message)
+    )
+    return result
 
 
 def _with_follower_bound(

@@ -163,6 +163,12 @@ class FollowerLaw:
     With ``feedforward`` on, ``ḋ`` is subtracted from the velocity error and ``d̈`` is
     added to ``u``, which removes the offset term ``φ(t)`` of eq. (21) exactly.
 
+    With ``lead_feedforward`` on (the string-stable law, theory-notes §14), the
+    predecessor's own command ``u^{i−1}`` of the same tick (:attr:`lead`, set by
+    :meth:`predecessor_command` before each :meth:`step`) is added to ``u``: the error
+    dynamics then see ``s^{i−1} − u^{i−1}``, the predecessor's acceleration *not* announced
+    in its command, instead of ``s^{i−1}`` itself.
+
     Parameters
     ----------
     K : array_like, shape (2, 4)
@@ -181,6 +187,8 @@ class FollowerLaw:
         Low-speed regularisation of the (a, ω) map.
     feedforward : bool
         Feed the offset's derivatives forward.
+    lead_feedforward : bool
+        Feed the predecessor's command ``u^{i−1}`` forward.
     """
 
     def __init__(
@@ -193,6 +201,7 @@ class FollowerLaw:
         dt: float,
         v_min: float,
         feedforward: bool = False,
+        lead_feedforward: bool = False,
     ) -> None:
         self.K = _gain_rows(K, "K")
         P_arr = np.asarray(P, dtype=np.float64)
@@ -208,6 +217,13 @@ class FollowerLaw:
         self.dt = float(dt)
         self.v_min = float(v_min)
         self.feedforward = bool(feedforward)
+        self.lead_feedforward = bool(lead_feedforward)
+        #: The predecessor's Cartesian ``u`` to feed forward (zero until it has sent one).
+        self.lead: tuple[float, float] = (0.0, 0.0)
+
+    def predecessor_command(self, cmd: Command) -> None:
+        """Take the predecessor's command of this tick (used with ``lead_feedforward``)."""
+        self.lead = cmd.u
 
     def error(self, meas: Measurement) -> tuple[float, float, float, float]:
         """Measured formation error ``ẽ`` at the measurement's tick."""
@@ -225,6 +241,9 @@ class FollowerLaw:
         f1, f2 = _matvec(self.K, e)
         u1 = f1 + dddx
         u2 = f2 + dddy
+        if self.lead_feedforward:
+            u1 += self.lead[0]
+            u2 += self.lead[1]
         if self.sigma > 0.0:
             w1, w2 = _matvec(self.BtP, e)
             scale = self.sigma / max(math.hypot(w1, w2), self.rho)

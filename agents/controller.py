@@ -14,6 +14,11 @@ decentralised), then calls it once per tick:
 3. :meth:`ControllerBase.step`, every tick: from the robot's :class:`Measurement` to a
    :class:`Command` with ``(a, ω)`` and the reported Cartesian ``u`` and ``u_fb``.
 
+A follower's controller that sets :attr:`ControllerBase.uses_predecessor_command` is also
+handed its predecessor's command of the same tick, through
+:meth:`ControllerBase.predecessor_command`, before its ``step`` (vehicle-to-vehicle: the
+agent reads the predecessor's ``cmd`` key, docs/protocol.md).
+
 A scenario selects a controller per robot with ``controller = "package.module:Class"`` (or
 ``"path/to/file.py:Class"``, relative to the scenario file), and ``platoon agent
 --controller`` overrides it. :func:`load_controller` resolves the reference; every problem
@@ -132,6 +137,11 @@ class ControllerBase(ABC):
     #: Schema of the ``[robot.params]`` table.
     Params: ClassVar[type[BaseModel]] = NoParams
 
+    #: A follower's controller that sets this is handed its predecessor's command of each
+    #: tick (:meth:`predecessor_command`) before its :meth:`step` for that tick. The agent
+    #: then waits for that command (docs/controllers.md, "Vehicle-to-vehicle").
+    uses_predecessor_command: ClassVar[bool] = False
+
     def __init__(self, context: RobotContext, params: BaseModel) -> None:
         self.context = context
         self.params = params
@@ -150,6 +160,15 @@ class ControllerBase(ABC):
     @abstractmethod
     def step(self, meas: Measurement) -> Command:
         """The command answering ``meas`` (same ``k`` and robot)."""
+
+    def predecessor_command(self, cmd: Command) -> None:  # noqa: B027 (optional hook)
+        """Take the predecessor's newest command, before :meth:`step` answers this tick.
+
+        Called only when :attr:`uses_predecessor_command` is set and the robot follows
+        another. ``cmd.k`` is the tick the predecessor answered: the same as the
+        measurement about to be answered, or older when the predecessor has not answered
+        this tick (it was lost, frozen, or missed a measurement).
+        """
 
 
 def uncertified(method: str, K: Any = None, P: Any = None, message: str = "") -> Any:

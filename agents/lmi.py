@@ -203,6 +203,10 @@ class Certificate:
         Wall time of all the solves, compilation included, in seconds.
     message : str
         One-line, human-readable account of the result.
+    disturbance : {"acceleration", "unannounced"}
+        What the follower's robust term must dominate (Assumption 2): the predecessor's
+        acceleration ``s^{i−1}`` (the paper's law), or the part of it that its command did
+        not announce, ``s^{i−1} − u^{i−1}`` (the string-stable law, theory-notes §14).
     """
 
     certified: bool
@@ -221,6 +225,7 @@ class Certificate:
     solver_status: str | None
     solve_time_s: float
     message: str
+    disturbance: str = "acceleration"
 
     def to_dict(self) -> dict[str, Any]:
         """Return the certificate as JSON-friendly builtins.
@@ -250,6 +255,7 @@ class Certificate:
             "solver_status": self.solver_status,
             "solve_time_s": float(self.solve_time_s),
             "message": self.message,
+            "disturbance": self.disturbance,
         }
 
 

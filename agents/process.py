@@ -6,7 +6,11 @@ queries), subscribe to ``meas/<robot>``, and only then declare the liveliness to
 ``alive/agent/<robot>``: the world starts tick 0 when every token is present.
 
 Loop: one reply on ``cmd/<robot>`` per measurement, computed from that measurement alone
-(the controllers are fully decentralised). The agent exits when the world announces the
+(the controllers are fully decentralised). A follower whose controller takes its
+predecessor's command (vehicle-to-vehicle, docs/controllers.md) also reads the
+predecessor's ``cmd`` key, and answers a measurement once it holds the predecessor's answer
+to the measurement the world handed the predecessor at the same tick (``lead_k``; or that
+agent is not alive, or :data:`LEAD_WAIT_S` passed). The agent exits when the world announces the
 end of the run, or reports the world's loss when its token disappears first.
 """
 
@@ -14,6 +18,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -34,6 +39,7 @@ from platoon.protocol.wire import (
     GainsMsg,
     MeasMsg,
     ProtocolError,
+    decode_cmd,
     decode_event,
     decode_meas,
     encode,
@@ -43,6 +49,14 @@ __all__ = ["AgentFailure", "AgentOptions", "NoWorld", "WorldLost", "fetch_scenar
 
 
 log = logging.getLogger("platoon.agent")
+
+#: Longest wall time a follower waits for its predecessor's command, s. The world names
+#: the measurement the predecessor was handed (``Measurement.lead_k``; −1 when it was
+#: handed none it will answer), so the wait ends when that answer arrives; this bound only
+#: matters when the predecessor's agent hangs or dies without a word.
+LEAD_WAIT_S = 1.0
+
+_LEAD_TAGS = ("lead", "lead_alive")
 
 
 class AgentFailure(PlatoonError, RuntimeError):
@@ -89,6 +103,12 @@ class _Agent:
         self.keys = RunKeys(run)
         self.robot = controller.robot
         self.step = controller.step
+        self.lead = controller.lead
+        self.follows = controller.follows
+        self.lead_k = -1  # tick of the predecessor's newest command
+        self.lead_alive = False
+        self.backlog: deque[tuple[str, Any]] = deque()
+        self.stopped = False
         self.inbox = Inbox()
         self.seq_cmd = 0
         self.rejected = 0
@@ -119,6 +139,14 @@ class _Agent:
             self.keys.meas(self.robot), self.inbox.sink("meas")
         )
         self.event_sub = session.declare_subscriber(self.keys.events, self.inbox.sink("event"))
+        self.lead_subs: list[Any] = []
+        if self.lead is not None and self.follows is not None:
+            self.lead_subs = [
+                session.declare_subscriber(self.keys.cmd(self.follows), self.inbox.sink("lead")),
+                session.liveliness().declare_subscriber(
+                    self.keys.alive_agent(self.follows), self.inbox.sink("lead_alive"), history=True
+                ),
+            ]
         self.world_sub = session.liveliness().declare_subscriber(
             self.keys.alive_world, self.inbox.sink("world"), history=True
         )
@@ -128,6 +156,8 @@ class _Agent:
     def close(self) -> None:
         for entity in (self.token, self.meas_sub, self.event_sub, self.world_sub, self.gains_q):
             entity.undeclare()
+        for sub in self.lead_subs:
+            sub.undeclare()
 
     def reject(self, key: str, reason: str) -> None:
         """Count a message this agent refused, and publish why (the recorder keeps it)."""
@@ -186,6 +216,19 @@ class _Agent:
                 self.reject(str(item.key_expr), str(exc))
                 return False
             return ev.kind == "stop"
+        if tag == "lead":
+            try:
+                cmd = decode_cmd(item.payload.to_bytes(), run=self.run, robot=self.follows)
+            except ProtocolError as exc:
+                self.reject(str(item.key_expr), str(exc))
+                return False
+            if cmd.cmd.k > self.lead_k and self.lead is not None:
+                self.lead_k = cmd.cmd.k
+                self.lead(cmd.cmd)
+            return False
+        if tag == "lead_alive":
+            self.lead_alive = item.kind == zenoh.SampleKind.PUT
+            return False
         if tag == "world":
             if item.kind == zenoh.SampleKind.PUT:
                 self.world_seen = True
@@ -198,6 +241,29 @@ class _Agent:
                 item.reply(self.keys.gains(self.robot), self.gains_payload)
         return False
 
+    def _next(self, wait: float | None) -> tuple[str, Any] | None:
+        """The next item: one set aside while waiting for the predecessor, else the inbox's."""
+        if self.backlog:
+            return self.backlog.popleft()
+        return self.inbox.get(wait)
+
+    def _await_lead(self, k: int) -> None:
+        """Wait until the predecessor's command answering tick ``k`` has been handed over.
+
+        Gives up when the predecessor's agent is not alive, after :data:`LEAD_WAIT_S`, or
+        when a newer measurement arrives (it is kept for the main loop).
+        """
+        give_up = time.monotonic() + LEAD_WAIT_S
+        while self.lead_k < k and self.lead_alive:
+            got = self.inbox.get(max(0.0, give_up - time.monotonic()))
+            if got is None:
+                log.warning("no command of %s for tick %d within %gs", self.follows, k, LEAD_WAIT_S)
+                return
+            if got[0] == "meas":
+                self.backlog.append(got)
+                return
+            self.stopped |= self._handle(*got)
+
     def loop(self, world_timeout_s: float) -> int:
         """Serve until the run stops; return the number of commands sent.
 
@@ -208,7 +274,7 @@ class _Agent:
         give_up = time.monotonic() + world_timeout_s
         while True:
             wait = None if self.world_seen else max(0.0, give_up - time.monotonic())
-            got = self.inbox.get(wait)
+            got = self._next(wait)
             if got is None:
                 if not self.world_seen and time.monotonic() >= give_up:
                     raise WorldLost(f"the world of run {self.run} is gone (no liveliness token)")
@@ -217,16 +283,24 @@ class _Agent:
             others: list[tuple[str, Any]] = []
             if tag == "meas":
                 msg, others = self._newest_measurement(item)
+                if self.lead is not None:
+                    # The predecessor's commands taken from the inbox count before the step.
+                    for other in [o for o in others if o[0] in _LEAD_TAGS]:
+                        self._handle(*other)
+                    others = [o for o in others if o[0] not in _LEAD_TAGS]
                 if msg is not None:
                     self.last_k = msg.k
+                    if self.lead is not None:
+                        self._await_lead(msg.meas.lead_k)
                     cmd = self.step(msg.meas)
                     self.cmd_pub.put(encode(CmdMsg(run=self.run, seq=self.seq_cmd, cmd=cmd)))
                     self.seq_cmd += 1
             else:
                 others = [(tag, item)]
             for other in others:
-                if self._handle(*other):
-                    return self.seq_cmd
+                self.stopped |= self._handle(*other)
+            if self.stopped:
+                return self.seq_cmd
 
 
 def serve(

@@ -47,6 +47,11 @@ class Measurement(msgspec.Struct, frozen=True):
         The robot's own heading (odometry), rad.
     v : float
         The robot's own speed (odometry), m/s.
+    lead_k : int
+        Not a sensor reading: the tick of the measurement the world handed this robot's
+        predecessor at the same tick, or −1 (a leader; or the predecessor was handed none,
+        or one it will not answer). A follower that feeds its predecessor's command forward
+        waits for the command answering it (docs/controllers.md). Set at delivery.
     """
 
     k: int
@@ -73,6 +78,18 @@ class Measurement(msgspec.Struct, frozen=True):
     ]
     theta: Annotated[float, Wire("number", "rad", "the robot's own heading (odometry)")]
     v: Annotated[float, Wire("number", "m/s", "the robot's own speed (odometry)")]
+    lead_k: Annotated[
+        int,
+        Wire(
+            "int",
+            "tick",
+            "the tick of the measurement the world handed this robot's predecessor at the "
+            "same tick; `−1`: none (or a leader). A follower that feeds its predecessor's "
+            "command forward waits for the command answering it",
+            minimum=-1,
+            optional=True,
+        ),
+    ] = -1
 
 
 class Command(msgspec.Struct, frozen=True):

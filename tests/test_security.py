@@ -227,17 +227,17 @@ def test_the_access_rules_are_exactly_the_documented_table() -> None:
     for r in robots:
         assert got[r] == {
             ("ingress", "put"): {keys.cmd(r), keys.gains(r), keys.agent_events(r)},
-            ("ingress", "declare_subscriber"): {keys.meas(r), keys.events},
+            ("ingress", "declare_subscriber"): {keys.meas(r), keys.events, keys.cmd_all},
             ("ingress", "declare_queryable"): {keys.gains(r)},
             ("ingress", "reply"): {keys.gains(r)},
             ("ingress", "query"): {keys.scenario, "platoon/*/scenario"},
             ("ingress", "liveliness_token"): {keys.alive_agent(r)},
-            ("ingress", "declare_liveliness_subscriber"): {keys.alive_world},
-            ("ingress", "liveliness_query"): {keys.alive_world},
-            ("egress", "put"): {keys.meas(r), keys.events},
+            ("ingress", "declare_liveliness_subscriber"): {keys.alive_world, keys.alive_agents},
+            ("ingress", "liveliness_query"): {keys.alive_world, keys.alive_agents},
+            ("egress", "put"): {keys.meas(r), keys.events, keys.cmd_all},
             ("egress", "query"): {keys.gains(r)},
             ("egress", "reply"): {keys.scenario},
-            ("egress", "liveliness_token"): {keys.alive_world},
+            ("egress", "liveliness_token"): {keys.alive_world, keys.alive_agents},
             ("egress", "declare_subscriber"): {keys.cmd_all, keys.gains_all, keys.everything},
             ("egress", "declare_queryable"): {keys.scenario},
         }, r

@@ -180,7 +180,7 @@ _DECODERS: dict[str, Callable[..., Any]] = {
 
 HEADER = frozenset({"schema", "type", "run", "seq", "k"})
 FIELDS: dict[str, frozenset[str]] = {
-    "meas": HEADER | {"robot", "pos", "vel", "theta", "v"},
+    "meas": HEADER | {"robot", "pos", "vel", "theta", "v", "lead_k"},
     "cmd": HEADER | {"robot", "a", "omega", "u", "u_fb"},
     "state": HEADER
     | {"robot", "x", "y", "theta", "v", "applied", "requested", "fallback", "age", "tainted"},
@@ -532,7 +532,10 @@ def test_wrong_robot_is_rejected(kind: str) -> None:
 
 
 #: Fields added with faults; absent in older logs, so optional on the wire.
-OPTIONAL = {"state": frozenset({"fallback", "age", "tainted"})}
+OPTIONAL = {
+    "state": frozenset({"fallback", "age", "tainted"}),
+    "meas": frozenset({"lead_k"}),
+}
 
 
 def _all_fields() -> list[tuple[str, str]]:
@@ -560,6 +563,16 @@ def test_optional_state_fields_default_when_absent() -> None:
         del d[name]
     msg = decode("state", pack(d))
     assert (msg.fallback, msg.age, msg.tainted) == (0, 0, False)
+
+
+def test_a_measurement_without_lead_k_has_none() -> None:
+    d = raw("meas")
+    del d["lead_k"]
+    assert decode("meas", pack(d)).meas.lead_k == -1
+    for bad in (-2, 1.5, True):
+        d["lead_k"] = bad
+        with pytest.raises(ProtocolError, match=r"^lead_k must be an integer"):
+            decode("meas", pack(d))
 
 
 @pytest.mark.parametrize(("kind", "name"), _all_fields())

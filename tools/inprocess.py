@@ -132,6 +132,14 @@ def run_in_process(
     ticker = Ticker(scenario, policy=policy, hold_s=hold_s)
     ticks = scenario.ticks
     steps = {rid: controllers[rid].step for rid in ticker.robots}
+    # Vehicle-to-vehicle: each command goes to the followers that take their predecessor's
+    # (the agent reads its predecessor's cmd key); predecessors answer first.
+    listeners = {
+        rid: [c.lead for c in controllers.values() if c.lead is not None and c.follows == rid]
+        for rid in ticker.robots
+    }
+    v2v = any(listeners.values())
+    rank = {rid: n for n, rid in enumerate(scenario.chain_order())}
     killed: set[str] = set()
     frozen: set[str] = set()
     every = max(1, ticks // 100)
@@ -139,11 +147,17 @@ def run_in_process(
     while ticker.running:
         for act in ticker.process_actions():
             _model_process_action(act.action, act.robot, killed, frozen)
-        answered = [
-            steps[r.robot](r.item.payload)  # type: ignore[arg-type]
-            for r in ticker.measure(lambda robot: robot not in killed)
-            if r.valid and r.robot not in frozen
-        ]
+        readings = ticker.measure(lambda rid: rid not in killed, lambda rid: rid not in frozen)
+        delivered = [r for r in readings if r.valid and r.robot not in frozen]
+        if v2v:
+            answers = {}
+            for r in sorted(delivered, key=lambda r: rank[r.robot]):
+                cmd = answers[r.robot] = steps[r.robot](r.item.payload)  # type: ignore[arg-type]
+                for lead in listeners[r.robot]:
+                    lead(cmd)
+            answered = [answers[r.robot] for r in delivered]
+        else:
+            answered = [steps[r.robot](r.item.payload) for r in delivered]  # type: ignore[arg-type]
         for cmd in answered:
             ticker.send_command(cmd)
         ticker.apply()

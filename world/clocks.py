@@ -35,7 +35,10 @@ class Clocks:
         self.delivered = {}
         self.awaited = set()
         # What arrives for a robot without an agent (lost or killed) is dropped unread.
-        for reading in self.ticker.measure(self.alive.__contains__):
+        answering = self.responsive.__contains__
+        for reading in self.ticker.measure(
+            self.alive.__contains__, lambda r: answering(r) and r not in self.frozen
+        ):
             robot = reading.robot
             self._publish_meas(robot, reading.item)
             if not reading.valid:

@@ -21,6 +21,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from msgspec.structs import replace
+
 from platoon.protocol.errors import StepContractError
 from platoon.protocol.messages import Command
 from platoon.protocol.scenario import Scenario
@@ -109,6 +111,8 @@ class Ticker:
             scenario.faults, dt, scenario.ticks
         )
         self.trajectory = Trajectory.for_scenario(scenario)
+        #: Each follower's predecessor (for ``Measurement.lead_k``).
+        self.follows = {r.id: r.follows for r in scenario.robots if r.follows is not None}
 
     @property
     def k(self) -> int:
@@ -124,14 +128,22 @@ class Ticker:
         """The process faults (kill, restart, freeze, thaw) scheduled for this tick."""
         return self.actions.get(self.world.k, [])
 
-    def measure(self, receiving: Callable[[str], bool]) -> list[Reading]:
+    def measure(
+        self, receiving: Callable[[str], bool], answering: Callable[[str], bool] | None = None
+    ) -> list[Reading]:
         """Phase 1: measure, send every measurement over its link, read what arrives.
+
+        Each follower's measurement then carries ``lead_k``: the tick of the valid
+        measurement its predecessor reads now, if the predecessor will answer it.
 
         Parameters
         ----------
         receiving : callable
             ``receiving(robot)``: whether an agent is there to read (a killed or lost one
             is not; what arrives for it is dropped unread).
+        answering : callable, optional
+            ``answering(robot)``: whether that agent answers what it reads (a frozen one
+            does not) [default: every one that reads].
 
         Returns
         -------
@@ -150,7 +162,28 @@ class Ticker:
                 continue
             valid = channel.accept_meas(k, robot, got.newest)
             readings.append(Reading(robot, got.newest, valid, got.extra))
-        return readings
+        if not self.follows:
+            return readings
+        handed = {
+            r.robot: r.item.msg_k
+            for r in readings
+            if r.valid and (answering is None or answering(r.robot))
+        }
+        return [self._with_lead(r, handed) for r in readings]
+
+    def _with_lead(self, reading: Reading, handed: dict[str, int]) -> Reading:
+        """``reading`` with its measurement's ``lead_k`` set (followers only)."""
+        pred = self.follows.get(reading.robot)
+        if pred is None:
+            return reading
+        item = reading.item
+        meas = replace(item.payload, lead_k=handed.get(pred, -1))  # type: ignore[arg-type]
+        return Reading(
+            reading.robot,
+            Item(item.msg_k, meas, item.corrupted, item.copy),
+            reading.valid,
+            reading.extra,
+        )
 
     def send_command(self, cmd: Command) -> None:
         """Phase 2: an agent's reply enters its robot's command link at this tick."""

@@ -252,17 +252,24 @@ def acl_rules(keys: RunKeys, robots: Sequence[str]) -> dict[str, list[dict[str, 
             _rule(
                 f"{r}:put", "ingress", [_PUT], [keys.cmd(r), keys.gains(r), keys.agent_events(r)]
             ),
-            _rule(f"{r}:sub", "ingress", [_SUB], [keys.meas(r), keys.events]),
+            # Every robot's commands too: a follower may feed its predecessor's forward
+            # (vehicle-to-vehicle, docs/controllers.md); they are read-only to it.
+            _rule(f"{r}:sub", "ingress", [_SUB], [keys.meas(r), keys.events, keys.cmd_all]),
             _rule(f"{r}:serve", "ingress", [_QUERYABLE, _REPLY], [keys.gains(r)]),
             _rule(f"{r}:ask", "ingress", [_QUERY], [keys.scenario, SCENARIO_ANY_RUN]),
             _rule(f"{r}:token", "ingress", [_TOKEN], [keys.alive_agent(r)]),
-            _rule(f"{r}:watch", "ingress", [_LIVELY_SUB, _LIVELY_QUERY], [keys.alive_world]),
+            _rule(
+                f"{r}:watch",
+                "ingress",
+                [_LIVELY_SUB, _LIVELY_QUERY],
+                [keys.alive_world, keys.alive_agents],
+            ),
             # What agent r receives: its measurements, the world's events and token, the
             # world's query for its gains, and the scenario.
-            _rule(f"{r}:get", "egress", [_PUT], [keys.meas(r), keys.events]),
+            _rule(f"{r}:get", "egress", [_PUT], [keys.meas(r), keys.events, keys.cmd_all]),
             _rule(f"{r}:asked", "egress", [_QUERY], [keys.gains(r)]),
             _rule(f"{r}:answer", "egress", [_REPLY], [keys.scenario]),
-            _rule(f"{r}:world", "egress", [_TOKEN], [keys.alive_world]),
+            _rule(f"{r}:world", "egress", [_TOKEN], [keys.alive_world, keys.alive_agents]),
             # Who listens where it publishes (the world on cmd/* and agent/*/gains, the
             # recorder on everything): a client sends a put only to known subscribers.
             _rule(

@@ -19,7 +19,10 @@ name                holds over step ``k`` when
 ``unbiased``        the command derives from an unbiased payload
 ``odometry``        the robot's measured heading and speed are exact (no heading or
                     speed noise: the noise model of the bounds is ``δ`` on ``e`` only)
-``assumption2``     follower only: the predecessor's ``‖s(t_k)‖ ≤ σ`` (Assumption 2)
+``assumption2``     follower only: the predecessor's ``‖s(t_k)‖ ≤ σ`` (Assumption 2); for
+                    a follower that feeds its predecessor's command forward (certificate
+                    ``disturbance = "unannounced"``), ``‖s(t_k) − u(t_k)‖ ≤ σ`` with
+                    the predecessor's own fresh command applied at ``t_k``
 ==================  ===============================================================
 
 The offset term ``φ = −ḋ`` is not a hypothesis: the bounds carry it
@@ -144,7 +147,9 @@ def windows_of(ok: np.ndarray) -> tuple[Window, ...]:
     return tuple(Window(int(s), int(e)) for s, e in zip(edges[::2], edges[1::2], strict=True))
 
 
-def evaluate(scenario: Scenario, traj: Trajectory, robot_id: str) -> Hypotheses:
+def evaluate(
+    scenario: Scenario, traj: Trajectory, robot_id: str, disturbance: str = "acceleration"
+) -> Hypotheses:
     """Evaluate every hypothesis of robot ``robot_id`` on every step of ``traj``.
 
     Parameters
@@ -155,6 +160,9 @@ def evaluate(scenario: Scenario, traj: Trajectory, robot_id: str) -> Hypotheses:
         The run, with true errors and accelerations filled in.
     robot_id : str
         Which robot.
+    disturbance : {"acceleration", "unannounced"}
+        What Assumption 2 bounds, from the robot's certificate: the predecessor's
+        acceleration, or its part that the predecessor's command did not announce.
 
     Returns
     -------
@@ -183,7 +191,13 @@ def evaluate(scenario: Scenario, traj: Trajectory, robot_id: str) -> Hypotheses:
         holds["assumption2"] = np.ones(traj.ticks, dtype=bool)
     else:
         j = traj.column(robot.follows)
-        holds["assumption2"] = ~(norms(traj.accel[:, j, :]) > robot.sigma)
+        s = traj.accel[:, j, :]
+        if disturbance == "unannounced":
+            # The follower added the predecessor's command of the same tick; that is the
+            # command applied to the predecessor only when it is its own and fresh.
+            announced = (traj.fallback[:, j] == FALLBACK_NONE) & (traj.age[:, j] == 0)
+            s = np.where(announced[:, None], s - traj.u[:, j, :], np.inf)
+        holds["assumption2"] = ~(norms(s) > robot.sigma)
         holds["speed_limit"] &= ~speed_clipped(traj, j, scenario.limits.speed)
     ok = np.logical_and.reduce([holds[name] for name in HYPOTHESES])
     # A missing step counts against "recorded" only, not against what could not be seen.
