@@ -15,6 +15,7 @@ from typing import Any
 from platoon.agents.controller import (
     ControllerBase,
     ControllerError,
+    ControllerStepError,
     check_design,
     guarded,
     make_controller,
@@ -72,7 +73,7 @@ def build_controller(scenario: Scenario, robot_id: str, reference: str | None = 
     robot = scenario.robot(robot_id)
     user = reference or robot.controller
     lead = controller.predecessor_command if controller.uses_predecessor_command else None
-    v2v = {"lead": None if robot.is_leader else lead, "follows": robot.follows}
+    v2v: dict[str, Any] = {"lead": None if robot.is_leader else lead, "follows": robot.follows}
     if user is None:
         design = controller.design()
         return Controller(
@@ -87,6 +88,23 @@ def build_controller(scenario: Scenario, robot_id: str, reference: str | None = 
             f"robot {robot_id}: controller {user!r}: design() raised {exc!r}"
         ) from exc
     check_design(robot_id, user, design)
+    if v2v["lead"] is not None:
+        v2v["lead"] = _guarded_lead(robot_id, controller.predecessor_command)
     return Controller(
         robot=robot_id, law=controller, design=design, step=guarded(controller), **v2v
     )
+
+
+def _guarded_lead(robot_id: str, hook: Callable[[Command], None]) -> Callable[[Command], None]:
+    """A user's ``predecessor_command``, its exceptions one line (as :func:`guarded`)."""
+
+    def lead(cmd: Command) -> None:
+        try:
+            hook(cmd)
+        except Exception as exc:
+            raise ControllerStepError(
+                f"robot {robot_id}: its controller's predecessor_command() raised {exc!r} "
+                f"at tick {cmd.k}"
+            ) from exc
+
+    return lead

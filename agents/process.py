@@ -27,6 +27,7 @@ import zenoh
 
 from platoon.agents.build import Controller, build_controller
 from platoon.protocol.bus import CMD_QOS, DATA_QOS, Inbox
+from platoon.protocol.constants import DEFAULT_DEADLINE_S
 from platoon.protocol.discovery import NoWorld, fetch_scenario
 from platoon.protocol.errors import PlatoonError
 from platoon.protocol.heap import freeze_startup_heap
@@ -50,11 +51,13 @@ __all__ = ["AgentFailure", "AgentOptions", "NoWorld", "WorldLost", "fetch_scenar
 
 log = logging.getLogger("platoon.agent")
 
-#: Longest wall time a follower waits for its predecessor's command, s. The world names
-#: the measurement the predecessor was handed (``Measurement.lead_k``; −1 when it was
-#: handed none it will answer), so the wait ends when that answer arrives; this bound only
-#: matters when the predecessor's agent hangs or dies without a word.
-LEAD_WAIT_S = 1.0
+#: Longest wall time a follower waits for its predecessor's command, s: the world's own
+#: lockstep deadline, so that a predecessor the world still waits for is waited for too.
+#: The world names the newest measurement the predecessor was handed
+#: (``Measurement.lead_k``), so the wait ends when that answer arrives; this bound only
+#: matters when the predecessor's agent hangs or dies without a word, and running into it
+#: publishes a ``late_lead`` event.
+LEAD_WAIT_S = DEFAULT_DEADLINE_S
 
 _LEAD_TAGS = ("lead", "lead_alive")
 
@@ -106,7 +109,7 @@ class _Agent:
         self.lead = controller.lead
         self.follows = controller.follows
         self.lead_k = -1  # tick of the predecessor's newest command
-        self.lead_alive = False
+        self.lead_gone = False  # the predecessor's token disappeared (during a wait)
         self.backlog: deque[tuple[str, Any]] = deque()
         self.stopped = False
         self.inbox = Inbox()
@@ -163,13 +166,16 @@ class _Agent:
         """Count a message this agent refused, and publish why (the recorder keeps it)."""
         self.rejected += 1
         log.warning("rejected a message on %s: %s", key, reason)
+        self._event("rejected", f"{key}: {reason}")
+
+    def _event(self, kind: str, detail: str) -> None:
         msg = EventMsg(
             run=self.run,
             seq=self.seq_event,
             k=max(self.last_k, 0),
-            kind="rejected",
+            kind=kind,
             robot=self.robot,
-            detail=f"{key}: {reason}"[:MAX_DETAIL_CHARS],
+            detail=detail[:MAX_DETAIL_CHARS],
         )
         self.seq_event += 1
         self.event_pub.put(encode(msg))
@@ -227,7 +233,7 @@ class _Agent:
                 self.lead(cmd.cmd)
             return False
         if tag == "lead_alive":
-            self.lead_alive = item.kind == zenoh.SampleKind.PUT
+            self.lead_gone = item.kind == zenoh.SampleKind.DELETE
             return False
         if tag == "world":
             if item.kind == zenoh.SampleKind.PUT:
@@ -250,19 +256,38 @@ class _Agent:
     def _await_lead(self, k: int) -> None:
         """Wait until the predecessor's command answering tick ``k`` has been handed over.
 
-        Gives up when the predecessor's agent is not alive, after :data:`LEAD_WAIT_S`, or
-        when a newer measurement arrives (it is kept for the main loop).
+        The world said the predecessor was handed tick ``k`` and will answer it, so the
+        wait trusts that (a restarted predecessor's token may not have reached this agent
+        yet). It gives up when the predecessor's token disappears during the wait, when the
+        run stops, when a measurement newer than the one being answered arrives (it is kept
+        for the main loop; stale duplicates are discarded), or after :data:`LEAD_WAIT_S`.
         """
         give_up = time.monotonic() + LEAD_WAIT_S
-        while self.lead_k < k and self.lead_alive:
+        self.lead_gone = False
+        while self.lead_k < k and not (self.lead_gone or self.stopped):
             got = self.inbox.get(max(0.0, give_up - time.monotonic()))
             if got is None:
-                log.warning("no command of %s for tick %d within %gs", self.follows, k, LEAD_WAIT_S)
+                detail = f"no command of {self.follows} for tick {k} within {LEAD_WAIT_S:g} s"
+                log.warning("%s", detail)
+                self._event("late_lead", detail)
                 return
             if got[0] == "meas":
+                if self._is_stale(got[1]):
+                    continue
                 self.backlog.append(got)
                 return
             self.stopped |= self._handle(*got)
+
+    def _is_stale(self, sample: Any) -> bool:
+        """Whether ``sample`` is a measurement no newer than the one being answered."""
+        try:
+            msg = decode_meas(sample.payload.to_bytes(), run=self.run, robot=self.robot)
+        except ProtocolError:
+            return False  # the main loop rejects it, and publishes why
+        if msg.k <= self.last_k:
+            self.stale += 1
+            return True
+        return False
 
     def loop(self, world_timeout_s: float) -> int:
         """Serve until the run stops; return the number of commands sent.

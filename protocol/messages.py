@@ -48,10 +48,10 @@ class Measurement(msgspec.Struct, frozen=True):
     v : float
         The robot's own speed (odometry), m/s.
     lead_k : int
-        Not a sensor reading: the tick of the measurement the world handed this robot's
-        predecessor at the same tick, or −1 (a leader; or the predecessor was handed none,
-        or one it will not answer). A follower that feeds its predecessor's command forward
-        waits for the command answering it (docs/controllers.md). Set at delivery.
+        Not a sensor reading: the tick of the newest measurement the world has handed this
+        robot's predecessor and expects it to answer, or −1 (a leader, or none yet). A
+        follower that feeds its predecessor's command forward waits for the command
+        answering it (docs/controllers.md). Set at delivery.
     """
 
     k: int
@@ -83,9 +83,9 @@ class Measurement(msgspec.Struct, frozen=True):
         Wire(
             "int",
             "tick",
-            "the tick of the measurement the world handed this robot's predecessor at the "
-            "same tick; `−1`: none (or a leader). A follower that feeds its predecessor's "
-            "command forward waits for the command answering it",
+            "the tick of the newest measurement the world has handed this robot's "
+            "predecessor and expects it to answer; `−1`: none yet (or a leader). A follower "
+            "that feeds its predecessor's command forward waits for the command answering it",
             minimum=-1,
             optional=True,
         ),

@@ -7,8 +7,9 @@ channel model and the loss policy) as the world process, and the same
 records; only the transport differs (a function call instead of Zenoh).
 
 Process faults are modelled by their effect: a killed agent answers nothing until its
-restart, a frozen one nothing until it is thawed. Stateless laws make a restarted agent
-identical to the one it replaces.
+restart, a frozen one nothing until it is thawed. A restarted agent starts afresh: the
+paper's law keeps no state, so it is kept; any other controller is made again, as the
+restarted agent makes it.
 """
 
 from __future__ import annotations
@@ -20,9 +21,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from platoon.agents.build import Controller, build_controller
+from platoon.agents.builtin import Paper
 from platoon.agents.offsets import make_offset
 from platoon.agents.references import make_reference
 from platoon.protocol.constants import DEFAULT_HOLD_S, DEFAULT_POLICY
+from platoon.protocol.messages import Command
 from platoon.protocol.scenario import Scenario
 from platoon.protocol.trajectory import Trajectory
 from platoon.world.ticker import Ticker
@@ -129,16 +132,11 @@ def run_in_process(
     if controllers is None:
         controllers = {r.id: build_controller(scenario, r.id) for r in scenario.robots}
     design_time = time.perf_counter() - t0
-    ticker = Ticker(scenario, policy=policy, hold_s=hold_s)
-    ticks = scenario.ticks
-    steps = {rid: controllers[rid].step for rid in ticker.robots}
-    # Vehicle-to-vehicle: each command goes to the followers that take their predecessor's
-    # (the agent reads its predecessor's cmd key); predecessors answer first.
-    listeners = {
-        rid: [c.lead for c in controllers.values() if c.lead is not None and c.follows == rid]
-        for rid in ticker.robots
-    }
+    controllers = dict(controllers)
+    steps, listeners = _wiring(controllers)
     v2v = any(listeners.values())
+    ticker = Ticker(scenario, policy=policy, hold_s=hold_s, lead_k=v2v)
+    ticks = scenario.ticks
     rank = {rid: n for n, rid in enumerate(scenario.chain_order())}
     killed: set[str] = set()
     frozen: set[str] = set()
@@ -147,6 +145,9 @@ def run_in_process(
     while ticker.running:
         for act in ticker.process_actions():
             _model_process_action(act.action, act.robot, killed, frozen)
+            if act.action == "restart" and type(controllers[act.robot].law) is not Paper:
+                controllers[act.robot] = build_controller(scenario, act.robot)
+                steps, listeners = _wiring(controllers)
         readings = ticker.measure(lambda rid: rid not in killed, lambda rid: rid not in frozen)
         delivered = [r for r in readings if r.valid and r.robot not in frozen]
         if v2v:
@@ -176,6 +177,23 @@ def run_in_process(
         design_time=design_time,
         faults=ticker.channel.counts(),
     )
+
+
+def _wiring(
+    controllers: dict[str, Controller],
+) -> tuple[dict[str, Callable[..., Command]], dict[str, list[Callable[[Command], None]]]]:
+    """Each robot's step, and the hooks its commands go to (vehicle-to-vehicle).
+
+    A follower whose controller takes its predecessor's command is handed each command of
+    the predecessor (the agent reads the predecessor's cmd key), so predecessors answer
+    first when there are any.
+    """
+    steps = {rid: c.step for rid, c in controllers.items()}
+    listeners = {
+        rid: [c.lead for c in controllers.values() if c.lead is not None and c.follows == rid]
+        for rid in controllers
+    }
+    return steps, listeners
 
 
 def _model_process_action(action: str, robot: str, killed: set[str], frozen: set[str]) -> None:

@@ -116,18 +116,27 @@ _WORKER: dict[str, Any] = {}
 
 def _init_worker(path: str) -> None:
     from platoon.agents.build import build_controller
+    from platoon.agents.builtin import Paper
 
     base = load_scenario(path)
     _WORKER["base"] = base
-    _WORKER["controllers"] = {r.id: build_controller(base, r.id) for r in base.robots}
+    # The paper's law keeps no state between ticks, so one design serves every run; any
+    # other controller may (the string-stable law holds its predecessor's last command),
+    # so it is made afresh for each run, as a distributed run's agent is.
+    _WORKER["controllers"] = {
+        r.id: c for r in base.robots if type((c := build_controller(base, r.id)).law) is Paper
+    }
 
 
 def _run_one(fault: dict[str, Any], value: float, seed: int, tol: float) -> SweepPoint:
+    from platoon.agents.build import build_controller
     from platoon.tools.inprocess import run_in_process
     from platoon.tools.runner import summarise_in_process
 
     scn = swept_scenario(_WORKER["base"], fault, seed)
-    result = run_in_process(scn, controllers=_WORKER["controllers"])
+    kept = _WORKER["controllers"]
+    controllers = {r.id: kept.get(r.id) or build_controller(scn, r.id) for r in scn.robots}
+    result = run_in_process(scn, controllers=controllers)
     return _metrics(value, seed, summarise_in_process(result), tol)
 
 

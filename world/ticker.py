@@ -84,6 +84,10 @@ class Ticker:
         Sim seconds a robot holds its last command before braking.
     on_fault : callable, optional
         Called with every :class:`~platoon.world.channel.FaultEvent` the channel applies.
+    lead_k : bool
+        Set each follower's ``Measurement.lead_k`` (the world does, for agents that wait
+        for their predecessor's command; the in-process reference needs it only when one of
+        its controllers takes that command, and skips its cost otherwise).
 
     Raises
     ------
@@ -98,6 +102,7 @@ class Ticker:
         policy: str,
         hold_s: float,
         on_fault: Callable[[FaultEvent], None] | None = None,
+        lead_k: bool = True,
     ) -> None:
         self.world = World(scenario)
         self.robots = self.world.robot_ids
@@ -111,8 +116,12 @@ class Ticker:
             scenario.faults, dt, scenario.ticks
         )
         self.trajectory = Trajectory.for_scenario(scenario)
-        #: Each follower's predecessor (for ``Measurement.lead_k``).
-        self.follows = {r.id: r.follows for r in scenario.robots if r.follows is not None}
+        #: Each follower's predecessor, for ``Measurement.lead_k`` (empty: not set).
+        self.follows = (
+            {r.id: r.follows for r in scenario.robots if r.follows is not None} if lead_k else {}
+        )
+        #: The newest measurement each robot was handed that it will answer.
+        self.handed: dict[str, int] = {}
 
     @property
     def k(self) -> int:
@@ -133,8 +142,8 @@ class Ticker:
     ) -> list[Reading]:
         """Phase 1: measure, send every measurement over its link, read what arrives.
 
-        Each follower's measurement then carries ``lead_k``: the tick of the valid
-        measurement its predecessor reads now, if the predecessor will answer it.
+        Each follower's measurement then carries ``lead_k``: the tick of the newest valid
+        measurement its predecessor was handed and will answer (now or at an earlier tick).
 
         Parameters
         ----------
@@ -164,11 +173,10 @@ class Ticker:
             readings.append(Reading(robot, got.newest, valid, got.extra))
         if not self.follows:
             return readings
-        handed = {
-            r.robot: r.item.msg_k
-            for r in readings
-            if r.valid and (answering is None or answering(r.robot))
-        }
+        handed = self.handed
+        for r in readings:
+            if r.valid and (answering is None or answering(r.robot)):
+                handed[r.robot] = r.item.msg_k
         return [self._with_lead(r, handed) for r in readings]
 
     def _with_lead(self, reading: Reading, handed: dict[str, int]) -> Reading:
