@@ -115,9 +115,14 @@ class LyapunovModel:
         return np.einsum("ki,ij,kj->k", err, self.P, err)
 
     @property
-    def floor(self) -> float:
-        """``V`` of an error at the resolution of float64 (:data:`ERROR_RESOLUTION`)."""
-        return self.lam_max * ERROR_RESOLUTION**2
+    def root_floor(self) -> float:
+        """``√V`` of an error at the resolution of float64 (:data:`ERROR_RESOLUTION`).
+
+        An error known to ``±ERROR_RESOLUTION`` in norm has ``√V`` known to
+        ``±√λmax·ERROR_RESOLUTION``, whatever its size: a bound on ``V`` is widened in
+        ``√V``, not by this amount squared (which covers only errors near zero).
+        """
+        return math.sqrt(self.lam_max) * ERROR_RESOLUTION
 
     def comparison(self, window: Window, v0: float, dt: float) -> np.ndarray:
         """Upper bound on ``V`` at the window's states ``start … end``, from ``V(start) = v0``."""

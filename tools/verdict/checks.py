@@ -26,9 +26,10 @@ check               claim (theory.md, docs/theory-notes.md §12)         value �
 ==================  =================================================  ====================
 
 The comparisons add :data:`~platoon.tools.verdict.bounds.ERROR_RESOLUTION` (1e-12 m) to
-each limit, float64's resolution of the error, and the value reported is at the step with
-the largest ratio; ``at`` is the time of the first state (for ``input_bound``, the first
-step) where the limit was exceeded.
+each limit, float64's resolution of the error (``lyapunov``: ``√λmax`` times it to the
+bound's ``√V``), and the value reported is at the step with the largest ratio; ``at`` is
+the time of the first state (for ``input_bound``, the first step) where the limit was
+exceeded.
 """
 
 from __future__ import annotations
@@ -276,7 +277,7 @@ class _Context:
             step = m.step(k, root[w.start : w.end], self.dt) ** 2
             whole = m.comparison(w, float(self.V[w.start]), self.dt)[1:]
             bound = np.minimum(step, whole)
-            ratio = self.V[w.start + 1 : w.end + 1] / (bound + m.floor)
+            ratio = self.V[w.start + 1 : w.end + 1] / (np.sqrt(bound) + m.root_floor) ** 2
             tally.add(w.start, ratio, 1.0, ratio)
         note = (
             f"max V(t)/bound, V = e'Pe, the bound from V(t_k) one step back and from the "
