@@ -125,13 +125,18 @@ def test_a_wrong_feed_forward_is_never_passed(tmp_path: Path) -> None:
 
 
 def test_distributed_agents_feed_forward_bit_identically(tmp_path: Path) -> None:
-    """Real agents read their predecessor's cmd key, under command faults and a blackout
-    of f1's measurements (f2 then waits for a command that does not come, and answers
-    with f1's newest, as the reference does)."""
+    """Real agents read their predecessor's cmd key, bit-identically to the reference,
+    under command delay and loss, a blackout of f2's measurements (f3 must not wait for a
+    command f2 will not send), a follower killed and restarted (its successor must not wait
+    for the dead one; the restarted one starts with no predecessor command, as the
+    reference's remade one does), a frozen follower and a killed leader."""
     faults = (
         '\n[[fault]]\nkind = "delay"\nrobot = "*"\nlink = "cmd"\ndelay = 0.05\n'
         '\n[[fault]]\nkind = "drop"\nrobot = "*"\nlink = "cmd"\np = 0.2\n'
-        '\n[[fault]]\nkind = "blackout"\nrobot = "f1"\nlink = "meas"\nstart = 1.0\nend = 1.03\n'
+        '\n[[fault]]\nkind = "blackout"\nrobot = "f2"\nlink = "meas"\nstart = 1.0\nend = 1.03\n'
+        '\n[[fault]]\nrobot = "f1"\nkind = "kill"\nstart = 0.5\nrestart_after = 1.0\n'
+        '\n[[fault]]\nrobot = "f2"\nkind = "freeze"\nstart = 2.0\nend = 2.3\n'
+        '\n[[fault]]\nrobot = "leader"\nkind = "kill"\nstart = 2.5\n'
     )
     path = _scenario(tmp_path, 4, "string-stable", 3.0, faults)
     runs = {}
@@ -147,6 +152,10 @@ def test_distributed_agents_feed_forward_bit_identically(tmp_path: Path) -> None
     assert a.equal(b), "the string-stable chain is not bit-identical across modes"
     summary = json.loads((runs["dist"] / "summary.json").read_text())
     assert summary["robots"]["f1"]["design"]["certificate"]["disturbance"] == "unannounced"
+    # No follower waited in vain for a predecessor command (a warning in its log).
+    logs = sorted((runs["dist"] / "logs").glob("agent-*.log"))
+    assert len(logs) >= 5  # four agents and f1's restart
+    assert not [p.name for p in logs if "no command of" in p.read_text()]
     # The log alone gives the same checks: the certificate travels in the gains message.
     checked = run_cli("check", str(runs["dist"] / "session.mcap"), "--json")
     assert json.loads(checked.stdout)["checks"] == summary["checks"], checked.stderr
@@ -158,26 +167,3 @@ def test_the_shipped_chains_are_the_generator_s() -> None:
         shipped = (SCENARIOS / f"chain-32-{law}.toml").read_text()
         assert shipped == chain_toml(32, law)
         parse_scenario(shipped, f"chain-32-{law}.toml")
-
-
-def test_process_faults_on_a_vehicle_to_vehicle_chain_match_the_reference(
-    tmp_path: Path,
-) -> None:
-    """Kill and restart a follower (its successor must not wait for the dead one, and the
-    restarted one starts with no predecessor command, as the reference's remade one),
-    freeze another, kill the leader."""
-    faults = (
-        '\n[[fault]]\nrobot = "f1"\nkind = "kill"\nstart = 0.5\nrestart_after = 1.0\n'
-        '[[fault]]\nrobot = "f2"\nkind = "freeze"\nstart = 2.0\nend = 2.3\n'
-        '[[fault]]\nrobot = "leader"\nkind = "kill"\nstart = 2.5\n'
-    )
-    path = _scenario(tmp_path, 4, "string-stable", 3.0, faults)
-    out = tmp_path / "out"
-    res = run_cli("run", "--allow-not-verified", str(path), "-o", str(out), "--no-plots", "-q")
-    assert res.returncode == 0, res.stdout + res.stderr
-    got = Trajectory.load(out / "trajectory.npz")
-    assert got.equal(run_in_process(load_scenario(path)).trajectory)
-    # No follower waited in vain for a predecessor command (a warning in its log).
-    logs = sorted((out / "logs").glob("agent-*.log"))
-    assert len(logs) >= 4
-    assert not [p.name for p in logs if "no command of" in p.read_text()]
