@@ -15,9 +15,9 @@ from typing import Any
 from platoon.agents.controller import (
     ControllerBase,
     ControllerError,
-    ControllerStepError,
     check_design,
     guarded,
+    guarded_lead,
     make_controller,
 )
 from platoon.protocol.errors import DesignError
@@ -72,13 +72,11 @@ def build_controller(scenario: Scenario, robot_id: str, reference: str | None = 
     assert controller is not None  # only validate_only returns None
     robot = scenario.robot(robot_id)
     user = reference or robot.controller
-    lead = controller.predecessor_command if controller.uses_predecessor_command else None
-    v2v: dict[str, Any] = {"lead": None if robot.is_leader else lead, "follows": robot.follows}
+    takes_lead = controller.uses_predecessor_command and not robot.is_leader
     if user is None:
         design = controller.design()
-        return Controller(
-            robot=robot_id, law=controller, design=design, step=controller.step, **v2v
-        )
+        lead = controller.predecessor_command if takes_lead else None
+        return Controller(robot_id, controller, design, controller.step, lead, robot.follows)
     try:
         design = controller.design()
     except (DesignError, ControllerError):
@@ -88,23 +86,5 @@ def build_controller(scenario: Scenario, robot_id: str, reference: str | None = 
             f"robot {robot_id}: controller {user!r}: design() raised {exc!r}"
         ) from exc
     check_design(robot_id, user, design)
-    if v2v["lead"] is not None:
-        v2v["lead"] = _guarded_lead(robot_id, controller.predecessor_command)
-    return Controller(
-        robot=robot_id, law=controller, design=design, step=guarded(controller), **v2v
-    )
-
-
-def _guarded_lead(robot_id: str, hook: Callable[[Command], None]) -> Callable[[Command], None]:
-    """A user's ``predecessor_command``, its exceptions one line (as :func:`guarded`)."""
-
-    def lead(cmd: Command) -> None:
-        try:
-            hook(cmd)
-        except Exception as exc:
-            raise ControllerStepError(
-                f"robot {robot_id}: its controller's predecessor_command() raised {exc!r} "
-                f"at tick {cmd.k}"
-            ) from exc
-
-    return lead
+    lead = guarded_lead(controller, robot_id) if takes_lead else None
+    return Controller(robot_id, controller, design, guarded(controller), lead, robot.follows)

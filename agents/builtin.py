@@ -31,6 +31,7 @@ class Paper(ControllerBase):
     law: LeaderLaw | FollowerLaw
     #: Feed the predecessor's command forward (:class:`StringStable`).
     lead_feedforward: ClassVar[bool] = False
+    stateless = True
 
     def design(self) -> GainResult:
         """Solve ``[robot.design]`` and build the law with its ``K`` (and ``P``)."""
@@ -85,6 +86,7 @@ class StringStable(Paper):
 
     lead_feedforward = True
     uses_predecessor_command = True
+    stateless = False  # the law holds the predecessor's last command
 
     def predecessor_command(self, cmd: Command) -> None:
         """Feed ``cmd.u`` forward in the next step."""

@@ -164,8 +164,8 @@ class FollowerLaw:
     added to ``u``, which removes the offset term ``φ(t)`` of eq. (21) exactly.
 
     With ``lead_feedforward`` on (the string-stable law, theory-notes §14), the
-    predecessor's own command ``u^{i−1}`` of the same tick (:attr:`lead`, set by
-    :meth:`predecessor_command` before each :meth:`step`) is added to ``u``: the error
+    predecessor's own command ``u^{i−1}`` of the same tick (:attr:`lead`, set by the
+    controller before each :meth:`step`) is added to ``u``: the error
     dynamics then see ``s^{i−1} − u^{i−1}``, the predecessor's acceleration *not* announced
     in its command, instead of ``s^{i−1}`` itself.
 
@@ -218,12 +218,9 @@ class FollowerLaw:
         self.v_min = float(v_min)
         self.feedforward = bool(feedforward)
         self.lead_feedforward = bool(lead_feedforward)
-        #: The predecessor's Cartesian ``u`` to feed forward (zero until it has sent one).
+        #: The predecessor's Cartesian ``u`` to feed forward (zero until it has sent one);
+        #: its controller sets it before each :meth:`step`.
         self.lead: tuple[float, float] = (0.0, 0.0)
-
-    def predecessor_command(self, cmd: Command) -> None:
-        """Take the predecessor's command of this tick (used with ``lead_feedforward``)."""
-        self.lead = cmd.u
 
     def error(self, meas: Measurement) -> tuple[float, float, float, float]:
         """Measured formation error ``ẽ`` at the measurement's tick."""

@@ -53,6 +53,7 @@ __all__ = [
     "check_controllers",
     "check_design",
     "guarded",
+    "guarded_lead",
     "load_controller",
     "make_controller",
     "uncertified",
@@ -80,11 +81,28 @@ def guarded(controller: ControllerBase) -> Callable[[Measurement], Command]:
         try:
             return step(meas)
         except Exception as exc:
-            raise ControllerStepError(
-                f"robot {meas.robot}: its controller's step() raised {exc!r} at tick {meas.k}"
-            ) from exc
+            raise _raised(meas.robot, "step", exc, meas.k) from exc
 
     return guarded_step
+
+
+def guarded_lead(controller: ControllerBase, robot_id: str) -> Callable[[Command], None]:
+    """``controller.predecessor_command``, guarded as :func:`guarded` guards ``step``."""
+    hook = controller.predecessor_command
+
+    def guarded_hook(cmd: Command) -> None:
+        try:
+            hook(cmd)
+        except Exception as exc:
+            raise _raised(robot_id, "predecessor_command", exc, cmd.k) from exc
+
+    return guarded_hook
+
+
+def _raised(robot: str, method: str, exc: Exception, k: int) -> ControllerStepError:
+    return ControllerStepError(
+        f"robot {robot}: its controller's {method}() raised {exc!r} at tick {k}"
+    )
 
 
 class NoParams(BaseModel):
@@ -141,6 +159,11 @@ class ControllerBase(ABC):
     #: tick (:meth:`predecessor_command`) before its :meth:`step` for that tick. The agent
     #: then waits for that command (docs/controllers.md, "Vehicle-to-vehicle").
     uses_predecessor_command: ClassVar[bool] = False
+
+    #: True for a controller whose ``step`` and hooks keep no state between ticks: one
+    #: instance can then serve a restarted agent, or every run of a sweep. Any other is
+    #: made afresh, as a new agent process makes it.
+    stateless: ClassVar[bool] = False
 
     def __init__(self, context: RobotContext, params: BaseModel) -> None:
         self.context = context

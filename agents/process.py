@@ -188,30 +188,42 @@ class _Agent:
         In lockstep at most one measurement is ever queued, so this answers every one.
         An agent that fell behind (it was frozen, or the machine is overloaded) answers
         only its newest measurement: replies to older ticks would be stale on arrival.
-        A measurement no newer than the last one answered (a duplicate, or one that a
-        newer one overtook on the link) is discarded, as a frame counter would. The other
-        items taken from the inbox meanwhile are returned in order.
+        The predecessor's commands taken from the inbox meanwhile are handed over at once
+        (they count before the step); the other items are returned in order.
         """
         newest: MeasMsg | None = None
         others: list[tuple[str, Any]] = []
         sample: Any = first
         while sample is not None:
-            try:
-                msg = decode_meas(sample.payload.to_bytes(), run=self.run, robot=self.robot)
-            except ProtocolError as exc:
-                self.reject(str(sample.key_expr), str(exc))
-            else:
-                if msg.k <= self.last_k:
-                    self.stale += 1
-                elif newest is None or msg.k > newest.k:
-                    newest = msg
+            msg = self._fresh(sample)
+            if msg is not None and (newest is None or msg.k > newest.k):
+                newest = msg
             sample = None
             while (got := self.inbox.get(0.0)) is not None:
                 if got[0] == "meas":
                     sample = got[1]
                     break
-                others.append(got)
+                if got[0] in _LEAD_TAGS:
+                    self._handle(*got)  # never the end of the run
+                else:
+                    others.append(got)
         return newest, others
+
+    def _fresh(self, sample: Any) -> MeasMsg | None:
+        """``sample`` decoded, or None: rejected (and published why), or stale (counted).
+
+        A measurement no newer than the last one answered (a duplicate, or one that a
+        newer one overtook on the link) is discarded, as a frame counter would.
+        """
+        try:
+            msg = decode_meas(sample.payload.to_bytes(), run=self.run, robot=self.robot)
+        except ProtocolError as exc:
+            self.reject(str(sample.key_expr), str(exc))
+            return None
+        if msg.k <= self.last_k:
+            self.stale += 1
+            return None
+        return msg
 
     def _handle(self, tag: str, item: Any) -> bool:
         """Handle one non-measurement item; True when the run has stopped."""
@@ -260,7 +272,8 @@ class _Agent:
         wait trusts that (a restarted predecessor's token may not have reached this agent
         yet). It gives up when the predecessor's token disappears during the wait, when the
         run stops, when a measurement newer than the one being answered arrives (it is kept
-        for the main loop; stale duplicates are discarded), or after :data:`LEAD_WAIT_S`.
+        for the main loop; stale and invalid ones are discarded), or after
+        :data:`LEAD_WAIT_S`.
         """
         give_up = time.monotonic() + LEAD_WAIT_S
         self.lead_gone = False
@@ -272,22 +285,13 @@ class _Agent:
                 self._event("late_lead", detail)
                 return
             if got[0] == "meas":
-                if self._is_stale(got[1]):
-                    continue
-                self.backlog.append(got)
-                return
+                # A newer one ends the wait (the main loop answers it); a stale or invalid
+                # one is discarded here, as the main loop would.
+                if self._fresh(got[1]) is not None:
+                    self.backlog.append(got)
+                    return
+                continue
             self.stopped |= self._handle(*got)
-
-    def _is_stale(self, sample: Any) -> bool:
-        """Whether ``sample`` is a measurement no newer than the one being answered."""
-        try:
-            msg = decode_meas(sample.payload.to_bytes(), run=self.run, robot=self.robot)
-        except ProtocolError:
-            return False  # the main loop rejects it, and publishes why
-        if msg.k <= self.last_k:
-            self.stale += 1
-            return True
-        return False
 
     def loop(self, world_timeout_s: float) -> int:
         """Serve until the run stops; return the number of commands sent.
@@ -308,11 +312,6 @@ class _Agent:
             others: list[tuple[str, Any]] = []
             if tag == "meas":
                 msg, others = self._newest_measurement(item)
-                if self.lead is not None:
-                    # The predecessor's commands taken from the inbox count before the step.
-                    for other in [o for o in others if o[0] in _LEAD_TAGS]:
-                        self._handle(*other)
-                    others = [o for o in others if o[0] not in _LEAD_TAGS]
                 if msg is not None:
                     self.last_k = msg.k
                     if self.lead is not None:

@@ -7,9 +7,9 @@ channel model and the loss policy) as the world process, and the same
 records; only the transport differs (a function call instead of Zenoh).
 
 Process faults are modelled by their effect: a killed agent answers nothing until its
-restart, a frozen one nothing until it is thawed. A restarted agent starts afresh: the
-paper's law keeps no state, so it is kept; any other controller is made again, as the
-restarted agent makes it.
+restart, a frozen one nothing until it is thawed. A restarted agent starts afresh: a
+stateless controller (the paper's law) is kept, any other is made again, as the restarted
+agent makes it.
 """
 
 from __future__ import annotations
@@ -21,7 +21,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from platoon.agents.build import Controller, build_controller
-from platoon.agents.builtin import Paper
 from platoon.agents.offsets import make_offset
 from platoon.agents.references import make_reference
 from platoon.protocol.constants import DEFAULT_HOLD_S, DEFAULT_POLICY
@@ -145,7 +144,7 @@ def run_in_process(
     while ticker.running:
         for act in ticker.process_actions():
             _model_process_action(act.action, act.robot, killed, frozen)
-            if act.action == "restart" and type(controllers[act.robot].law) is not Paper:
+            if act.action == "restart" and not controllers[act.robot].law.stateless:
                 controllers[act.robot] = build_controller(scenario, act.robot)
                 steps, listeners = _wiring(controllers)
         readings = ticker.measure(lambda rid: rid not in killed, lambda rid: rid not in frozen)

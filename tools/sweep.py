@@ -116,15 +116,16 @@ _WORKER: dict[str, Any] = {}
 
 def _init_worker(path: str) -> None:
     from platoon.agents.build import build_controller
-    from platoon.agents.builtin import Paper
+    from platoon.agents.controller import make_controller
 
     base = load_scenario(path)
     _WORKER["base"] = base
-    # The paper's law keeps no state between ticks, so one design serves every run; any
-    # other controller may (the string-stable law holds its predecessor's last command),
-    # so it is made afresh for each run, as a distributed run's agent is.
+    # A stateless controller (the paper's law) is designed once and serves every run; any
+    # other is made afresh for each run, as a distributed run's agent is.
     _WORKER["controllers"] = {
-        r.id: c for r in base.robots if type((c := build_controller(base, r.id)).law) is Paper
+        r.id: build_controller(base, r.id)
+        for r in base.robots
+        if type(make_controller(base, r.id)).stateless
     }
 
 

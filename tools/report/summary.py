@@ -56,8 +56,7 @@ def evaluate_run(
     hyps: dict[str, hypotheses.Hypotheses] = {}
     claims: dict[str, str | None] = {}
     for r in scenario.robots:
-        disturbance = str(designs[r.id].certificate.get("disturbance", "acceleration"))
-        hyps[r.id] = hypotheses.evaluate(scenario, traj, r.id, disturbance)
+        hyps[r.id] = hypotheses.evaluate(scenario, traj, r.id, designs[r.id].disturbance)
         checks += checks_for_robot(scenario, traj, r.id, designs[r.id], hyps[r.id])
         claims[r.id] = _no_claim(designs[r.id])
     return checks, decide(checks, claims).to_dict(), hyps

@@ -70,6 +70,11 @@ class DesignInfo:
         """The design published a certificate that holds, with a decay rate ``α``."""
         return bool(self.certificate.get("certified")) and self.certificate.get("alpha") is not None
 
+    @property
+    def disturbance(self) -> str:
+        """What Assumption 2 bounds (``"acceleration"`` unless the certificate says)."""
+        return str(self.certificate.get("disturbance", "acceleration"))
+
 
 @dataclass(frozen=True)
 class Check:
