@@ -55,6 +55,9 @@ CLOCKS: Final[tuple[str, ...]] = ("lockstep", "realtime")
 #: Longest time a fault field (start, end, delay, jitter, lag, restart_after) may give, s:
 #: about a year of sim time, far beyond any run, and small enough to count in ticks.
 MAX_FAULT_TIME_S: Final[float] = 3.2e7
+#: Longest name of a fault (``[[fault]]`` ``name``, ``platoon fault --name``), in characters:
+#: room for a generated ``<kind>-<link>-<robot>-<n>`` with a robot id of 64.
+FAULT_NAME_CHARS: Final[int] = 128
 
 #: The project's distribution name on the package index (the import name is ``platoon``;
 #: the index's ``platoon`` is another project). Versions are looked up under this name.

@@ -72,6 +72,7 @@ from platoon.protocol.faults import (
     LinkFault,
     ProcessFault,
     fault_span_ticks,
+    scheduled_fault_name,
     tick_of,
 )
 from platoon.protocol.keys import SEGMENT_PATTERN
@@ -862,6 +863,16 @@ class Scenario(_Model):
                     f"{label}.start",
                     f"must be before the end of the run ({self.sim.duration!r} s), got {f.start!r}",
                 )
+        named: dict[str, int] = {}
+        for i, f in enumerate(self.faults):
+            if f.kind in PROCESS_KINDS:
+                continue
+            fname = scheduled_fault_name(f, i)
+            if fname in named:
+                raise _FieldError(
+                    f"fault[{i}].name", f"duplicate name '{fname}' (also fault[{named[fname]}])"
+                )
+            named[fname] = i
         dt = self.sim.dt
         spans: dict[str, list[tuple[int, float, int]]] = {}
         for i, f in enumerate(self.faults):
@@ -1206,6 +1217,10 @@ _FAULT_ADAPTER: TypeAdapter[Any] = TypeAdapter(Fault)
 
 def parse_fault(data: dict[str, Any], source: str = "fault") -> LinkFault | ProcessFault:
     """Validate one fault given as a mapping (a live fault, or a test's).
+
+    As in a ``[[fault]]`` table, a time may be ``"30ms"`` and a probability ``"2%"``
+    (:mod:`platoon.protocol.faults`, ``parse_duration`` and ``parse_probability``), and
+    ``kind = "loss"`` is netem's name of ``drop``.
 
     Raises
     ------

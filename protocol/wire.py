@@ -31,6 +31,7 @@ from typing import Annotated, Any, ClassVar, Final, TypeVar
 import msgpack
 import msgspec
 
+from platoon.protocol.constants import FAULT_NAME_CHARS
 from platoon.protocol.errors import PlatoonError
 from platoon.protocol.fields import HEADER, INT_MAX, FieldSpec, Wire, wire_fields
 from platoon.protocol.messages import ROBOT_ID_CHARS, Command, Measurement, Robot, Vec2
@@ -332,8 +333,10 @@ class FaultCtlMsg(msgspec.Struct, frozen=True):
     """``fault_ctl`` on ``control/fault``: a live fault request (``platoon fault``).
 
     ``op`` is ``add`` (``spec`` is the fault, as a ``[[fault]]`` table with ``start`` and
-    ``end`` relative to the tick the world applies it) or ``clear`` (end every fault on
-    the links that ``robot`` and ``link`` select; None selects all).
+    ``end`` relative to the tick the world applies it, and its ``name`` if it has one),
+    ``clear`` (end every fault on the links that ``robot`` and ``link`` select; None
+    selects all), ``remove`` (end the fault called ``name``) or ``list`` (the faults the
+    world has).
     """
 
     TYPE: ClassVar[str] = "fault_ctl"
@@ -341,14 +344,22 @@ class FaultCtlMsg(msgspec.Struct, frozen=True):
     run: str
     seq: int
     k: int
-    op: Annotated[str, Wire("str", doc="`add` or `clear`", limit=16, choices=("add", "clear"))]
+    op: Annotated[
+        str,
+        Wire(
+            "str",
+            doc="`add`, `clear`, `remove` or `list`",
+            limit=16,
+            choices=("add", "clear", "remove", "list"),
+        ),
+    ]
     spec: Annotated[
         dict[str, Any] | None,
         Wire(
             "json-map",
             doc="`add`: the fault, as a `[[fault]]` table of a scenario (string keys, JSON "
-            "values); `start` and `end` count sim seconds from the tick the world applies "
-            "it. Required for `add`.",
+            "values), its `name` included; `start` and `end` count sim seconds from the "
+            "tick the world applies it. Required for `add`.",
         ),
     ]
     robot: Annotated[
@@ -363,9 +374,22 @@ class FaultCtlMsg(msgspec.Struct, frozen=True):
         str | None,
         Wire("str", doc="`clear`: only this direction, `meas` or `cmd`; nil for both", limit=16),
     ]
+    name: Annotated[
+        str | None,
+        Wire(
+            "str",
+            doc="`remove`: the name of the fault to end; nil for the other ops. Absent in "
+            "requests older than it (nil)",
+            limit=FAULT_NAME_CHARS,
+            optional=True,
+        ),
+    ] = None
 
-    #: Rules across fields: when ``op`` is ``"add"``, ``spec`` must not be nil.
-    NEEDS: ClassVar[tuple[tuple[str, Any, str], ...]] = (("op", "add", "spec"),)
+    #: Rules across fields: ``add`` needs a ``spec``, ``remove`` a ``name``.
+    NEEDS: ClassVar[tuple[tuple[str, Any, str], ...]] = (
+        ("op", "add", "spec"),
+        ("op", "remove", "name"),
+    )
 
 
 class LivelinessRecord(msgspec.Struct, frozen=True):

@@ -8,7 +8,10 @@ at their ticks. The distributed runtime's agreement with these is in
 
 from __future__ import annotations
 
+import json
 import math
+import re
+import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -16,14 +19,23 @@ import numpy as np
 import pytest
 from helpers import SCENARIOS, short_scenario
 
+from platoon.protocol.constants import MAX_FAULT_TIME_S
 from platoon.protocol.errors import ScenarioError
-from platoon.protocol.faults import tick_of, ticks_of
+from platoon.protocol.faults import (
+    NETEM_UNSUPPORTED,
+    parse_duration,
+    parse_probability,
+    tick_of,
+    ticks_of,
+)
 from platoon.protocol.messages import Command, Measurement
 from platoon.protocol.scenario import load_scenario, parse_fault, parse_scenario
 from platoon.protocol.trajectory import FALLBACK_BRAKE, FALLBACK_HOLD, FALLBACK_NONE
+from platoon.protocol.wire import FaultCtlMsg, encode
 from platoon.tools.inprocess import run_in_process
 from platoon.world.actuator import Actuator, PolicyAbort
 from platoon.world.channel import Channel, FaultEvent
+from platoon.world.live_faults import Outcome, apply_request
 from platoon.world.schedule import process_actions
 
 DT = 0.01
@@ -478,3 +490,206 @@ def test_clear_counts_only_the_faults_that_had_begun() -> None:
     for k in range(50):
         ch.begin_tick(k)
     assert ch.clear(50) == 1  # the blackout would have begun at tick 50, and now never will
+
+
+# --------------------------------------------------------------------------- units and names
+
+
+def _decimals(seed: int, n: int) -> list[str]:
+    """Decimal numerals as people type them: integers, and up to 4 decimals."""
+    rng = np.random.default_rng(seed)
+    out = [str(i) for i in range(0, 1001)]
+    out += [f"{rng.integers(0, 100_000)}.{rng.integers(0, 10_000):04d}" for _ in range(n)]
+    out += [f"{rng.integers(0, 100)}.{rng.integers(0, 10)}" for _ in range(n)]
+    return out
+
+
+def test_a_value_with_a_unit_is_the_double_nearest_its_decimal_value() -> None:
+    assert parse_duration("30ms") == 0.03 and parse_probability("2%") == 0.02
+    assert parse_duration("1.5s") == 1.5 and parse_duration("250us") == 0.00025
+    assert parse_probability("0.5%") == 0.005 and parse_probability("100%") == 1.0
+    # Python's float() of a decimal literal rounds once, correctly: the oracle.
+    for text in _decimals(seed=3, n=2000):
+        assert parse_duration(f"{text}ms") == float(f"{text}e-3"), text
+        assert parse_duration(f"{text}us") == float(f"{text}e-6"), text
+        if float(text) <= MAX_FAULT_TIME_S:
+            assert parse_duration(f"{text}s") == parse_duration(text) == float(text), text
+        if float(text) <= 100.0:
+            assert parse_probability(f"{text}%") == float(f"{text}e-2"), text
+    # tc's spellings, in any case, with or without a space before the unit.
+    spellings = ("ms", "msec", "msecs", "MS", "Msec", " ms")
+    assert {parse_duration(f"30{u}") for u in spellings} == {0.03}
+    assert {parse_duration(f"2{u}") for u in ("s", "sec", "secs", "S")} == {2.0}
+    assert {parse_duration(f"7{u}") for u in ("us", "usec", "usecs", "US")} == {7e-6}
+
+
+def test_plain_numbers_stay_seconds_and_fractions_bit_for_bit() -> None:
+    rng = np.random.default_rng(11)
+    for x in [0, 1, 0.0, 1.0, 5e-324, *rng.random(2000).tolist()]:
+        assert parse_probability(x) == x and type(parse_probability(x)) is float
+        assert parse_duration(x) == x and type(parse_duration(x)) is float
+    for x in (rng.random(500) * MAX_FAULT_TIME_S).tolist():
+        assert parse_duration(x) == x
+
+
+def test_a_table_with_units_parses_to_the_table_in_plain_numbers() -> None:
+    plain = ALL_LINK_FAULTS
+    typed = (
+        plain.replace("p = 0.3\n", 'p = "30%"\n')
+        .replace("delay = 0.05\n", 'delay = "50ms"\n')
+        .replace("jitter = 0.02\n", 'jitter = "20 msec"\n')
+        .replace("lag = 0.03\n", 'lag = "30000us"\n')
+        .replace("start = 2.0\nend = 2.5\n", 'start = "2s"\nend = "2500ms"\n')
+        .replace("p = 0.05\nr = 0.3\n", 'p = "5%"\nr = "30%"\n')
+        .replace('kind = "drop"', 'kind = "loss"')
+    )
+    # Every replacement above happened: 8 values quoted, and netem's name of drop.
+    assert typed.count('"') == plain.count('"') + 16 and 'kind = "loss"' in typed
+    text = (SCENARIOS / "paper-5.2-formation-case2-printed.toml").read_text()
+    a, b = parse_scenario(text + plain, "plain.toml"), parse_scenario(text + typed, "typed.toml")
+    assert a.faults == b.faults and a == b
+    assert b.faults[0].kind == "drop" and b.faults[0].p == 0.3
+
+
+@pytest.mark.parametrize(
+    ("table", "field", "value"),
+    [
+        ('kind = "delay"\ndelay = "30 parsecs"', "delay", "30 parsecs"),
+        ('kind = "drop"\np = "120%"', "p", "120%"),
+        ('kind = "delay"\ndelay = 0.05\njitter = "-5ms"', "jitter", "-5ms"),
+        ('kind = "reorder"\np = "1%"\nlag = "0ms"', "lag", "0ms"),
+        ('kind = "drop"\np = "2 %%"', "p", "2 %%"),
+        ('kind = "drop"\np = "-1%"', "p", "-1%"),
+        ('kind = "drop"\np = "nan"', "p", "nan"),
+        ('kind = "drop"\np = 0.1\nstart = "1 min"', "start", "1 min"),
+        ('kind = "drop"\np = 0.1\nend = "1e9s"', "end", "1e9s"),
+        ('kind = "burst"\np = 0.1\nr = "0.2 percent"', "r", "0.2 percent"),
+        ('kind = "delay"\ndelay = "30ns"', "delay", "30ns"),
+    ],
+)
+def test_a_bad_value_names_its_field_and_the_value(table: str, field: str, value: str) -> None:
+    text = (SCENARIOS / "paper-5.2-formation-case2-printed.toml").read_text()
+    fault = f'\n[[fault]]\nlink = "cmd"\nrobot = "f1"\n{table}\n'
+    with pytest.raises(ScenarioError) as info:
+        parse_scenario(text + fault, "x.toml")
+    msg = str(info.value)
+    assert msg.startswith(f"x.toml: fault[0].{field}: ") and repr(value) in msg, msg
+    assert "\n" not in msg
+    # The same value in a live fault (the world's parse_fault) names the field too.
+    spec = {"link": "cmd", "robot": "f1"}
+    spec.update(tomllib.loads(table))
+    with pytest.raises(ScenarioError, match=rf"^fault: {field}: .*{re.escape(repr(value))}"):
+        parse_fault(spec)
+
+
+def test_a_fraction_above_one_suggests_a_percentage() -> None:
+    with pytest.raises(ScenarioError, match=r"^fault: p: must be <= 1, got 2 .*write '2%'"):
+        parse_fault({"link": "cmd", "robot": "f1", "kind": "drop", "p": 2})
+
+
+@pytest.mark.parametrize("option", sorted(NETEM_UNSUPPORTED))
+def test_what_netem_has_and_we_do_not_is_refused_by_name(option: str) -> None:
+    spec = {"link": "cmd", "robot": "f1", "kind": "loss", "p": "2%", option: "25%"}
+    with pytest.raises(ScenarioError, match=rf"^fault: {option}: netem's {option} is not"):
+        parse_fault(spec)
+
+
+def test_scheduled_faults_are_named_by_index_or_their_name() -> None:
+    tables = (
+        '\n[[fault]]\nlink = "cmd"\nrobot = "f1"\nkind = "drop"\np = 0.5\n'
+        '[[fault]]\nrobot = "f2"\nkind = "kill"\nstart = 1.0\n'
+        '[[fault]]\nlink = "meas"\nrobot = "*"\nkind = "delay"\ndelay = "20ms"\nname = "slow"\n'
+    )
+    text = (SCENARIOS / "paper-5.2-formation-case2-printed.toml").read_text() + tables
+    scn = parse_scenario(text, "x.toml")
+    ch = Channel.for_faults(ROBOTS, 7, DT, scn.faults)
+    listed = ch.listing(0)
+    assert [f["name"] for f in listed] == ["fault-0", "slow"]  # the kill is not a link fault
+    assert listed[1]["links"] == ["meas/leader", "meas/f1", "meas/f2"]
+    assert listed[1]["params"] == {"delay": 0.02, "jitter": 0.0, "distribution": "uniform"}
+    assert all(f["origin"] == "scheduled" and f["state"] == "active" for f in listed)
+    dup = text + '[[fault]]\nlink = "cmd"\nrobot = "f2"\nkind = "drop"\np = 0.1\nname = "fault-0"\n'
+    with pytest.raises(ScenarioError, match=r"fault\[3\]\.name: duplicate name 'fault-0'"):
+        parse_scenario(dup, "x.toml")
+
+
+def _ctl(ch: Channel, k: int, op: str, **fields: Any) -> Outcome:
+    """A live-fault request as the world gets it: encoded, decoded, applied at tick ``k``."""
+    msg = FaultCtlMsg(
+        run="r",
+        seq=0,
+        k=0,
+        op=op,
+        spec=fields.get("spec"),
+        robot=fields.get("robot"),
+        link=fields.get("link"),
+        name=fields.get("name"),
+    )
+    return apply_request(encode(msg), run="r", k=k, dt=DT, robots=set(ROBOTS), channel=ch)
+
+
+def test_named_live_faults_are_listed_and_removed_one_by_one() -> None:
+    ch, events = _channel({"link": "meas", "robot": "f2", "kind": "drop", "p": 1.0, "end": 5.0})
+    drop = {"link": "cmd", "robot": "f1", "kind": "drop", "p": "100%"}
+    lossy = _ctl(ch, 10, "add", spec={**drop, "name": "lossy"})
+    assert lossy.ok and lossy.detail == "lossy: drop on cmd/f1 from tick 10"
+    other = _ctl(ch, 10, "add", spec={**drop, "robot": "*", "start": "200ms", "end": "1s"})
+    assert other.detail == "drop-cmd-all-1: drop on cmd/leader, cmd/f1, cmd/f2 from tick 10"
+    taken = _ctl(ch, 11, "add", spec={**drop, "name": "lossy"})
+    assert not taken.ok and taken.detail == (
+        "fault: name: 'lossy' is taken (a name means one fault in a run)"
+    )
+    listed = _ctl(ch, 12, "list")
+    assert listed.ok and not listed.record and listed.detail == "3 fault(s) at tick 12"
+    entries = [json.loads(text) for text in listed.faults]
+    assert [(f["name"], f["origin"], f["state"]) for f in entries] == [
+        ("fault-0", "scheduled", "active"),
+        ("lossy", "live", "active"),
+        ("drop-cmd-all-1", "live", "pending"),
+    ]
+    assert entries[1]["params"] == {"p": 1.0} and entries[1]["end_tick"] is None
+    assert (entries[2]["start_tick"], entries[2]["end_tick"]) == (30, 110)
+    assert entries[0] == {
+        "name": "fault-0",
+        "kind": "drop",
+        "origin": "scheduled",
+        "links": ["meas/f2"],
+        "params": {"p": 1.0},
+        "start_tick": 0,
+        "end_tick": 500,
+        "state": "active",
+        "active": True,
+    }
+    for k in range(10, 40):
+        if k == 20:  # at the tick boundary, before the tick's messages, as the world does
+            removed = _ctl(ch, 20, "remove", name="lossy")
+            assert removed.ok and removed.record
+            assert (
+                removed.detail
+                == "removed lossy: drop on cmd/f1 at tick 20 (1 active window(s) ended)"
+            )
+        ch.begin_tick(k)
+        ch.send_cmd(k, _cmd(k, "f1"))
+    # lossy dropped f1's commands of ticks 10-19 and no more; the other one from tick 30.
+    lost = [ev.k for ev in events if ev.action == "dropped" and ev.link == "cmd/f1"]
+    assert lost == [*range(10, 20), *range(30, 40)]
+    by = [
+        ev for ev in events if ev.link == "cmd/f1" and ev.action in ("window_start", "window_end")
+    ]
+    assert [(ev.k, ev.action) for ev in by] == [
+        (10, "window_start"),
+        (20, "window_end"),
+        (30, "window_start"),
+    ]
+    after = [json.loads(t)["name"] for t in _ctl(ch, 40, "list").faults]
+    assert after == ["fault-0", "drop-cmd-all-1"]
+    again = _ctl(ch, 41, "remove", name="lossy")
+    assert not again.ok and again.detail == "fault: name: no fault named 'lossy' in this run"
+    assert not _ctl(ch, 41, "add", spec={**drop, "name": "lossy"}).ok  # never reused
+    # A scheduled fault can be ended early by its name.
+    assert _ctl(ch, 42, "remove", name="fault-0").ok
+    assert ch.links["meas/f2"].faults[0].end == 42
+    assert (
+        not _ctl(ch, 43, "list", name="x").ok
+        and not _ctl(ch, 43, "remove", name="x", link="cmd").ok
+    )

@@ -11,14 +11,14 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from helpers import Child, platoon_argv, run_cli, short_scenario
-from test_distributed import _strip_timing
-from test_faults import ALL_LINK_FAULTS
+from helpers import BusProbe, Child, platoon_argv, run_cli, short_scenario
+from test_distributed import _strip_timing, endpoint_when_up
+from test_faults import ALL_LINK_FAULTS, _binomial_ok
 
 from platoon.protocol.scenario import load_scenario
 from platoon.protocol.trajectory import FALLBACK_BRAKE, Trajectory
 from platoon.tools.bus.config import client_config, free_loopback_endpoint
-from platoon.tools.bus.live_faults import request_fault
+from platoon.tools.bus.live_faults import list_faults, request_fault
 from platoon.tools.inprocess import run_in_process
 from platoon.tools.log.reader import open_log
 from platoon.tools.log.session import load_run
@@ -234,3 +234,108 @@ def test_loss_policy_flags_act_the_same_in_both_modes(tmp_path: Path) -> None:
     assert res.returncode == 4
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and "the policy is abort" in lines[0], res.stderr
+
+
+def _tick(detail: str) -> int:
+    """The tick at the end of ``... from tick <k>`` or in ``... at tick <k> (...)``."""
+    return int(detail.rsplit("tick ", 1)[1].split()[0])
+
+
+def test_named_live_faults_are_listed_removed_by_name_and_recorded(tmp_path: Path) -> None:
+    # One realtime run, recorded: two named drops, a list, a removal, a list again.
+    path = _scenario(tmp_path, "", 6.0)
+    endpoint = free_loopback_endpoint()
+    run = "named"
+    out = tmp_path / "out"
+    argv = ("run", "--allow-not-verified", str(path), "--out", str(out), "--no-plots", "-q")
+    launcher = Child(platoon_argv(*argv, "--clock", "realtime", "--listen", endpoint, "--run", run))
+    common = ("fault", "--run", run, "--connect", endpoint)
+    try:
+        with BusProbe(endpoint_when_up(launcher, endpoint), run) as probe:
+            probe.wait_event("start", timeout=120)
+            a = run_cli(*common, "--robot", "f1", "--link", "cmd", "--loss", "50%", "--name",
+                        "lossy", "--json")  # fmt: skip
+            assert a.returncode == 0, a.stderr
+            added_a = json.loads(a.stdout)
+            b = run_cli(*common, "--robot", "f2", "--link", "meas", "--kind", "loss", "--p",
+                        "0.5", "--json")  # fmt: skip
+            assert b.returncode == 0, b.stderr
+            added_b = json.loads(b.stdout)
+            listed = run_cli(*common, "--list", "--json")
+            assert listed.returncode == 0, listed.stderr
+            removed = run_cli(*common, "--remove", "lossy", "--json")
+            assert removed.returncode == 0, removed.stderr
+            k_after, after = list_faults(client_config([endpoint]), run)
+            again = run_cli(*common, "--remove", "lossy")
+        status = launcher.wait(120)
+    finally:
+        launcher.kill()
+    assert status == 0, launcher.err[-5:]
+    # The replies: the given name, a generated one, then exactly those two listed.
+    assert added_a["name"] == "lossy" and added_a["op"] == "add"
+    assert added_b["name"] == "drop-meas-f2-1"  # the run's second live fault
+    t_a, t_b = _tick(added_a["detail"]), _tick(added_b["detail"])
+    first = json.loads(listed.stdout)
+    assert first["op"] == "list" and first["k"] >= t_b
+    assert [(f["name"], f["links"], f["state"]) for f in first["faults"]] == [
+        ("lossy", ["cmd/f1"], "active"),
+        ("drop-meas-f2-1", ["meas/f2"], "active"),
+    ]
+    assert [(f["params"], f["start_tick"], f["end_tick"]) for f in first["faults"]] == [
+        ({"p": 0.5}, t_a, None),
+        ({"p": 0.5}, t_b, None),
+    ]
+    gone = json.loads(removed.stdout)
+    t_r = _tick(gone["detail"])
+    assert gone["name"] == "lossy" and gone["detail"].startswith("removed lossy: drop on cmd/f1")
+    assert k_after >= t_r and [f["name"] for f in after] == ["drop-meas-f2-1"]
+    assert again.returncode == 2 and len(again.stderr.strip().splitlines()) == 1
+    assert "no fault named 'lossy'" in again.stderr
+    # The log shows exactly that: the requests as events (a list is not one) ...
+    rec = load_run(open_log(out / "session.mcap"))
+    live = [(e.kind, e.k, e.detail) for e in rec.events if e.kind.startswith("live_fault")]
+    assert live == [
+        ("live_fault", t_a, added_a["detail"]),
+        ("live_fault", t_b, added_b["detail"]),
+        ("live_fault", t_r, gone["detail"]),
+        ("live_fault_rejected", live[3][1], "fault: name: no fault named 'lossy' in this run"),
+    ]
+    # ... and on `faults`: lossy's window from t_a to t_r, its drops only inside it.
+    windows = [
+        (f.link, f.action, f.k) for f in rec.faults if f.action in ("window_start", "window_end")
+    ]
+    assert windows == [
+        ("cmd/f1", "window_start", t_a),
+        ("meas/f2", "window_start", t_b),
+        ("cmd/f1", "window_end", t_r),
+    ]
+    drops = {
+        link: [f.k for f in rec.faults if f.link == link and f.action == "dropped"]
+        for link in ("cmd/f1", "meas/f2")
+    }
+    assert drops["cmd/f1"] and t_a <= min(drops["cmd/f1"]) and max(drops["cmd/f1"]) < t_r
+    # The removed fault stopped acting while the other went on dropping half of f2's.
+    kept_after = [k for k in drops["meas/f2"] if k >= t_r]
+    ticks_after = rec.trajectory().ticks - t_r
+    assert ticks_after >= 100 and _binomial_ok(len(kept_after), ticks_after, 0.5)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (("--loss", "120%"), "fault: --loss: must be <= 100%, got '120%'"),
+        (("--delay", "30 parsecs"), "fault: --delay: '30 parsecs' is not a duration"),
+        (("--loss", "2%", "--after", "-5ms"), "fault: --after: must be >= 0, got '-5ms'"),
+        (("--kind", "drop", "--p", "2"), "fault: --p: must be <= 1, got '2' (a fraction;"),
+        (("--delay", "30ms", "--jitter", "1 fortnight"), "fault: --jitter: '1 fortnight'"),
+        (("--loss", "2%", "--rate", "1mbit"), "fault: --rate: netem's rate is not supported"),
+        (("--loss", "2%", "--duplicate", "1%"), "are two faults: one per request"),
+    ],
+)
+def test_bad_fault_options_name_the_option_and_value(args: tuple[str, ...], message: str) -> None:
+    # Refused before connecting: no world listens at the endpoint.
+    common = ("fault", "--run", "x", "--connect", "tcp/127.0.0.1:9", "--robot", "f1")
+    res = run_cli(*common, "--link", "cmd", *args)
+    assert res.returncode == 2 and res.stdout == ""
+    (line,) = res.stderr.strip().splitlines()
+    assert line.startswith("platoon: error: ") and message in line, line

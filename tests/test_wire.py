@@ -188,7 +188,7 @@ FIELDS: dict[str, frozenset[str]] = {
     "event": HEADER | {"kind", "robot", "detail"},
     "scenario": HEADER | {"text", "source", "seed", "noise_free"},
     "fault": HEADER | {"link", "fault", "action", "msg_k", "detail"},
-    "fault_ctl": HEADER | {"op", "spec", "robot", "link"},
+    "fault_ctl": HEADER | {"op", "spec", "robot", "link", "name"},
 }
 
 Path = tuple[Any, ...]
@@ -535,6 +535,7 @@ def test_wrong_robot_is_rejected(kind: str) -> None:
 OPTIONAL = {
     "state": frozenset({"fallback", "age", "tainted"}),
     "meas": frozenset({"lead_k"}),
+    "fault_ctl": frozenset({"name"}),
 }
 
 
@@ -573,6 +574,21 @@ def test_a_measurement_without_lead_k_has_none() -> None:
         d["lead_k"] = bad
         with pytest.raises(ProtocolError, match=r"^lead_k must be an integer"):
             decode("meas", pack(d))
+
+
+def test_a_fault_request_without_a_name_decodes_and_a_remove_needs_one() -> None:
+    d = raw("fault_ctl")
+    del d["name"]  # a request from before named faults
+    assert decode("fault_ctl", pack(d)).name is None
+    d.update(op="remove", spec=None)
+    with pytest.raises(ProtocolError, match=r"^op 'remove' needs a name$"):
+        decode("fault_ctl", pack(d))
+    d["name"] = "lossy"
+    assert decode("fault_ctl", pack(d)).name == "lossy"
+    for bad in (3, "x" * 129):
+        d["name"] = bad
+        with pytest.raises(ProtocolError, match=r"^name must be a string of at most 128"):
+            decode("fault_ctl", pack(d))
 
 
 @pytest.mark.parametrize(("kind", "name"), _all_fields())

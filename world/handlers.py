@@ -20,7 +20,7 @@ from platoon.protocol.wire import (
     decode,
     encode,
 )
-from platoon.world.live_faults import apply_request
+from platoon.world.live_faults import Outcome, apply_request
 from platoon.world.world import Status
 
 __all__ = ["BusHandlers"]
@@ -195,10 +195,10 @@ class BusHandlers:
         """A live fault request: apply it at this tick boundary and reply how it went."""
         k = self.world.k
         if refuse is not None:
-            ok, detail = False, f"fault: {refuse}"
+            outcome = Outcome(False, f"fault: {refuse}")
         else:
             payload = None if query.payload is None else query.payload.to_bytes()
-            ok, detail = apply_request(
+            outcome = apply_request(
                 payload,
                 run=self.opts.run,
                 k=k,
@@ -206,14 +206,21 @@ class BusHandlers:
                 robots=self.world.index,
                 channel=self.channel,
             )
-        self.event("live_fault" if ok else "live_fault_rejected", None, detail)
-        reply = EventMsg(
-            run=self.opts.run,
-            seq=self.bus.next_seq(self.keys.control_fault),
-            k=k,
-            kind="ok" if ok else "error",
-            robot=None,
-            detail=detail,
-        )
+        if outcome.record or not outcome.ok:
+            recorded = "live_fault" if outcome.ok else "live_fault_rejected"
+            self.event(recorded, None, outcome.detail)
+        # The reply, then a list's faults one per reply (each within an event's detail
+        # limit); the client orders them by seq and checks their count.
+        replies = [("ok" if outcome.ok else "error", outcome.detail)]
+        replies += [("fault", text) for text in outcome.faults]
         with query:
-            query.reply(self.keys.control_fault, encode(reply))
+            for kind, detail in replies:
+                reply = EventMsg(
+                    run=self.opts.run,
+                    seq=self.bus.next_seq(self.keys.control_fault),
+                    k=k,
+                    kind=kind,
+                    robot=None,
+                    detail=detail,
+                )
+                query.reply(self.keys.control_fault, encode(reply))
