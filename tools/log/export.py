@@ -343,12 +343,15 @@ class Source:
             if msg.topic not in routes:
                 routes[msg.topic] = keys.route(msg.topic, self.run)
             route = routes[msg.topic]
-            decoded: dict[str, Any] | str
-            try:
-                decoded = _decode(route, msg, self.run)
-            except _Undecodable as exc:
-                decoded = str(exc.args[0])
-            yield msg, route, decoded
+            yield msg, route, self.decode(msg, route)
+
+    def decode(self, msg: LoggedMessage, route: Route | None) -> dict[str, Any] | str:
+        """The map of one message of key route ``route``, or the reason it does not decode
+        (also used by ``platoon cat``)."""
+        try:
+            return _decode(route, msg, self.run)
+        except _Undecodable as exc:
+            return str(exc.args[0])
 
 
 @dataclass

@@ -40,6 +40,7 @@ from platoon.protocol.discovery import fetch_scenario
 from platoon.protocol.heap import freeze_startup_heap
 from platoon.protocol.keys import RunKeys
 from platoon.protocol.scenario import Scenario
+from platoon.tools.log import writelock
 from platoon.tools.log.reader import (
     ATTACHMENT_SCENARIO,
     FLUSH_INTERVAL_S,
@@ -225,6 +226,8 @@ def record(
             _, scenario = fetch_scenario(session, run, fetch_timeout_s)
             out.parent.mkdir(parents=True, exist_ok=True)
             with _named(out), out.open("wb") as stream:
+                # Until the file is closed (or the process dies): `info` says "being written".
+                writelock.hold(stream)
                 rec = _Recorder(stream, run, scenario, inbox)
                 token = session.liveliness().declare_token(keys.alive_recorder)
                 freeze_startup_heap()
