@@ -20,7 +20,7 @@ __all__ = ["command"]
 
 @click.command("plot")
 @click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
-@out_option("Directory for the PNG figures.", required=True)
+@out_option("Directory for the figures (PNG and SVG).", required=True)
 @json_option
 @verbose_option
 def command(file: Path, out: Path, as_json: bool, verbose: bool) -> None:
@@ -35,7 +35,11 @@ def command(file: Path, out: Path, as_json: bool, verbose: bool) -> None:
         traj = rec.trajectory()
         eta = {r: g.certificate.get("eta") for r, g in rec.gains.items()}
         sigma = {r.id: r.sigma for r in rec.scenario.robots if not r.is_leader}
-        written = make_plots(traj, out, title=rec.scenario.name, eta=eta, sigma=sigma)
+        limits = (rec.scenario.limits.accel, rec.scenario.limits.omega)
+        written = make_plots(
+            traj, out, title=rec.scenario.name, eta=eta, sigma=sigma, limits=limits
+        )
     note = "" if rec.log.complete else " (from a salvaged file)"
     result = {"figures": [str(p) for p in written], "salvaged": not rec.log.complete}
-    emit(result, f"wrote {len(written)} figures to {out}{note}", as_json=as_json)
+    count = sum(1 for p in written if p.suffix == ".png")
+    emit(result, f"wrote {count} figures (PNG and SVG) to {out}{note}", as_json=as_json)

@@ -7,19 +7,27 @@ per-robot metrics and assembles the file (docs/outputs.md).
 from __future__ import annotations
 
 import math
+import shlex
 from typing import Any
 
 import numpy as np
 
 from platoon.protocol.constants import STEADY_STATE_FRACTION
-from platoon.protocol.scenario import Scenario
+from platoon.protocol.errors import PlatoonError
+from platoon.protocol.scenario import Scenario, parse_scenario
 from platoon.protocol.trajectory import FALLBACK_BRAKE, FALLBACK_HOLD, Trajectory
 from platoon.tools.verdict import hypotheses
 from platoon.tools.verdict.checks import Check, DesignInfo, checks_for_robot
 from platoon.tools.verdict.string_growth import string_growth
 from platoon.tools.verdict.verdict import decide
 
-__all__ = ["DesignInfo", "build_summary", "evaluate_run", "steady_state_start"]
+__all__ = [
+    "DesignInfo",
+    "build_summary",
+    "evaluate_run",
+    "reproduce_command",
+    "steady_state_start",
+]
 
 #: Windows listed per robot in ``summary.json`` (the count is always given).
 _LISTED_WINDOWS = 20
@@ -126,6 +134,47 @@ def _hypotheses_entry(hyp: hypotheses.Hypotheses, dt: float) -> dict[str, Any]:
     return out
 
 
+def reproduce_command(scenario: Scenario, mode: str, extra: dict[str, Any]) -> str | None:
+    """The shell command that runs ``scenario`` again as this run ran (``summary["command"]``).
+
+    Built from what the summary knows: the scenario's file, the seed actually used
+    (always given, so a later edit of the file's seed does not change it), ``--noise-free``
+    when the run was noise-free and the file is not, and the mode: ``--in-process``, or
+    for a distributed run its ``--clock`` and ``--policy`` (in ``extra``). A summary
+    recomputed from a log (``mode = "log"``) gives ``platoon rerun LOG``, which runs the
+    log's own scenario and seed again. ``None`` when no such command gives back
+    ``scenario``: one not read from a file, or changed in Python after loading (a sweep's
+    added fault, an API caller's edit); and for any other mode. Not recorded, so not in
+    the command: ``--hold``, ``--deadline``, an in-process ``--policy``,
+    ``--agent-command``, ``--secure`` and live faults (docs/outputs.md).
+    """
+    if mode == "log":
+        log = extra.get("log")
+        return shlex.join(["platoon", "rerun", str(log)]) if log else None
+    if mode not in ("in-process", "distributed"):
+        return None  # e.g. a live viewer's partial summary: it is not a run of its own
+    if not scenario.text or scenario.source.startswith("<"):
+        return None
+    try:
+        from_file = parse_scenario(scenario.text, scenario.source)
+    except PlatoonError:  # a text that is not what the scenario was parsed from
+        return None
+    noise_free = scenario.sensors.is_noise_free and not from_file.sensors.is_noise_free
+    if from_file.with_overrides(seed=scenario.sim.seed, noise_free=noise_free) != scenario:
+        return None
+    argv = ["platoon", "run", scenario.source]
+    if mode == "in-process":
+        argv.append("--in-process")
+    argv += ["--seed", str(scenario.sim.seed)]
+    if noise_free:
+        argv.append("--noise-free")
+    for option in ("clock", "policy"):
+        value = extra.get(option)
+        if mode == "distributed" and isinstance(value, str):
+            argv += [f"--{option}", value]
+    return shlex.join(argv)
+
+
 def build_summary(
     scenario: Scenario,
     traj: Trajectory,
@@ -174,6 +223,7 @@ def build_summary(
         "wall_time": wall_time,
         "ticks_per_second": traj.ticks / wall_time if wall_time > 0 else None,
         "noise_free": scenario.sensors.delta_e() == 0.0 and not hypotheses.odometry_noise(scenario),
+        "limits": scenario.limits.model_dump(),
         "robots": robots,
         "checks": [c.to_dict() for c in checks],
         **verdict,
@@ -185,4 +235,5 @@ def build_summary(
     }
     if extra:
         summary.update(extra)
+    summary["command"] = reproduce_command(scenario, mode, extra or {})
     return summary
