@@ -12,7 +12,19 @@ from helpers import run_cli, short_scenario
 from platoon.tools.cli import COMMANDS, cli
 
 #: Verbs that write a file or a directory, so take ``-o/--out``.
-WRITERS = {"run", "world", "record", "plot", "rerun", "export", "sweep", "bench", "check"}
+WRITERS = {
+    "run",
+    "world",
+    "record",
+    "plot",
+    "rerun",
+    "export",
+    "sweep",
+    "bench",
+    "check",
+    "recover",
+    "report",
+}
 #: Verbs that serve a bus until the run ends: they report as status lines, not a result.
 SERVERS = {"world", "agent"}
 #: Verbs whose output is more than one final line (tables, lists), so ``-q`` means something.

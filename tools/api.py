@@ -11,7 +11,7 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -188,6 +188,9 @@ def run(
     secure: PathLike | None = None,
     agent_commands: Mapping[str, str] | None = None,
     progress: bool = False,
+    view: tuple[str, int] | None = None,
+    view_wait: bool = False,
+    status: Callable[[str], None] | None = None,
 ) -> RunResult:
     """Run a scenario, as ``platoon run`` does (it calls this), and return its results.
 
@@ -226,6 +229,14 @@ def run(
         (``--agent-command``, docs/controllers.md).
     progress : bool
         Show a progress bar on a terminal (in-process runs).
+    view : (host, port), optional
+        Distributed: serve the run live to the Foxglove app at ``ws://host:port``
+        (``--view``, docs/view.md); port 0 picks a free one.
+    view_wait : bool
+        With ``view``: start the agents (so tick 0) only once a Foxglove client has
+        subscribed, bounded by ``startup_timeout_s`` (``--view-wait``).
+    status : callable, optional
+        Distributed: called with the launcher's status lines (the view's address).
 
     Returns
     -------
@@ -243,6 +254,8 @@ def run(
         raise ScenarioError("--secure secures the bus, and --in-process has none")
     if in_process and agent_commands:
         raise ScenarioError("--agent-command starts a process, and --in-process starts none")
+    if in_process and view is not None:
+        raise ScenarioError("--view watches the bus, and --in-process has none")
     out_dir = None if out is None else Path(out)
     source: Path | Scenario = scenario if isinstance(scenario, Scenario) else Path(scenario)
     launch = None
@@ -262,6 +275,9 @@ def run(
             record=record,
             secure=None if secure is None else Path(secure),
             agent_commands=tuple((agent_commands or {}).items()),
+            view=view,
+            view_wait=view_wait,
+            status=status,
         )
     outputs = execute(
         source,

@@ -25,6 +25,7 @@ __all__ = ["cli", "main"]
 COMMANDS: dict[str, str] = {
     "agent": "agent",
     "bench": "bench",
+    "cat": "cat",
     "check": "check",
     "certs": "certs",
     "design": "design",
@@ -33,10 +34,13 @@ COMMANDS: dict[str, str] = {
     "info": "info",
     "plot": "plot",
     "record": "record",
+    "recover": "recover",
     "replay": "replay",
+    "report": "report",
     "rerun": "rerun",
     "run": "run",
     "sweep": "sweep",
+    "view": "view",
     "world": "world",
 }
 

@@ -6,7 +6,8 @@ Every error a user can cause ends as one line on stderr and a documented exit st
 ====  ==========================================================
 0     success; the verdict is PASSED (``run``, ``check``)
 1     the verdict is FAILED (``run``, ``check``), a gain did not certify
-      (``design --verify-gain``), a regression or rerun found a difference
+      (``design --verify-gain``), a regression or rerun found a difference, ``recover``
+      lost something (its output is written all the same)
 2     bad input: a bad scenario file, flag or value
 3     an LMI design is infeasible or its solver failed
 4     the run itself failed (a step-contract violation, the abort policy, a failed child)

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
+import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -16,7 +19,7 @@ from platoon.protocol.constants import DEFAULT_HOLD_S, DEFAULT_POLICY
 from platoon.protocol.scenario import Scenario, load_scenario
 from platoon.protocol.trajectory import Trajectory
 from platoon.tools.console import json_safe, wide_console
-from platoon.tools.launch.launcher import LaunchOptions
+from platoon.tools.launch.launcher import LaunchOptions, WorldProgress
 from platoon.tools.launch.launcher import launch as launch_run
 from platoon.tools.verdict.status import FAILED, NOT_EVALUATED, PASSED
 
@@ -62,7 +65,14 @@ def summarise_in_process(result: RunResult) -> dict[str, Any]:
 def write_outputs(
     scenario: Scenario, traj: Trajectory, summary: dict[str, Any], out_dir: Path, *, plots: bool
 ) -> list[Path]:
-    """Write ``summary.json``, ``trajectory.npz`` and (optionally) ``plots/*.png``."""
+    """Write ``summary.json``, ``trajectory.npz``, ``report.html`` and (optionally) the figures.
+
+    The figures are ``plots/*.png`` and ``plots/*.svg``; without ``plots`` the report has
+    no figures either (``platoon report DIR`` draws them later). A distributed run's
+    ``world.json``, already in ``out_dir``, gives the report its events.
+    """
+    from platoon.tools.report.html import REPORT_NAME, load_dir, write_report
+
     out_dir.mkdir(parents=True, exist_ok=True)
     written = [out_dir / "summary.json", out_dir / "trajectory.npz"]
     written[0].write_text(json.dumps(json_safe(summary), indent=2, allow_nan=False) + "\n")
@@ -72,8 +82,15 @@ def write_outputs(
 
         eta = {r: summary["robots"][r]["eta"] for r in summary["robots"]}
         sigma = {r.id: r.sigma for r in scenario.robots if not r.is_leader}
-        written += make_plots(traj, out_dir / "plots", title=scenario.name, eta=eta, sigma=sigma)
-
+        limits = (scenario.limits.accel, scenario.limits.omega)
+        written += make_plots(
+            traj, out_dir / "plots", title=scenario.name, eta=eta, sigma=sigma, limits=limits
+        )
+    # From the files just written, as `platoon report DIR` reads them: the same page.
+    record = load_dir(out_dir)
+    written.append(
+        write_report(out_dir / REPORT_NAME, record, verdict_lines(record.summary), figures=plots)
+    )
     return written
 
 
@@ -128,8 +145,10 @@ def print_summary(summary: dict[str, Any], console: Console) -> None:
             str(r["saturations"]["total"]),
         )
     console.print(robots)
+    # The checks' notes are paragraphs: they are in summary.json and report.html, and a
+    # failed or unevaluated check's reason is in the verdict lines under the tables.
     checks = Table(title="checks")
-    for col in ("check", "robot", "result", "value", "limit", "coverage", "note"):
+    for col in ("check", "robot", "result", "value", "limit", "coverage"):
         checks.add_column(col)
     for c in summary["checks"]:
         result = _RESULT[c["status"]]
@@ -140,7 +159,6 @@ def print_summary(summary: dict[str, Any], console: Console) -> None:
             _fmt(c["value"]),
             _fmt(c["limit"]),
             f"{c['coverage']:.0%}",
-            c["note"],
         )
     console.print(checks)
     string = summary.get("string")
@@ -214,8 +232,9 @@ def execute(
 
     With ``launch`` the run is distributed (:func:`platoon.tools.launch.launcher.launch`;
     its processes read the file), else in-process with the loss ``policy`` and ``hold_s``
-    (the launcher's are in ``launch``). ``progress`` shows a progress bar on a terminal
-    (in-process only).
+    (the launcher's are in ``launch``). ``progress`` shows a progress bar on a terminal:
+    ticks, sim time and ETA, and for a distributed run the world's ticks/s, deadline
+    misses and faults so far (from its ``progress`` lines, twice a wall second).
     """
     from platoon.agents.controller import check_controllers
 
@@ -231,7 +250,9 @@ def execute(
         if isinstance(source, Scenario):
             raise TypeError("a distributed run starts from a scenario file")
         out.mkdir(parents=True, exist_ok=True)
-        summary = launch_run(source, load_scenario(source), replace(launch, out_dir=out))
+        with _distributed_progress(progress, scenario) as on_progress:
+            opts = replace(launch, out_dir=out, progress=on_progress)
+            summary = launch_run(source, load_scenario(source), opts)
         traj = Trajectory.load(out / "trajectory.npz")
         files = write_outputs(scenario, traj, summary, out, plots=plots)
         return RunOutputs(scenario, summary, traj, out, files)
@@ -258,6 +279,42 @@ def execute(
     summary = summarise_in_process(result)
     files = write_outputs(result.scenario, result.trajectory, summary, out, plots=plots)
     return RunOutputs(result.scenario, summary, result.trajectory, out, files)
+
+
+@contextlib.contextmanager
+def _distributed_progress(
+    enabled: bool, scenario: Scenario
+) -> Iterator[Callable[[WorldProgress], None] | None]:
+    """A progress bar fed by the world's progress lines, on a terminal only."""
+    if not (enabled and sys.stderr.isatty()):
+        yield None
+        return
+    dt = scenario.sim.dt
+    with Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} ticks"),
+        TextColumn("sim {task.fields[sim]:.1f} s"),
+        TextColumn("{task.fields[rate]:.0f} ticks/s"),
+        TimeRemainingColumn(),
+        TextColumn("misses {task.fields[misses]}  faults {task.fields[faults]}"),
+        console=Console(stderr=True),
+        transient=True,
+    ) as bar:
+        task = bar.add_task(
+            scenario.name, total=scenario.ticks, sim=0.0, rate=0.0, misses=0, faults=0
+        )
+        last: list[tuple[float, int]] = []
+
+        def update(p: WorldProgress) -> None:
+            now = time.monotonic()
+            rate = (p.k - last[0][1]) / (now - last[0][0]) if last and now > last[0][0] else 0.0
+            last[:] = [(now, p.k)]
+            bar.update(
+                task, completed=p.k, sim=p.k * dt, rate=rate, misses=p.misses, faults=p.faults
+            )
+
+        yield update
 
 
 def verdict_lines(summary: dict[str, Any]) -> list[str]:

@@ -15,12 +15,14 @@ seed: the curves are not blurred by independent draws between grid points.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
 import statistics
-from collections.abc import Iterable
-from concurrent.futures import ProcessPoolExecutor
+import sys
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
@@ -141,6 +143,42 @@ def _run_one(fault: dict[str, Any], value: float, seed: int, tol: float) -> Swee
     return _metrics(value, seed, summarise_in_process(result), tol)
 
 
+@contextlib.contextmanager
+def sweep_progress(total: int, *, enabled: bool) -> Iterator[Callable[[SweepPoint], None] | None]:
+    """A progress bar over a sweep's runs (on a terminal only): runs done, ETA, the last
+    run's value and seed, and how many converged so far."""
+    if not (enabled and sys.stderr.isatty()):
+        yield None
+        return
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeRemainingColumn,
+    )
+
+    with Progress(
+        TextColumn("[bold]sweep"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        TextColumn("last {task.fields[last]}  converged {task.fields[ok]}"),
+        console=Console(stderr=True),
+        transient=True,
+    ) as bar:
+        task = bar.add_task("sweep", total=total, last="—", ok=0)
+        ok = 0
+
+        def tick(point: SweepPoint) -> None:
+            nonlocal ok
+            ok += point.passed
+            bar.update(task, advance=1, last=f"{point.value:g} seed {point.seed}", ok=ok)
+
+        yield tick
+
+
 def run_sweep(
     path: Path,
     fault: dict[str, Any],
@@ -151,8 +189,12 @@ def run_sweep(
     tolerance: float = DEFAULT_TOLERANCE,
     jobs: int = 1,
     distributed_out: Path | None = None,
+    on_point: Callable[[SweepPoint], None] | None = None,
 ) -> list[SweepPoint]:
     """Run the grid ``values × seeds`` and return one :class:`SweepPoint` per run.
+
+    ``on_point`` is called with each point as its run ends (in completion order; the
+    returned list is in grid order), for a progress display.
 
     Raises
     ------
@@ -164,16 +206,24 @@ def run_sweep(
     grid = [(v, s) for v in values for s in seeds]
     for v in values:
         swept_scenario(base, {**fault, param: v}, seeds[0])  # fail fast, before any run
+    done = on_point or (lambda point: None)
+
+    def each(point: SweepPoint) -> SweepPoint:
+        done(point)
+        return point
+
     if distributed_out is not None:
         return [
-            _run_distributed(path, base, {**fault, param: v}, v, s, tolerance, distributed_out)
+            each(
+                _run_distributed(path, base, {**fault, param: v}, v, s, tolerance, distributed_out)
+            )
             for v, s in grid
         ]
     # Design in this process first: an infeasible LMI fails here, in one line, rather
     # than inside a worker.
     _init_worker(str(path))
     if jobs <= 1:
-        return [_run_one({**fault, param: v}, v, s, tolerance) for v, s in grid]
+        return [each(_run_one({**fault, param: v}, v, s, tolerance)) for v, s in grid]
     with ProcessPoolExecutor(
         max_workers=jobs,
         mp_context=get_context("spawn"),  # never fork: a worker starts clean
@@ -181,6 +231,8 @@ def run_sweep(
         initargs=(str(path),),
     ) as pool:
         futures = [pool.submit(_run_one, {**fault, param: v}, v, s, tolerance) for v, s in grid]
+        for future in as_completed(futures):
+            done(future.result())
         return [f.result() for f in futures]
 
 

@@ -46,6 +46,8 @@ from platoon.protocol.faults import (
     DuplicateFault,
     LinkFault,
     ReorderFault,
+    live_fault_name,
+    scheduled_fault_name,
     tick_of,
     ticks_of,
 )
@@ -55,11 +57,13 @@ from platoon.world.rng import named_stream
 
 __all__ = [
     "ACTIONS",
+    "FAULT_ACTIONS",
     "Channel",
     "Delivery",
     "Effective",
     "FaultEvent",
     "Link",
+    "NamedFault",
     "corrupt_command",
     "corrupt_measurement",
 ]
@@ -78,6 +82,11 @@ ACTIONS: tuple[str, ...] = (
     "stale",
     "window_start",
     "window_end",
+)
+
+#: The actions a fault takes on a message (the others count traffic and its fate).
+FAULT_ACTIONS: frozenset[str] = frozenset(
+    {"dropped", "delayed", "duplicated", "reordered", "corrupted"}
 )
 
 #: Run id used to round-trip a corrupted payload through the wire validation.
@@ -235,6 +244,42 @@ class _Active:
         return bool(u_loss < spec.one_minus_h)
 
 
+@dataclass
+class NamedFault:
+    """One fault of the run by its name: its spec and its copies on the links it acts on.
+
+    A ``robot = "*"`` fault has one copy per robot. ``removed`` faults keep their name, so
+    a name means one fault for the whole run (a log is unambiguous).
+    """
+
+    name: str
+    spec: LinkFault
+    origin: str  # "scheduled" or "live"
+    parts: list[tuple[Link, _Active]] = field(default_factory=list)
+    removed: bool = False
+
+    def describe(self, k: int) -> dict[str, Any]:
+        """What ``platoon fault --list`` shows of it at tick boundary ``k`` (JSON data)."""
+        ends = [f.end for _, f in self.parts]
+        states = [
+            "active" if f.active(k) else "pending" if f.first > k and not f.closed else "ended"
+            for _, f in self.parts
+        ]
+        state = next((s for s in ("active", "pending") if s in states), "ended")
+        window = {"robot", "link", "kind", "name", "start", "end"}
+        return {
+            "name": self.name,
+            "kind": self.spec.kind,
+            "origin": self.origin,
+            "links": [lk.name for lk, _ in self.parts],
+            "params": self.spec.model_dump(exclude=window),
+            "start_tick": min(f.first for _, f in self.parts),
+            "end_tick": None if None in ends else max(e for e in ends if e is not None),
+            "state": state,
+            "active": state == "active",
+        }
+
+
 class Link:
     """One direction of one robot's link: its faults and the messages in flight."""
 
@@ -370,6 +415,8 @@ class Channel:
     emit: Callable[[FaultEvent], None] = field(default=lambda ev: None)
     links: dict[str, Link] = field(init=False)
     live_count: int = field(init=False, default=0)
+    #: Every fault by name, in the order installed (scheduled ones first).
+    named: dict[str, NamedFault] = field(init=False, default_factory=dict)
     # (robot, tick) of the biased measurements accepted: commands answering them are tainted.
     _biased: set[tuple[str, int]] = field(init=False, default_factory=set)
     # The same links by robot, for the per-message calls (no key to format per message).
@@ -393,34 +440,84 @@ class Channel:
         """A channel with the link faults among ``faults`` installed from tick 0."""
         ch = cls(tuple(robots), seed, dt, emit)
         ordinal: Counter[str] = Counter()
-        for spec in faults:
+        for index, spec in enumerate(faults):
             if spec.kind in ("kill", "freeze"):
                 continue
+            name = scheduled_fault_name(spec, index)
+            ch.named[name] = NamedFault(name, spec, "scheduled")
             for robot in ch._targets(spec):
                 base = f"{spec.link}/{robot}/{spec.kind}"
-                ch.install(spec, robot, f"link/{base}/{ordinal[base]}", origin=0)
+                ch.install(spec, robot, f"link/{base}/{ordinal[base]}", origin=0, name=name)
                 ordinal[base] += 1
         return ch
 
     def _targets(self, spec: LinkFault) -> tuple[str, ...]:
         return self.robots if spec.robot == ALL_ROBOTS else (spec.robot,)
 
-    def install(self, spec: LinkFault, robot: str, stream: str, origin: int) -> None:
-        """Add ``spec`` on ``robot``'s link, its window counted from tick ``origin``."""
-        link = self.links[f"{spec.link}/{robot}"]
-        link.faults.append(_Active(spec, stream, self.seed, self.dt, origin))
+    def install(
+        self, spec: LinkFault, robot: str, stream: str, origin: int, name: str = ""
+    ) -> None:
+        """Add ``spec`` on ``robot``'s link, its window counted from tick ``origin``.
 
-    def add_live(self, spec: LinkFault, k: int) -> list[str]:
-        """Install a live fault from tick ``k`` (its start and end are relative to ``k``)."""
+        ``name``: the :class:`NamedFault` (already in :attr:`named`) this copy belongs to.
+        """
+        link = self.links[f"{spec.link}/{robot}"]
+        active = _Active(spec, stream, self.seed, self.dt, origin)
+        link.faults.append(active)
+        if name:
+            self.named[name].parts.append((link, active))
+
+    def live_name(self, spec: LinkFault) -> str:
+        """The name a live fault gets by default: the first free ``<kind>-<link>-<robot>-<n>``."""
+        n = self.live_count
+        while live_fault_name(spec, n) in self.named:
+            n += 1  # a user took it with --name
+        return live_fault_name(spec, n)
+
+    def add_live(self, spec: LinkFault, k: int, name: str | None = None) -> list[str]:
+        """Install a live fault from tick ``k`` (its start and end are relative to ``k``).
+
+        ``name`` defaults to :meth:`live_name`. Returns the links it acts on.
+
+        Raises
+        ------
+        ValueError
+            ``name`` is taken: a name means one fault for the whole run.
+        """
+        name = name or self.live_name(spec)
+        if name in self.named:
+            raise ValueError(f"name: '{name}' is taken (a name means one fault in a run)")
         m = self.live_count
         self.live_count += 1
-        names = []
+        self.named[name] = NamedFault(name, spec, "live")
+        links = []
         for robot in self._targets(spec):
-            self.install(spec, robot, f"live/{m}/{spec.link}/{robot}/{spec.kind}", origin=k)
-            names.append(f"{spec.link}/{robot}")
+            stream = f"live/{m}/{spec.link}/{robot}/{spec.kind}"
+            self.install(spec, robot, stream, origin=k, name=name)
+            links.append(f"{spec.link}/{robot}")
             lk = self.links[f"{spec.link}/{robot}"]
             self._windows(lk, lk.faults[-1], k)  # in realtime this tick has begun already
-        return names
+        return links
+
+    def remove(self, k: int, name: str) -> tuple[NamedFault, int]:
+        """End the fault ``name`` at tick ``k`` on every link, and drop it from :meth:`listing`.
+
+        Returns it and on how many links its window had begun (and now ends).
+
+        Raises
+        ------
+        KeyError
+            No fault has that name (or it was removed already).
+        """
+        fault = self.named.get(name)
+        if fault is None or fault.removed:
+            raise KeyError(name)
+        fault.removed = True
+        return fault, sum(self._end(lk, f, k) for lk, f in fault.parts)
+
+    def listing(self, k: int) -> list[dict[str, Any]]:
+        """Every fault not removed, as ``platoon fault --list`` shows it at tick ``k``."""
+        return [f.describe(k) for f in self.named.values() if not f.removed]
 
     def clear(self, k: int, robot: str | None = None, link: str | None = None) -> int:
         """End, at tick ``k``, every fault still active on the matching links."""
@@ -431,15 +528,20 @@ class Channel:
             ):
                 continue
             for f in lk.faults:
-                if f.end is None or f.end > k:
-                    if f.opened:
-                        ended += 1
-                    f.first = min(f.first, k)
-                    f.end = k
-                    if not f.opened:
-                        f.closed = True  # it had not started: it never will
-                    self._windows(lk, f, k)
+                ended += self._end(lk, f, k)
         return ended
+
+    def _end(self, lk: Link, f: _Active, k: int) -> bool:
+        """End ``f`` at tick ``k`` if it is active or pending; whether its window had begun."""
+        if f.end is not None and f.end <= k:
+            return False
+        begun = f.opened
+        f.first = min(f.first, k)
+        f.end = k
+        if not f.opened:
+            f.closed = True  # it had not started: it never will
+        self._windows(lk, f, k)
+        return begun
 
     def begin_tick(self, k: int) -> None:
         """Emit the start and end of every fault window at tick ``k``."""

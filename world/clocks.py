@@ -14,7 +14,7 @@ from platoon.protocol.errors import StepContractError
 from platoon.protocol.trajectory import FALLBACK_BRAKE, FALLBACK_HOLD
 from platoon.protocol.wire import MeasMsg, StateMsg, encode
 from platoon.world.actuator import PolicyAbort
-from platoon.world.channel import Item
+from platoon.world.channel import FAULT_ACTIONS, Item
 from platoon.world.errors import WorldFailure
 from platoon.world.ticker import Resolved
 from platoon.world.world import Status
@@ -25,6 +25,9 @@ log = logging.getLogger("platoon.world")
 
 #: Wall seconds the world waits, after ``stop``, for the agents to leave.
 LEAVE_TIMEOUT_S = 5.0
+
+#: Wall seconds between two ``progress`` status lines (a launcher's progress bar).
+PROGRESS_S = 0.5
 
 
 class Clocks:
@@ -152,12 +155,33 @@ class Clocks:
                 self.ticker.send_command(cmd)
         self.apply()
 
+    def progress(self, now: float) -> None:
+        """Print a ``progress`` status line if :data:`PROGRESS_S` has passed.
+
+        ``progress k=<tick>/<ticks> misses=<deadline misses> faults=<messages a fault
+        dropped, delayed, duplicated, reordered or corrupted>``, for a launcher to show.
+        """
+        if now < self.next_progress:
+            return
+        self.next_progress = now + PROGRESS_S
+        misses = sum(self.stats.deadline_misses.values())
+        faults = sum(
+            n
+            for counts in self.channel.counts().values()
+            for action, n in counts.items()
+            if action in FAULT_ACTIONS
+        )
+        self.status(f"progress k={self.world.k}/{self.traj.ticks} misses={misses} faults={faults}")
+
     def run_lockstep(self) -> None:
+        self.next_progress = time.monotonic() + PROGRESS_S
         while self.world.status is Status.RUNNING:
             self.tick_lockstep()
+            self.progress(time.monotonic())
 
     def run_realtime(self) -> None:
         t0 = time.monotonic()
+        self.next_progress = t0 + PROGRESS_S
         self.fresh = {}
         self.apply_live_faults()
         self.process_faults()
@@ -172,6 +196,7 @@ class Clocks:
                 self.drain(left)
             woke = time.monotonic()
             self.stats.jitter.append(woke - due)
+            self.progress(woke)
             for robot in sorted(self.awaited - set(self.fresh)):
                 self.stats.deadline_misses[robot] += 1
             # Replies already entered their links as they arrived (see _on_cmd); a robot

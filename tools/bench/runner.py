@@ -13,7 +13,9 @@ repetitions with their spread (min–max):
   (:mod:`platoon.tools.bench.lmi`);
 - **realtime** at 100 Hz: deadline misses and tick jitter (``world.json`` ``realtime``);
 - **in-process reference** ticks/s (:func:`platoon.tools.inprocess.run_in_process`);
-- **recorder**: the rate a recorder sustains from a synthetic publisher, and its gaps.
+- **recorder**: the rate a recorder sustains from a synthetic publisher, and its gaps;
+- **live view**: recorded lockstep ticks/s without a view, with ``--view``, and with a
+  Foxglove client subscribed to every channel (:mod:`platoon.tools.bench.view`).
 
 The harness asserts nothing about time: these machines are shared and noisy. Targets are
 compared in ``docs/performance.md``, by reading a run's output.
@@ -35,6 +37,7 @@ from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
+from platoon.tools.bench import BenchError
 from platoon.tools.bench.chain import chain_scenario, platoon_argv
 
 __all__ = ["FIGURES", "FULL", "QUICK", "BenchError", "Plan", "render", "run_bench"]
@@ -53,6 +56,7 @@ class Plan:
     inprocess_ticks: int
     lmi_reps: int
     recorder_messages: int
+    view_ns: tuple[int, ...] = ()
 
 
 FULL = Plan(
@@ -65,6 +69,7 @@ FULL = Plan(
     inprocess_ticks=6000,
     lmi_reps=5,
     recorder_messages=60000,
+    view_ns=(3, 10),
 )
 QUICK = Plan(
     ns=(1, 3),
@@ -106,10 +111,6 @@ def machine() -> dict[str, Any]:
         "numpy": version("numpy"),
         "platform": platform.platform(),
     }
-
-
-class BenchError(RuntimeError):
-    """A measurement could not be taken; the message says which and why."""
 
 
 def _run(path: Path, out: Path, *extra: str) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -231,6 +232,27 @@ def _recorder(plan: Plan, tmp: Path, note: Callable[[str], None]) -> dict[str, A
     }
 
 
+def _view(plan: Plan, tmp: Path, note: Callable[[str], None]) -> dict[str, Any]:
+    from platoon.tools.bench.view import VARIANTS, view_run
+
+    out: dict[str, Any] = {}
+    for n in plan.view_ns:
+        path = chain_scenario(tmp / f"view-{n}.toml", n, plan.ticks * 0.01)
+        rates: dict[str, list[float]] = {v: [] for v in VARIANTS}
+        frames: list[float] = []
+        for rep in range(plan.reps):
+            for variant in VARIANTS:  # interleaved: a drift of the load hits all three
+                note(f"live view, N = {n}, {variant}")
+                world, got = view_run(path, tmp / f"view-{n}-{rep}-{variant}", variant)
+                rates[variant].append(plan.ticks / world["wall_time"])
+                if variant == "watched":
+                    frames.append(float(got))
+        row: dict[str, Any] = {f"ticks_per_s_{v}": _stat(r) for v, r in rates.items()}
+        row["frames_watched"] = _stat(frames)
+        out[str(n)] = row
+    return out
+
+
 #: The figures, in the order they are measured; each takes (plan, scratch dir, note).
 FIGURES: dict[str, Callable[[Plan, Path, Callable[[str], None]], dict[str, Any]]] = {
     "echo": _echo,
@@ -239,6 +261,7 @@ FIGURES: dict[str, Callable[[Plan, Path, Callable[[str], None]], dict[str, Any]]
     "realtime": _realtime,
     "inprocess": _inprocess,
     "recorder": _recorder,
+    "view": _view,
 }
 
 
@@ -272,6 +295,14 @@ def derived(figs: dict[str, Any]) -> dict[str, Any]:
         if n in echo:
             d["ratio_to_floor"] = rec / echo[n]["ticks_per_s"]["median"]
         out[n] = d
+    for n, row in figs.get("view", {}).items():
+        off = row["ticks_per_s_off"]["median"]
+        out.setdefault(f"view-{n}", {}).update(
+            {
+                "served_slowdown": 1.0 - row["ticks_per_s_served"]["median"] / off,
+                "watched_slowdown": 1.0 - row["ticks_per_s_watched"]["median"] / off,
+            }
+        )
     return out
 
 
@@ -360,6 +391,22 @@ def render(result: dict[str, Any]) -> None:
         t.add_column("ticks/s", justify="right")
         for n, row in figs["inprocess"].items():
             t.add_row(n, _fmt(row["ticks_per_s"]))
+        console.print(t)
+    if figs.get("view"):
+        t = Table(title="Live view: recorded lockstep ticks/s without, with, and watched")
+        for col in ("N", "no view", "--view", "slowdown", "watched", "slowdown", "frames"):
+            t.add_column(col, justify="right")
+        for n, row in figs["view"].items():
+            d = der[f"view-{n}"]
+            t.add_row(
+                n,
+                _fmt(row["ticks_per_s_off"]),
+                _fmt(row["ticks_per_s_served"]),
+                f"{100 * d['served_slowdown']:.1f} %",
+                _fmt(row["ticks_per_s_watched"]),
+                f"{100 * d['watched_slowdown']:.1f} %",
+                _fmt(row["frames_watched"]),
+            )
         console.print(t)
     if "recorder" in figs:
         r = figs["recorder"]

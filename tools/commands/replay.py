@@ -32,6 +32,8 @@ from platoon.tools.log.replay import (
     summary_line,
     wait_for_subscribers,
 )
+from platoon.tools.log.selection import SelectionError, window_ns
+from platoon.tools.view import DEFAULT_VIEW_PORT
 
 log = logging.getLogger("platoon.replay")
 
@@ -139,6 +141,25 @@ __all__ = ["command"]
     default=None,
     help="With --agent: build the controller from this scenario instead of the recorded one.",
 )
+@click.option(
+    "--view",
+    "view",
+    is_flag=True,
+    help="Serve the replay live to the Foxglove app (docs/view.md); starts once it is up.",
+)
+@click.option(
+    "--view-host",
+    default="127.0.0.1",
+    show_default=True,
+    help="With --view: the address it listens on (0.0.0.0: every interface).",
+)
+@click.option(
+    "--view-port",
+    type=click.IntRange(0, 65535),
+    default=DEFAULT_VIEW_PORT,
+    show_default=True,
+    help="With --view: its port (0: any free port).",
+)
 @json_option
 @verbose_option
 def command(
@@ -157,6 +178,9 @@ def command(
     agent: str | None,
     in_process: bool,
     scenario_file: Path | None,
+    view: bool,
+    view_host: str,
+    view_port: int,
     as_json: bool,
     verbose: bool,
 ) -> None:
@@ -176,17 +200,17 @@ def command(
         return
     if in_process or scenario_file is not None:
         fail("replay: --in-process and --scenario need --agent ID", EXIT_BAD_INPUT)
+    view_at = (view_host, view_port) if view else None
 
     def bad(message: str) -> None:
         fail(f"replay: {message}", EXIT_BAD_INPUT)
 
     if not rate > 0 or rate != rate or rate == float("inf"):
         bad(f"--rate must be a finite number > 0, got {rate:g}")
-    for name, value in (("--start", start_s), ("--end", end_s)):
-        if value is not None and not (0 <= value < float("inf")):
-            bad(f"{name} must be a finite number of sim seconds >= 0, got {value:g}")
-    if start_s is not None and end_s is not None and start_s > end_s:
-        bad(f"--start {start_s:g} is after --end {end_s:g}")
+    try:
+        window_ns(start_s, end_s)  # the one check of --start/--end (shared with `cat`)
+    except SelectionError as exc:
+        bad(str(exc))
     if wait_subscribers < 0:
         bad(f"--wait-subscribers must be >= 0, got {wait_subscribers}")
     if not wait_timeout_s > 0:
@@ -218,6 +242,7 @@ def command(
             wait_subscribers,
             wait_timeout_s,
             as_json,
+            view_at,
         )
     finally:
         ctl.restore()
@@ -279,7 +304,10 @@ def _command(
     wait_subscribers: int,
     wait_timeout_s: float,
     as_json: bool,
+    view_at: tuple[str, int] | None,
 ) -> None:
+    import contextlib
+
     import zenoh
 
     from platoon.protocol.errors import PlatoonError
@@ -287,6 +315,7 @@ def _command(
     from platoon.tools.bus.config import client_config, hub_config
     from platoon.tools.bus.endpoints import DEFAULT_ENDPOINT
     from platoon.tools.log.reader import open_log
+    from platoon.tools.view.process import ViewFailed, ViewProcess, local_endpoint, view_argv
 
     def bad(message: str) -> None:
         fail(f"replay: {message}", EXIT_BAD_INPUT)
@@ -336,8 +365,26 @@ def _command(
         plan.skipped_other,
     )
 
+    stack = contextlib.ExitStack()
+    viewer = None
+    if view_at is not None:
+        # Started before this process opens its session (no fork after one is open). The
+        # replay begins once the view's subscriptions match its publishers.
+        bus = connect[0] if connect else local_endpoint((list(listen) or [DEFAULT_ENDPOINT])[0])
+        argv = view_argv(plan.run, bus, *view_at, ["--log", str(file), "--wait-client"])
+        viewer = stack.enter_context(
+            ViewProcess(
+                argv, lambda url: click.echo(f"platoon-replay {plan.run}: view: {url}", err=True)
+            )
+        )
+        try:
+            viewer.wait_for("serving", wait_timeout_s)
+        except ViewFailed as exc:
+            stack.close()
+            bad(str(exc))
+        wait_subscribers = max(wait_subscribers, 1)
     result: ReplayResult | None = None
-    with exit_on_error("replay: "), zenoh.open(conf) as session:
+    with stack, exit_on_error("replay: "), zenoh.open(conf) as session:
         publishers: dict[str, Any] = {}
         try:
             for key in plan.keys:
@@ -362,6 +409,15 @@ def _command(
                             f"replay: no start after {wait_timeout_s:g} s: {missing}",
                             EXIT_TIMEOUT,
                         )
+            if result is None and viewer is not None:
+                click.echo(
+                    f"platoon-replay {plan.run}: waiting for a Foxglove client (--wait-timeout)",
+                    err=True,
+                )
+                try:
+                    viewer.wait_for("watched", wait_timeout_s)
+                except ViewFailed as exc:
+                    fail(f"replay: no Foxglove client subscribed: {exc}", EXIT_TIMEOUT)
             if result is None:
                 progress = Progress(sys.stderr.isatty(), len(plan.items))
                 try:

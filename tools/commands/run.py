@@ -20,6 +20,7 @@ from platoon.tools.commands.options import (
     verdict_options,
 )
 from platoon.tools.exits import exit_on_error, verdict_exit
+from platoon.tools.view import DEFAULT_VIEW_PORT
 
 __all__ = ["command"]
 
@@ -48,7 +49,7 @@ __all__ = ["command"]
     "--no-record", is_flag=True, help="Distributed: do not record the bus to DIR/session.mcap."
 )
 @secure_option
-@click.option("--no-plots", is_flag=True, help="Skip the PNG figures.")
+@click.option("--no-plots", is_flag=True, help="Skip the figures (PNG, SVG), also in report.html.")
 @click.option(
     "--agent-command",
     "agent_commands",
@@ -56,6 +57,30 @@ __all__ = ["command"]
     metavar="ROBOT=COMMAND",
     help="Distributed: start COMMAND instead of our agent for ROBOT (repeatable); "
     "{robot}, {run}, {connect} and {scenario} are substituted (docs/controllers.md).",
+)
+@click.option(
+    "--view",
+    "view",
+    is_flag=True,
+    help="Distributed: serve the run live to the Foxglove app (docs/view.md).",
+)
+@click.option(
+    "--view-host",
+    default="127.0.0.1",
+    show_default=True,
+    help="With --view: the address it listens on (0.0.0.0: every interface).",
+)
+@click.option(
+    "--view-port",
+    type=click.IntRange(0, 65535),
+    default=DEFAULT_VIEW_PORT,
+    show_default=True,
+    help="With --view: its port (0: any free port).",
+)
+@click.option(
+    "--view-wait",
+    is_flag=True,
+    help="With --view: start the run only once a Foxglove client is watching.",
 )
 @verdict_options
 @json_option
@@ -78,6 +103,10 @@ def command(
     secure: Path | None,
     no_plots: bool,
     agent_commands: tuple[str, ...],
+    view: bool,
+    view_host: str,
+    view_port: int,
+    view_wait: bool,
     allow_failed_checks: bool,
     allow_not_verified: bool,
     as_json: bool,
@@ -116,6 +145,10 @@ def command(
             secure=secure,
             agent_commands=commands,
             progress=not (quiet or as_json),
+            view=(view_host, view_port) if view else None,
+            view_wait=view_wait,
+            # The view's address goes to stderr at once: the user opens it while the run goes.
+            status=lambda line: click.echo(f"platoon-run: {line}", err=True),
         )
     if as_json:
         emit(result.summary.data, "", as_json=True)

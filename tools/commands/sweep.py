@@ -25,6 +25,7 @@ from platoon.tools.sweep import (
     parse_values,
     print_sweep,
     run_sweep,
+    sweep_progress,
     write_sweep,
 )
 
@@ -94,16 +95,18 @@ def command(
         base = load_scenario(scenario)
         seed_list = [base.sim.seed + i for i in range(seeds)]
         out = out or Path("out") / f"sweep-{base.name}-{link}-{kind}"
-        points = run_sweep(
-            scenario,
-            fault,
-            param,
-            values,
-            seed_list,
-            tolerance=tolerance,
-            jobs=jobs or min(2, os.cpu_count() or 1),
-            distributed_out=out if distributed else None,
-        )
+        with sweep_progress(len(values) * len(seed_list), enabled=not (quiet or as_json)) as tick:
+            points = run_sweep(
+                scenario,
+                fault,
+                param,
+                values,
+                seed_list,
+                tolerance=tolerance,
+                jobs=jobs or min(2, os.cpu_count() or 1),
+                distributed_out=out if distributed else None,
+                on_point=tick,
+            )
         result = write_sweep(
             base,
             fault,

@@ -25,6 +25,7 @@ import subprocess
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
@@ -46,7 +47,7 @@ from platoon.protocol.trajectory import Trajectory
 from platoon.tools.bus.config import free_loopback_endpoint
 from platoon.tools.launch.children import DIE_WITH_PARENT_ENV, platoon_exe
 
-__all__ = ["LaunchError", "LaunchOptions", "agent_command_argv", "launch"]
+__all__ = ["LaunchError", "LaunchOptions", "WorldProgress", "agent_command_argv", "launch"]
 
 #: Wall time the launcher waits for children to stop after asking them to.
 STOP_GRACE_S = 5.0
@@ -58,6 +59,20 @@ class LaunchError(PlatoonError, RuntimeError):
     def __init__(self, message: str, status: int) -> None:
         super().__init__(message)
         self.status = status
+
+
+@dataclass(frozen=True)
+class WorldProgress:
+    """One ``progress`` status line of the world (world/clocks.py)."""
+
+    k: int
+    ticks: int
+    misses: int
+    faults: int
+
+
+#: ``platoon-world RUN: progress k=<k>/<ticks> misses=<m> faults=<f>``.
+_PROGRESS = re.compile(r": progress k=(\d+)/(\d+) misses=(\d+) faults=(\d+)$")
 
 
 @dataclass(frozen=True)
@@ -80,6 +95,14 @@ class LaunchOptions:
     #: (``--agent-command``), with ``{robot}``, ``{run}``, ``{connect}`` and ``{scenario}``
     #: substituted (:func:`agent_command_argv`).
     agent_commands: tuple[tuple[str, str], ...] = ()
+    #: ``(host, port)`` of a live Foxglove view of the run (``--view``), or None.
+    view: tuple[str, int] | None = None
+    #: With ``view``: start the agents only once a Foxglove client subscribed.
+    view_wait: bool = False
+    #: Called with the launcher's own status lines (the view's address).
+    status: Callable[[str], None] | None = None
+    #: Called with each of the world's progress lines (:class:`WorldProgress`).
+    progress: Callable[[WorldProgress], None] | None = None
 
 
 def agent_command_argv(
@@ -173,6 +196,7 @@ class _Launcher:
         self.replaced: list[_Child] = []  # agents killed and restarted: logs closed at the end
         # What each agent refused, from its last status line (summed over restarts).
         self.agent_counts: dict[str, dict[str, int]] = {}
+        self.view_watched = False
 
     def _secure(self) -> list[str]:
         return [] if self.opts.secure is None else ["--secure", str(self.opts.secure)]
@@ -236,6 +260,15 @@ class _Launcher:
                 self.world_running_at = time.perf_counter()
             if kind == "out" and child.name.startswith("agent-"):
                 self._agent_done(child.name.removeprefix("agent-"), line)
+            if child.name == "view" and kind == "out" and line.endswith(": watched"):
+                self.view_watched = True
+            if child.name == "view" and kind == "out" and ": serving " in line:
+                if self.opts.status is not None:
+                    self.opts.status("view: " + line.rsplit(": serving ", 1)[1])
+            if child.name == "world" and kind == "out" and self.opts.progress is not None:
+                m = _PROGRESS.search(line)
+                if m is not None:
+                    self.opts.progress(WorldProgress(*map(int, m.groups())))
             if child.name == "world" and kind == "out" and ": fault " in line:
                 words = line.rsplit(": fault ", 1)[1].split()
                 if len(words) == 2:
@@ -368,6 +401,8 @@ class _Launcher:
                 ],
             )
 
+        if o.view is not None:
+            self._start_view(wait, *o.view)
         foreign = dict(o.agent_commands)
         for robot in self.scenario.robots:
             if robot.id in foreign:
@@ -403,6 +438,24 @@ class _Launcher:
         self.wait_for(
             lambda: self.world_running_at is not None, o.startup_timeout_s + 10.0, "tick 0"
         )
+
+    def _start_view(self, wait: list[str], host: str, port: int) -> None:
+        """Start the live view and wait until it is subscribed (and, with ``view_wait``,
+        until a Foxglove client subscribed to it).
+
+        The agents start only then: the world cannot start before they are up, so the
+        view sees tick 0. The cost is the view's start-up, about a second, no longer
+        overlapping the agents' imports.
+        """
+        from platoon.tools.view.process import view_argv
+
+        extra = [*wait, *self._secure(), *(["--wait-client"] if self.opts.view_wait else [])]
+        view = self.spawn("view", view_argv(self.run_id, self.endpoint, host, port, extra))
+        self.wait_for(lambda: view.ready_at is not None, self.opts.startup_timeout_s, "the view")
+        if self.opts.view_wait:
+            self.wait_for(
+                lambda: self.view_watched, self.opts.startup_timeout_s, "a Foxglove client"
+            )
 
     def wait_world(self) -> None:
         world = self.children["world"]

@@ -14,14 +14,14 @@ from typing import Any
 import numpy as np
 
 from platoon.protocol.trajectory import Trajectory
-from platoon.tools.log.session import RecordedRun
+from platoon.tools.log.session import RecordedRun, RunMessages
 from platoon.tools.report.summary import DesignInfo, build_summary
 from platoon.tools.verdict.hypotheses import speed_clipped
 
-__all__ = ["summarise_log"]
+__all__ = ["summarise_log", "summarise_messages"]
 
 
-def _design(rec: RecordedRun, robot: str) -> DesignInfo:
+def _design(rec: RunMessages, robot: str) -> DesignInfo:
     g = rec.gains.get(robot)
     if g is None:  # claims nothing: the verdict names it as not verified
         nan = np.full((4, 4), np.nan)
@@ -29,7 +29,7 @@ def _design(rec: RecordedRun, robot: str) -> DesignInfo:
     return DesignInfo(g.method, np.array(g.K), np.array(g.P), dict(g.certificate))
 
 
-def _saturations(rec: RecordedRun, traj: Trajectory) -> dict[str, dict[str, int]]:
+def _saturations(rec: RunMessages, traj: Trajectory) -> dict[str, dict[str, int]]:
     """Saturation counts from the applied and requested commands and the speeds."""
     limit = rec.scenario.limits.speed
     out = {}
@@ -48,22 +48,32 @@ def _saturations(rec: RecordedRun, traj: Trajectory) -> dict[str, dict[str, int]
     return out
 
 
-def summarise_log(rec: RecordedRun) -> dict[str, Any]:
-    """The summary (metrics, checks, verdict) of the run recorded in ``rec``."""
-    traj = rec.trajectory()
-    designs = {r.id: _design(rec, r.id) for r in rec.scenario.robots}
+def summarise_messages(
+    msgs: RunMessages, *, mode: str, extra: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """The summary (metrics, checks, verdict) of the run whose messages ``msgs`` holds.
+
+    A partial run (a live viewer's messages so far) gives a summary whose checks cover
+    the ticks received: the missing ones stay NaN and lower each check's coverage.
+    """
+    traj = msgs.trajectory()
+    designs = {r.id: _design(msgs, r.id) for r in msgs.scenario.robots}
     recorded = int(np.count_nonzero(~np.isnan(traj.cmd[:, :, 0]).any(axis=1)))
     return build_summary(
-        rec.scenario,
+        msgs.scenario,
         traj,
         designs,
-        _saturations(rec, traj),
-        mode="log",
+        _saturations(msgs, traj),
+        mode=mode,
         wall_time=0.0,
-        extra={
-            "run_id": rec.run,
-            "log": str(rec.log.path),
-            "salvaged": not rec.log.complete,
-            "recorded_ticks": recorded,
-        },
+        extra={"run_id": msgs.run, "recorded_ticks": recorded, **(extra or {})},
+    )
+
+
+def summarise_log(rec: RecordedRun) -> dict[str, Any]:
+    """The summary (metrics, checks, verdict) of the run recorded in ``rec``."""
+    return summarise_messages(
+        rec,
+        mode="log",
+        extra={"log": str(rec.log.path), "salvaged": not rec.log.complete},
     )

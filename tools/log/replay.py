@@ -37,8 +37,6 @@ are compared with the recorded ones bit for bit.
 
 from __future__ import annotations
 
-import fnmatch
-import heapq
 import logging
 import os
 import queue
@@ -157,16 +155,6 @@ class Plan:
         return max(item.log_time for item in self.items)
 
 
-def _split_topic(topic: str) -> tuple[str, str] | None:
-    """``platoon/<run>/<rest>`` → ``(run, rest)``; None for anything else."""
-    from platoon.protocol.keys import PREFIX
-
-    parts = topic.split("/", 2)
-    if len(parts) != 3 or parts[0] != PREFIX or not parts[1] or not parts[2]:
-        return None
-    return parts[1], parts[2]
-
-
 def plan_replay(
     messages: Iterable[Any],
     *,
@@ -188,15 +176,17 @@ def plan_replay(
         Keep messages with ``start_ns <= log_time <= end_ns`` (None: unbounded).
     include, exclude
         :func:`fnmatch.fnmatchcase` globs on the key after ``platoon/<run>/``: a message is
-        kept if it matches some ``include`` glob (or there are none) and no ``exclude`` glob.
+        kept if it matches some ``include`` glob (or there are none) and no ``exclude`` glob
+        (:func:`platoon.tools.log.selection.key_selected`, shared with ``platoon cat``).
     """
     from platoon.protocol.keys import PREFIX
+    from platoon.tools.log.selection import in_window, key_selected, log_order, split_topic
 
-    per_topic: dict[str, list[tuple[int, int, str, Any]]] = {}
+    per_topic: dict[str, list[tuple[int, int, tuple[str, Any]]]] = {}
     skipped_alive = skipped_other = 0
     recorded: set[str] = set()
     for index, msg in enumerate(messages):
-        split = _split_topic(msg.topic)
+        split = split_topic(msg.topic)
         if split is None:
             skipped_other += 1
             continue
@@ -205,21 +195,14 @@ def plan_replay(
             skipped_alive += 1
             continue
         recorded.add(rec_run)
-        if start_ns is not None and msg.log_time < start_ns:
+        if not in_window(msg.log_time, start_ns, end_ns):
             continue
-        if end_ns is not None and msg.log_time > end_ns:
+        if not key_selected(rest, include, exclude):
             continue
-        if include and not any(fnmatch.fnmatchcase(rest, g) for g in include):
-            continue
-        if any(fnmatch.fnmatchcase(rest, g) for g in exclude):
-            continue
-        per_topic.setdefault(msg.topic, []).append((msg.log_time, index, rest, msg))
-    # Merge the keys by log time; each key's own list stays in recorded order even if its
-    # log times ever went back (a restarted publisher).
-    merged = heapq.merge(*per_topic.values(), key=lambda t: (t[0], t[1]))
+        per_topic.setdefault(msg.topic, []).append((msg.log_time, index, (rest, msg)))
     items: list[Item] = []
     keys: dict[str, None] = {}
-    for log_time, _, rest, msg in merged:
+    for log_time, _, (rest, msg) in log_order(per_topic.values()):
         if run is None:
             key, data = msg.topic, msg.data
         else:

@@ -31,7 +31,7 @@ from platoon.protocol.wire import (
 from platoon.tools.inprocess import fill_true_errors
 from platoon.tools.log.reader import LogError, LogFile
 
-__all__ = ["ChannelInfo", "RecordedRun", "load_run"]
+__all__ = ["ChannelInfo", "RecordedRun", "RunMessages", "load_run"]
 
 
 @dataclass
@@ -52,10 +52,12 @@ class ChannelInfo:
 
 
 @dataclass
-class RecordedRun:
-    """A run rebuilt from a log."""
+class RunMessages:
+    """The decoded messages of one run, as a log holds them or a live viewer receives them.
 
-    log: LogFile
+    :meth:`add` files each message; :meth:`trajectory` rebuilds the per-tick arrays.
+    """
+
     run: str
     scenario: Scenario
     keys: RunKeys
@@ -65,14 +67,21 @@ class RecordedRun:
     gains: dict[str, GainsMsg] = field(default_factory=dict)
     events: list[EventMsg] = field(default_factory=list)
     faults: list[FaultMsg] = field(default_factory=list)
-    liveliness: list[dict[str, Any]] = field(default_factory=list)
-    channels: dict[str, ChannelInfo] = field(default_factory=dict)
 
-    @property
-    def span_s(self) -> float:
-        """Sim seconds between the first and last logged message."""
-        times = [m.log_time for m in self.log.messages]
-        return (max(times) - min(times)) / 1e9 if times else 0.0
+    def add(self, msg: Any, robot: str | None) -> None:
+        """File one decoded message; ``robot`` is the robot its key names (or None)."""
+        if isinstance(msg, MeasMsg):
+            self.meas[msg.meas.robot].append(msg)
+        elif isinstance(msg, CmdMsg):
+            self.cmds[msg.cmd.robot].append(msg)
+        elif isinstance(msg, StateMsg):
+            self.states[msg.robot].append(msg)
+        elif isinstance(msg, GainsMsg):
+            self.gains.setdefault(msg.robot, msg)
+        elif isinstance(msg, EventMsg) and robot is None:
+            self.events.append(msg)  # the world's events (an agent's are its rejections)
+        elif isinstance(msg, FaultMsg):
+            self.faults.append(msg)
 
     def trajectory(self) -> Trajectory:
         """The per-tick arrays of the run, as ``platoon run`` wrote them, from the log.
@@ -112,6 +121,21 @@ class RecordedRun:
                     traj.u_fb[k, col] = c.cmd.u_fb
         fill_true_errors(scn, traj)
         return traj
+
+
+@dataclass
+class RecordedRun(RunMessages):
+    """A run rebuilt from a log."""
+
+    log: LogFile = field(kw_only=True)
+    liveliness: list[dict[str, Any]] = field(default_factory=list)
+    channels: dict[str, ChannelInfo] = field(default_factory=dict)
+
+    @property
+    def span_s(self) -> float:
+        """Sim seconds between the first and last logged message."""
+        times = [m.log_time for m in self.log.messages]
+        return (max(times) - min(times)) / 1e9 if times else 0.0
 
 
 def _scenario(log: LogFile, run: dict[str, Any]) -> Scenario:
@@ -162,20 +186,10 @@ def load_run(log: LogFile) -> RecordedRun:
             elif seq > prev + 1:
                 info.gaps += seq - prev - 1
             last_seq[m.topic] = seq
-        if isinstance(msg, MeasMsg):
-            rec.meas[msg.meas.robot].append(msg)
-        elif isinstance(msg, CmdMsg):
-            rec.cmds[msg.cmd.robot].append(msg)
-        elif isinstance(msg, StateMsg):
-            rec.states[msg.robot].append(msg)
-        elif isinstance(msg, GainsMsg):
-            rec.gains.setdefault(msg.robot, msg)
-        elif isinstance(msg, EventMsg) and where.robot is None:
-            rec.events.append(msg)  # the world's events (an agent's are its rejections)
-        elif isinstance(msg, FaultMsg):
-            rec.faults.append(msg)
-        elif isinstance(msg, LivelinessRecord):
+        if isinstance(msg, LivelinessRecord):
             rec.liveliness.append({"key": m.topic, "alive": msg.alive, "t": m.log_time / 1e9})
+        else:
+            rec.add(msg, where.robot)
     return rec
 
 
