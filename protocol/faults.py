@@ -34,7 +34,7 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Mapping
-from decimal import Decimal, InvalidOperation, localcontext
+from decimal import Decimal, InvalidOperation, Overflow, localcontext
 from typing import Annotated, Any, Final, Literal, Self
 
 from pydantic import BeforeValidator, Field, Strict, model_validator
@@ -53,6 +53,7 @@ __all__ = [
     "LINK_KINDS",
     "NETEM_UNSUPPORTED",
     "PROCESS_KINDS",
+    "WHERE_AND_WHEN",
     "BlackoutFault",
     "BurstFault",
     "CorruptFault",
@@ -91,6 +92,12 @@ RobotSel = Annotated[str, Strict(), Field(pattern=f"({SEGMENT_PATTERN[1:-1]}|\\*
 #: A fault's name: letters, digits, '_' and '-' (no ':' or space, so a reply's
 #: ``<name>: ...`` detail splits unambiguously).
 FAULT_NAME_PATTERN: Final[str] = f"^[A-Za-z0-9_-]{{1,{FAULT_NAME_CHARS}}}$"
+
+#: The fields of a ``[[fault]]`` that say which fault, where and when; the others are its
+#: parameters (``p``, ``delay``, ...).
+WHERE_AND_WHEN: Final[frozenset[str]] = frozenset(
+    {"name", "kind", "robot", "link", "process", "start", "end"}
+)
 FaultName = Annotated[str, Strict(), Field(pattern=FAULT_NAME_PATTERN)]
 
 # --------------------------------------------------------------------------- units
@@ -136,6 +143,8 @@ def _scaled(text: str, scale: str) -> float:
         ctx.prec = 80  # exact for any number a person types; float() then rounds once
         try:
             return float(Decimal(text) * Decimal(scale))
+        except Overflow:  # beyond Decimal's exponents ("1e999999999ms"): the range checks refuse
+            return -math.inf if text.lstrip().startswith("-") else math.inf
         except InvalidOperation:  # pragma: no cover - the pattern admits only numbers
             raise ScenarioError(f"not a number: {_show(text)}") from None
 

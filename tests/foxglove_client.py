@@ -107,10 +107,15 @@ class FoxgloveClient:
             yield Received(ch["topic"], log_time, self._decoders[sub_id](frame[13:]))
 
 
+def _not_json(word: str) -> Any:
+    raise AssertionError(f"{word} is not JSON")
+
+
 def _decoder(channel: dict[str, Any]) -> Any:
     """A function decoding ``channel``'s payloads with its advertised schema."""
     if channel["encoding"] == "json":
-        return lambda payload: json.loads(payload)
+        # Strict JSON, as the app's JSON.parse: NaN or Infinity in a payload is an error.
+        return lambda payload: json.loads(payload, parse_constant=_not_json)
     if channel["encoding"] != "protobuf":
         raise AssertionError(f"unexpected encoding {channel['encoding']!r}")
     files = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(channel["schema"]))

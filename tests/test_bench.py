@@ -33,7 +33,7 @@ def test_quick_bench_measures_every_figure(tmp_path: Path) -> None:
     m = r["machine"]
     assert m["cores"] >= 1 and m["cpu"] and m["python"] and m["zenoh"] and m["numpy"]
     figs = r["figures"]
-    assert set(figs) == {"echo", "lockstep", "lmi", "realtime", "inprocess", "recorder"}
+    assert set(figs) == {"echo", "lockstep", "lmi", "realtime", "inprocess", "recorder", "view"}
     for n in map(str, QUICK.ns):
         assert figs["echo"][n]["ticks_per_s"]["median"] > 0
         row = figs["lockstep"][n]
@@ -52,4 +52,10 @@ def test_quick_bench_measures_every_figure(tmp_path: Path) -> None:
     assert figs["inprocess"]["3"]["ticks_per_s"]["median"] > 0
     # The recorder lost nothing: BLOCK congestion control on a reliable loopback link.
     assert figs["recorder"]["lost"]["max"] == 0 and figs["recorder"]["gaps"]["max"] == 0
+    for n in map(str, QUICK.view_ns):
+        row = figs["view"][n]
+        assert all(row[f"ticks_per_s_{v}"]["median"] > 0 for v in ("off", "served", "watched"))
+        # The client subscribed before tick 0 and read the run's frames.
+        assert row["frames_watched"]["min"] >= QUICK.ticks
     assert "Lockstep (ticks/s)" in done.stdout and f"wrote {out}" in done.stdout
+    assert "Live view" in done.stdout

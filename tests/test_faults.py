@@ -565,6 +565,8 @@ def test_a_table_with_units_parses_to_the_table_in_plain_numbers() -> None:
         ('kind = "drop"\np = 0.1\nend = "1e9s"', "end", "1e9s"),
         ('kind = "burst"\np = 0.1\nr = "0.2 percent"', "r", "0.2 percent"),
         ('kind = "delay"\ndelay = "30ns"', "delay", "30ns"),
+        ('kind = "delay"\ndelay = "1e999999999ms"', "delay", "1e999999999ms"),
+        ('kind = "drop"\np = "1e999999999%"', "p", "1e999999999%"),
     ],
 )
 def test_a_bad_value_names_its_field_and_the_value(table: str, field: str, value: str) -> None:

@@ -18,7 +18,7 @@ from test_faults import ALL_LINK_FAULTS, _binomial_ok
 from platoon.protocol.scenario import load_scenario
 from platoon.protocol.trajectory import FALLBACK_BRAKE, Trajectory
 from platoon.tools.bus.config import client_config, free_loopback_endpoint
-from platoon.tools.bus.live_faults import list_faults, request_fault
+from platoon.tools.bus.live_faults import FaultRequestError, list_faults, request_fault
 from platoon.tools.inprocess import run_in_process
 from platoon.tools.log.reader import open_log
 from platoon.tools.log.session import load_run
@@ -257,47 +257,44 @@ def test_named_live_faults_are_listed_removed_by_name_and_recorded(tmp_path: Pat
                         "lossy", "--json")  # fmt: skip
             assert a.returncode == 0, a.stderr
             added_a = json.loads(a.stdout)
-            b = run_cli(*common, "--robot", "f2", "--link", "meas", "--kind", "loss", "--p",
-                        "0.5", "--json")  # fmt: skip
-            assert b.returncode == 0, b.stderr
-            added_b = json.loads(b.stdout)
-            listed = run_cli(*common, "--list", "--json")
-            assert listed.returncode == 0, listed.stderr
-            removed = run_cli(*common, "--remove", "lossy", "--json")
-            assert removed.returncode == 0, removed.stderr
-            k_after, after = list_faults(client_config([endpoint]), run)
-            again = run_cli(*common, "--remove", "lossy")
+            # The rest in this process, in milliseconds each: the run (6 s of realtime)
+            # must still have most of its ticks ahead after the removal.
+            conf = client_config([endpoint])
+            spec_b = {"robot": "f2", "link": "meas", "kind": "loss", "p": 0.5, "start": 0.0}
+            detail_b = request_fault(conf, run, "add", spec_b, None, None)
+            k_first, first_faults = list_faults(conf, run)
+            detail_r = request_fault(conf, run, "remove", None, None, None, name="lossy")
+            k_after, after = list_faults(conf, run)
+            with pytest.raises(FaultRequestError) as refused:
+                request_fault(conf, run, "remove", None, None, None, name="lossy")
         status = launcher.wait(120)
     finally:
         launcher.kill()
     assert status == 0, launcher.err[-5:]
     # The replies: the given name, a generated one, then exactly those two listed.
     assert added_a["name"] == "lossy" and added_a["op"] == "add"
-    assert added_b["name"] == "drop-meas-f2-1"  # the run's second live fault
-    t_a, t_b = _tick(added_a["detail"]), _tick(added_b["detail"])
-    first = json.loads(listed.stdout)
-    assert first["op"] == "list" and first["k"] >= t_b
-    assert [(f["name"], f["links"], f["state"]) for f in first["faults"]] == [
+    assert detail_b.startswith("drop-meas-f2-1: ")  # the run's second live fault
+    t_a, t_b = _tick(added_a["detail"]), _tick(detail_b)
+    assert k_first >= t_b
+    assert [(f["name"], f["links"], f["state"]) for f in first_faults] == [
         ("lossy", ["cmd/f1"], "active"),
         ("drop-meas-f2-1", ["meas/f2"], "active"),
     ]
-    assert [(f["params"], f["start_tick"], f["end_tick"]) for f in first["faults"]] == [
+    assert [(f["params"], f["start_tick"], f["end_tick"]) for f in first_faults] == [
         ({"p": 0.5}, t_a, None),
         ({"p": 0.5}, t_b, None),
     ]
-    gone = json.loads(removed.stdout)
-    t_r = _tick(gone["detail"])
-    assert gone["name"] == "lossy" and gone["detail"].startswith("removed lossy: drop on cmd/f1")
+    t_r = _tick(detail_r)
+    assert detail_r.startswith("removed lossy: drop on cmd/f1")
     assert k_after >= t_r and [f["name"] for f in after] == ["drop-meas-f2-1"]
-    assert again.returncode == 2 and len(again.stderr.strip().splitlines()) == 1
-    assert "no fault named 'lossy'" in again.stderr
+    assert str(refused.value) == "fault: name: no fault named 'lossy' in this run"
     # The log shows exactly that: the requests as events (a list is not one) ...
     rec = load_run(open_log(out / "session.mcap"))
     live = [(e.kind, e.k, e.detail) for e in rec.events if e.kind.startswith("live_fault")]
     assert live == [
         ("live_fault", t_a, added_a["detail"]),
-        ("live_fault", t_b, added_b["detail"]),
-        ("live_fault", t_r, gone["detail"]),
+        ("live_fault", t_b, detail_b),
+        ("live_fault", t_r, detail_r),
         ("live_fault_rejected", live[3][1], "fault: name: no fault named 'lossy' in this run"),
     ]
     # ... and on `faults`: lossy's window from t_a to t_r, its drops only inside it.

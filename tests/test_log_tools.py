@@ -216,7 +216,7 @@ def test_recover_of_an_intact_file_loses_nothing(log_path: Path, tmp_path: Path)
     assert report["lost"] is False and report["messages_lost"] == 0
     assert report["truncated"] is False and report["tail_bytes"] == 0
     original, copy = open_log(log_path), open_log(out)
-    assert copy.complete and copy.messages == original.messages
+    assert copy.complete and copy.messages == original.messages and not copy.lost_data
     assert copy.attachments == original.attachments
     assert {k: v for k, v in copy.metadata.items() if k != METADATA_RECOVER} == original.metadata
     assert {c["topic"]: c["recovered"] for c in report["channels"]} == dict(
@@ -271,6 +271,8 @@ def test_recover_of_a_truncated_file_is_an_indexed_prefix(log_path: Path, tmp_pa
         assert 0 <= result.messages_lost_at_least <= len(original) - n
         assert sum(result.recovered.values()) == n and n < len(original)
         assert METADATA_RECOVER in recovered.metadata, what
+        # The copy is complete, but the run in it is not: the verdict still says so.
+        assert recovered.complete and recovered.lost_data, what
     # Through the CLI: exit 1 (something lost, the file written), readable by every tool.
     cut = _cut(log_path, tmp_path / "cut.mcap", ends["inside a chunk"])
     out = tmp_path / "cli.mcap"
@@ -284,6 +286,7 @@ def test_recover_of_a_truncated_file_is_an_indexed_prefix(log_path: Path, tmp_pa
     assert len(cat.stdout.splitlines()) == info["messages"]
     checked = run_cli("check", str(out), "-q", "--json")
     assert checked.returncode in (0, 1, 8), checked.stderr
+    assert json.loads(checked.stdout)["salvaged"] is True
 
 
 def test_recover_skips_a_damaged_chunk_and_counts_its_messages(

@@ -1,6 +1,7 @@
 """The live view, watched by a real client of the Foxglove WebSocket protocol.
 
-``platoon run --view`` serves a realtime run; the test connects as the Foxglove app does
+``platoon run --view --view-wait`` serves a realtime run that starts once the test's client
+is watching; the test connects as the Foxglove app does
 (:mod:`foxglove_client`), subscribes to the scene, every robot's error and the checks and
 events, decodes each message with the schema the server advertised, and checks what it
 received against the run's own ``trajectory.npz`` and ``summary.json``.
@@ -49,6 +50,8 @@ def test_a_foxglove_client_sees_the_run_the_world_ran(tmp_path: Path) -> None:
             "--view",
             "--view-port",
             "0",
+            # Tick 0 waits for this client: it sees the whole run.
+            "--view-wait",
             "-o",
             str(out),
             "--no-plots",
@@ -103,8 +106,7 @@ def test_a_foxglove_client_sees_the_run_the_world_ran(tmp_path: Path) -> None:
     for robot in ROBOTS:
         msgs = by_topic.get(f"/platoon/{robot}/error", [])
         ks = [m.data["k"] for m in msgs]
-        assert len(set(ks)) >= ticks // 2, f"{robot}: {len(set(ks))} of {ticks + 1} ticks"
-        assert ks == sorted(ks)
+        assert ks == list(range(ticks + 1)), f"{robot}: {len(ks)} of {ticks + 1} ticks"
         col = traj.column(robot)
         for m in msgs:
             k = m.data["k"]
@@ -120,6 +122,9 @@ def test_a_foxglove_client_sees_the_run_the_world_ran(tmp_path: Path) -> None:
     assert checks, "no checks published"
     final = [c for c in checks if c.data.get("final")]
     assert final, "no final checks"
+    # Before the end the verdict is never a pass: the run is not complete yet.
+    assert all(c.data["verdict"] == "NOT VERIFIED" for c in checks if not c.data["complete"])
+    assert final[-1].data["complete"], "the view missed part of the run"
     assert final[-1].data["verdict"] == summary["verdict"]
     statuses = {(c["name"], c["robot"]): c["status"] for c in final[-1].data["checks"]}
     assert statuses == {(c["name"], c["robot"]): c["status"] for c in summary["checks"]}

@@ -16,10 +16,11 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
 from platoon.protocol.constants import DEFAULT_HOLD_S, DEFAULT_POLICY
+from platoon.protocol.progress import WorldProgress
 from platoon.protocol.scenario import Scenario, load_scenario
 from platoon.protocol.trajectory import Trajectory
 from platoon.tools.console import json_safe, wide_console
-from platoon.tools.launch.launcher import LaunchOptions, WorldProgress
+from platoon.tools.launch.launcher import LaunchOptions
 from platoon.tools.launch.launcher import launch as launch_run
 from platoon.tools.verdict.status import FAILED, NOT_EVALUATED, PASSED
 

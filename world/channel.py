@@ -38,6 +38,7 @@ import msgspec
 
 from platoon.protocol.faults import (
     ALL_ROBOTS,
+    WHERE_AND_WHEN,
     BlackoutFault,
     BurstFault,
     CorruptFault,
@@ -266,13 +267,12 @@ class NamedFault:
             for _, f in self.parts
         ]
         state = next((s for s in ("active", "pending") if s in states), "ended")
-        window = {"robot", "link", "kind", "name", "start", "end"}
         return {
             "name": self.name,
             "kind": self.spec.kind,
             "origin": self.origin,
             "links": [lk.name for lk, _ in self.parts],
-            "params": self.spec.model_dump(exclude=window),
+            "params": self.spec.model_dump(exclude=set(WHERE_AND_WHEN)),
             "start_tick": min(f.first for _, f in self.parts),
             "end_tick": None if None in ends else max(e for e in ends if e is not None),
             "state": state,

@@ -8,9 +8,11 @@ states, waits for or times the agents' commands, and counts what the loss policy
 from __future__ import annotations
 
 import logging
+import math
 import time
 
 from platoon.protocol.errors import StepContractError
+from platoon.protocol.progress import WorldProgress
 from platoon.protocol.trajectory import FALLBACK_BRAKE, FALLBACK_HOLD
 from platoon.protocol.wire import MeasMsg, StateMsg, encode
 from platoon.world.actuator import PolicyAbort
@@ -160,6 +162,8 @@ class Clocks:
 
         ``progress k=<tick>/<ticks> misses=<deadline misses> faults=<messages a fault
         dropped, delayed, duplicated, reordered or corrupted>``, for a launcher to show.
+        The loops print one more at the end of the run (``now = inf``), so every run has
+        a last line with its totals.
         """
         if now < self.next_progress:
             return
@@ -171,13 +175,14 @@ class Clocks:
             for action, n in counts.items()
             if action in FAULT_ACTIONS
         )
-        self.status(f"progress k={self.world.k}/{self.traj.ticks} misses={misses} faults={faults}")
+        self.status(WorldProgress(self.world.k, self.traj.ticks, misses, faults).status)
 
     def run_lockstep(self) -> None:
         self.next_progress = time.monotonic() + PROGRESS_S
         while self.world.status is Status.RUNNING:
             self.tick_lockstep()
             self.progress(time.monotonic())
+        self.progress(math.inf)
 
     def run_realtime(self) -> None:
         t0 = time.monotonic()
@@ -207,6 +212,7 @@ class Clocks:
                 self.apply_live_faults()
                 self.process_faults()
                 self.publish_meas()
+        self.progress(math.inf)
 
     def wait_for_agents_to_leave(self) -> None:
         """After ``stop``, let the agents leave before the world's token disappears.

@@ -10,6 +10,7 @@ by name) and ``list`` (what the world has, one JSON object per fault).
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Container
 from dataclasses import dataclass
 from typing import Any
@@ -17,7 +18,7 @@ from typing import Any
 import msgspec
 
 from platoon.protocol.errors import ScenarioError
-from platoon.protocol.faults import LINKS, fault_span_ticks
+from platoon.protocol.faults import FAULT_NAME_PATTERN, LINKS, fault_span_ticks
 from platoon.protocol.scenario import parse_fault
 from platoon.protocol.wire import MAX_DETAIL_CHARS, ProtocolError, decode_fault_ctl
 from platoon.world.channel import Channel
@@ -143,15 +144,28 @@ def _add(
         )
     name = spec.name or channel.live_name(spec)
     links = channel.add_live(spec, k, name)
-    return Outcome(True, f"{name}: {spec.kind} on {', '.join(links)} from tick {k}")
+    return Outcome(True, f"{name}: {spec.kind} on {_links_text(list(links))} from tick {k}")
+
+
+def _links_text(links: list[str]) -> str:
+    """The links a fault acts on, short enough for an event's detail at any platoon size."""
+    if len(links) <= _LINKS_SHOWN:
+        return ", ".join(links)
+    return f"{len(links)} links ({', '.join(links[:_LINKS_SHOWN])}, ...)"
+
+
+#: Links named in a reply before the rest are only counted.
+_LINKS_SHOWN = 4
 
 
 def _remove(channel: Channel, k: int, name: str) -> Outcome:
+    if not re.fullmatch(FAULT_NAME_PATTERN, name):
+        raise ScenarioError(f"fault: name: must match {FAULT_NAME_PATTERN}, got {name[:80]!r}")
     try:
         fault, ended = channel.remove(k, name)
     except KeyError:
         raise ScenarioError(f"fault: name: no fault named '{name}' in this run") from None
-    links = ", ".join(lk.name for lk, _ in fault.parts)
+    links = _links_text([lk.name for lk, _ in fault.parts])
     return Outcome(
         True,
         f"removed {name}: {fault.spec.kind} on {links} at tick {k} "

@@ -81,6 +81,7 @@ QUICK = Plan(
     inprocess_ticks=1000,
     lmi_reps=1,
     recorder_messages=3000,
+    view_ns=(3,),
 )
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
@@ -9,6 +10,7 @@ import click
 
 from platoon.protocol.errors import ScenarioError
 from platoon.protocol.faults import (
+    FAULT_NAME_PATTERN,
     KIND_ALIASES,
     LINK_KINDS,
     LINKS,
@@ -138,8 +140,12 @@ def command(
     with exit_on_error():  # a bad fault's message names its field or option
         check_run_id(run_id)
         for option, value in netem.items():
-            if value:
+            if value is not None and value is not False:
                 raise ScenarioError(f"fault: --{option}: {netem_unsupported(option)}")
+        if remove is not None and not re.fullmatch(FAULT_NAME_PATTERN, remove):
+            raise ScenarioError(
+                f"fault: --remove: must match {FAULT_NAME_PATTERN}, got {remove[:80]!r}"
+            )
         chosen = (("list", list_), ("remove", remove is not None), ("clear", clear))
         ops = [op for op, on in chosen if on]
         if len(ops) > 1:

@@ -44,6 +44,8 @@ __all__ = [
     "secure_option",
     "setup_logging",
     "verbose_option",
+    "view_address",
+    "view_options",
 ]
 
 #: The ``--connect ENDPOINT`` option of every client command (agent, record, fault).
@@ -218,3 +220,51 @@ def scenario_with_overrides(path: Path, seed: int | None, noise_free: bool) -> S
     if seed is not None or noise_free:
         scenario = scenario.with_overrides(seed=seed, noise_free=noise_free)
     return scenario
+
+
+def view_options(what: str) -> Any:
+    """``--view``, ``--view-host`` and ``--view-port`` of a command that can start a live
+    Foxglove view of ``what`` (docs/view.md)."""
+    from platoon.tools.view import DEFAULT_VIEW_HOST, DEFAULT_VIEW_PORT
+
+    def decorate(f: Any) -> Any:
+        f = click.option(
+            "--view-port",
+            type=click.IntRange(0, 65535),
+            default=DEFAULT_VIEW_PORT,
+            show_default=True,
+            help="With --view: its port (0: any free port).",
+        )(f)
+        f = click.option(
+            "--view-host",
+            default=DEFAULT_VIEW_HOST,
+            show_default=True,
+            help="With --view: the address it listens on (0.0.0.0: every interface).",
+        )(f)
+        return click.option(
+            "--view",
+            "view",
+            is_flag=True,
+            help=f"Serve {what} live to the Foxglove app (docs/view.md).",
+        )(f)
+
+    return decorate
+
+
+def view_address(view: bool, host: str, port: int, **flags: bool) -> tuple[str, int] | None:
+    """``(host, port)`` with ``--view``, else None; a view option without it is an error.
+
+    ``flags`` are further view-only flags (``view_wait=...``), refused without ``--view``.
+    """
+    ctx = click.get_current_context()
+    if not view:
+        given = [
+            name
+            for name in ("view_host", "view_port", *flags)
+            if ctx.get_parameter_source(name) is not click.core.ParameterSource.DEFAULT
+        ]
+        if given:
+            option = "--" + given[0].replace("_", "-")
+            raise click.UsageError(f"{option} needs --view")
+        return None
+    return host, port

@@ -11,7 +11,14 @@ from typing import Any
 
 import click
 
-from platoon.tools.commands.options import emit, json_option, setup_logging, verbose_option
+from platoon.tools.commands.options import (
+    emit,
+    json_option,
+    setup_logging,
+    verbose_option,
+    view_address,
+    view_options,
+)
 from platoon.tools.exits import (
     EXIT_BAD_INPUT,
     EXIT_CHECKS_FAILED,
@@ -33,7 +40,6 @@ from platoon.tools.log.replay import (
     wait_for_subscribers,
 )
 from platoon.tools.log.selection import SelectionError, window_ns
-from platoon.tools.view import DEFAULT_VIEW_PORT
 
 log = logging.getLogger("platoon.replay")
 
@@ -141,25 +147,7 @@ __all__ = ["command"]
     default=None,
     help="With --agent: build the controller from this scenario instead of the recorded one.",
 )
-@click.option(
-    "--view",
-    "view",
-    is_flag=True,
-    help="Serve the replay live to the Foxglove app (docs/view.md); starts once it is up.",
-)
-@click.option(
-    "--view-host",
-    default="127.0.0.1",
-    show_default=True,
-    help="With --view: the address it listens on (0.0.0.0: every interface).",
-)
-@click.option(
-    "--view-port",
-    type=click.IntRange(0, 65535),
-    default=DEFAULT_VIEW_PORT,
-    show_default=True,
-    help="With --view: its port (0: any free port).",
-)
+@view_options("the replay")
 @json_option
 @verbose_option
 def command(
@@ -200,7 +188,7 @@ def command(
         return
     if in_process or scenario_file is not None:
         fail("replay: --in-process and --scenario need --agent ID", EXIT_BAD_INPUT)
-    view_at = (view_host, view_port) if view else None
+    view_at = view_address(view, view_host, view_port)
 
     def bad(message: str) -> None:
         fail(f"replay: {message}", EXIT_BAD_INPUT)
@@ -379,9 +367,17 @@ def _command(
         )
         try:
             viewer.wait_for("serving", wait_timeout_s)
+            click.echo(
+                f"platoon-replay {plan.run}: waiting for a Foxglove client "
+                f"(up to --wait-timeout {wait_timeout_s:g} s)",
+                err=True,
+            )
+            # The view connects to the bus only once a client watches: then it sees the
+            # replay from its first message.
+            viewer.wait_for("watched", wait_timeout_s, stop=lambda: ctl.stop)
         except ViewFailed as exc:
             stack.close()
-            bad(str(exc))
+            fail(f"replay: {exc}", EXIT_INTERRUPTED if ctl.stop else EXIT_TIMEOUT)
         wait_subscribers = max(wait_subscribers, 1)
     result: ReplayResult | None = None
     with stack, exit_on_error("replay: "), zenoh.open(conf) as session:
@@ -409,15 +405,6 @@ def _command(
                             f"replay: no start after {wait_timeout_s:g} s: {missing}",
                             EXIT_TIMEOUT,
                         )
-            if result is None and viewer is not None:
-                click.echo(
-                    f"platoon-replay {plan.run}: waiting for a Foxglove client (--wait-timeout)",
-                    err=True,
-                )
-                try:
-                    viewer.wait_for("watched", wait_timeout_s)
-                except ViewFailed as exc:
-                    fail(f"replay: no Foxglove client subscribed: {exc}", EXIT_TIMEOUT)
             if result is None:
                 progress = Progress(sys.stderr.isatty(), len(plan.items))
                 try:
@@ -426,6 +413,8 @@ def _command(
                     )
                 finally:
                     progress.close()
+            if viewer is not None:
+                viewer.stop()  # while the bus is up: it takes what is still on its way
         finally:
             for pub in publishers.values():
                 pub.undeclare()

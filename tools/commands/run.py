@@ -18,9 +18,10 @@ from platoon.tools.commands.options import (
     setup_logging,
     verbose_option,
     verdict_options,
+    view_address,
+    view_options,
 )
 from platoon.tools.exits import exit_on_error, verdict_exit
-from platoon.tools.view import DEFAULT_VIEW_PORT
 
 __all__ = ["command"]
 
@@ -58,25 +59,7 @@ __all__ = ["command"]
     help="Distributed: start COMMAND instead of our agent for ROBOT (repeatable); "
     "{robot}, {run}, {connect} and {scenario} are substituted (docs/controllers.md).",
 )
-@click.option(
-    "--view",
-    "view",
-    is_flag=True,
-    help="Distributed: serve the run live to the Foxglove app (docs/view.md).",
-)
-@click.option(
-    "--view-host",
-    default="127.0.0.1",
-    show_default=True,
-    help="With --view: the address it listens on (0.0.0.0: every interface).",
-)
-@click.option(
-    "--view-port",
-    type=click.IntRange(0, 65535),
-    default=DEFAULT_VIEW_PORT,
-    show_default=True,
-    help="With --view: its port (0: any free port).",
-)
+@view_options("the run")
 @click.option(
     "--view-wait",
     is_flag=True,
@@ -145,7 +128,7 @@ def command(
             secure=secure,
             agent_commands=commands,
             progress=not (quiet or as_json),
-            view=(view_host, view_port) if view else None,
+            view=view_address(view, view_host, view_port, view_wait=view_wait),
             view_wait=view_wait,
             # The view's address goes to stderr at once: the user opens it while the run goes.
             status=lambda line: click.echo(f"platoon-run: {line}", err=True),

@@ -12,24 +12,32 @@ from platoon.tools.commands.options import (
     emit,
     fetch_timeout_option,
     json_option,
+    override_options,
+    scenario_with_overrides,
     secure_option,
     setup_logging,
     verbose_option,
 )
 from platoon.tools.exits import exit_on_error
-from platoon.tools.view import DEFAULT_VIEW_PORT
+from platoon.tools.view import DEFAULT_VIEW_HOST, DEFAULT_VIEW_PORT
 
 __all__ = ["command"]
 
 
 @click.command("view")
+@click.argument(
+    "scenario_file",
+    metavar="[SCENARIO]",
+    required=False,
+    type=click.Path(dir_okay=False, path_type=Path),
+)
 @click.option("--run", "run_id", required=True, help="Run id to watch.")
 @connect_option
 @connect_timeout_option
 @secure_option
 @click.option(
     "--host",
-    default="127.0.0.1",
+    default=DEFAULT_VIEW_HOST,
     show_default=True,
     help="Address the Foxglove WebSocket server listens on (0.0.0.0: every interface).",
 )
@@ -50,12 +58,15 @@ __all__ = ["command"]
 @click.option(
     "--wait-client",
     is_flag=True,
-    help="Once subscribed, wait for a Foxglove client to subscribe, then print 'watched'.",
+    help="Wait for a Foxglove client to subscribe, print 'watched', then join the bus "
+    "(without SCENARIO or --log: once it has the world's scenario).",
 )
+@override_options
 @fetch_timeout_option
 @json_option
 @verbose_option
 def command(
+    scenario_file: Path | None,
     run_id: str,
     connect: tuple[str, ...],
     connect_timeout_s: float,
@@ -64,11 +75,16 @@ def command(
     port: int,
     log_file: Path | None,
     wait_client: bool,
+    seed: int | None,
+    noise_free: bool,
     fetch_timeout_s: float,
     as_json: bool,
     verbose: bool,
 ) -> None:
     """Serve run --run's bus to the Foxglove app over its WebSocket protocol, live.
+
+    Without SCENARIO (or --log) the view asks the world for the scenario; with one, it
+    serves its channels before the world is up (so --wait-client can wait before it).
 
     Open the app's "Foxglove WebSocket" connection on the printed ws:// address: a 3D
     scene (robots, targets, formation, paths, reference), per-robot pose, error and
@@ -92,6 +108,12 @@ def command(
     with exit_on_error("view: "):
         check_run_id(run_id)
         scenario = None
+        if scenario_file is not None and log_file is not None:
+            raise click.UsageError("view: give SCENARIO or --log, not both")
+        if scenario_file is not None:
+            scenario = scenario_with_overrides(scenario_file, seed, noise_free)
+        elif seed is not None or noise_free:
+            raise click.UsageError("view: --seed and --noise-free apply to a SCENARIO file")
         if log_file is not None:
             from platoon.tools.log.reader import open_log
             from platoon.tools.log.session import load_run

@@ -13,7 +13,15 @@ import sys
 from pathlib import Path
 from typing import Final
 
-__all__ = ["DIE_WITH_PARENT_ENV", "die_with_parent", "platoon_exe"]
+__all__ = [
+    "DIE_WITH_PARENT_ENV",
+    "STOP_GRACE_S",
+    "die_with_parent",
+    "platoon_exe",
+]
+
+#: Wall seconds a child gets to stop after SIGTERM before it is killed.
+STOP_GRACE_S = 5.0
 
 #: Environment variable with the launcher's pid, set for every child it starts.
 DIE_WITH_PARENT_ENV: Final[str] = "PLATOON_DIE_WITH_PARENT"

@@ -42,15 +42,13 @@ from platoon.protocol.constants import (
 )
 from platoon.protocol.errors import PlatoonError
 from platoon.protocol.faults import PROCESS_KINDS
+from platoon.protocol.progress import WorldProgress
 from platoon.protocol.scenario import Scenario
 from platoon.protocol.trajectory import Trajectory
 from platoon.tools.bus.config import free_loopback_endpoint
-from platoon.tools.launch.children import DIE_WITH_PARENT_ENV, platoon_exe
+from platoon.tools.launch.children import DIE_WITH_PARENT_ENV, STOP_GRACE_S, platoon_exe
 
-__all__ = ["LaunchError", "LaunchOptions", "WorldProgress", "agent_command_argv", "launch"]
-
-#: Wall time the launcher waits for children to stop after asking them to.
-STOP_GRACE_S = 5.0
+__all__ = ["LaunchError", "LaunchOptions", "agent_command_argv", "launch"]
 
 
 class LaunchError(PlatoonError, RuntimeError):
@@ -59,20 +57,6 @@ class LaunchError(PlatoonError, RuntimeError):
     def __init__(self, message: str, status: int) -> None:
         super().__init__(message)
         self.status = status
-
-
-@dataclass(frozen=True)
-class WorldProgress:
-    """One ``progress`` status line of the world (world/clocks.py)."""
-
-    k: int
-    ticks: int
-    misses: int
-    faults: int
-
-
-#: ``platoon-world RUN: progress k=<k>/<ticks> misses=<m> faults=<f>``.
-_PROGRESS = re.compile(r": progress k=(\d+)/(\d+) misses=(\d+) faults=(\d+)$")
 
 
 @dataclass(frozen=True)
@@ -266,9 +250,9 @@ class _Launcher:
                 if self.opts.status is not None:
                     self.opts.status("view: " + line.rsplit(": serving ", 1)[1])
             if child.name == "world" and kind == "out" and self.opts.progress is not None:
-                m = _PROGRESS.search(line)
-                if m is not None:
-                    self.opts.progress(WorldProgress(*map(int, m.groups())))
+                progress = WorldProgress.parse(line)
+                if progress is not None:
+                    self.opts.progress(progress)
             if child.name == "world" and kind == "out" and ": fault " in line:
                 words = line.rsplit(": fault ", 1)[1].split()
                 if len(words) == 2:
@@ -350,6 +334,12 @@ class _Launcher:
         self.logs.mkdir(parents=True, exist_ok=True)
         o = self.opts
         scen = str(self.scenario_path)
+        wait = ["--connect-timeout", repr(o.startup_timeout_s)]
+        if o.view is not None and o.view_wait:
+            # Before the world: its start-up clock must not run while a person opens the
+            # app. The wait is bounded by --startup-timeout, a clock of its own.
+            self._spawn_view(wait, *o.view)
+            self.wait_for(lambda: self.view_watched, o.startup_timeout_s, "a Foxglove client")
         world_argv = [
             platoon_exe(),
             "world",
@@ -381,7 +371,6 @@ class _Launcher:
         # The recorder and the agents start at once, not after the world listens: their
         # imports (an agent's cvxpy above all) overlap the world's start-up, and each keeps
         # trying to connect until the world listens (docs/performance.md, "Start-up").
-        wait = ["--connect-timeout", repr(o.startup_timeout_s)]
         if o.record:
             self.spawn(
                 "recorder",
@@ -402,7 +391,9 @@ class _Launcher:
             )
 
         if o.view is not None:
-            self._start_view(wait, *o.view)
+            if "view" not in self.children:
+                self._spawn_view(wait, *o.view)
+            self._view_ready()
         foreign = dict(o.agent_commands)
         for robot in self.scenario.robots:
             if robot.id in foreign:
@@ -439,23 +430,25 @@ class _Launcher:
             lambda: self.world_running_at is not None, o.startup_timeout_s + 10.0, "tick 0"
         )
 
-    def _start_view(self, wait: list[str], host: str, port: int) -> None:
-        """Start the live view and wait until it is subscribed (and, with ``view_wait``,
-        until a Foxglove client subscribed to it).
+    def _spawn_view(self, wait: list[str], host: str, port: int) -> _Child:
+        """Start the live view (with ``view_wait``, it waits for a Foxglove client before
+        it connects to the bus)."""
+        from platoon.tools.view.process import view_argv
+
+        extra = [*wait, *self._secure(), *(["--wait-client"] if self.opts.view_wait else [])]
+        # Its scenario as the agents get it: the view serves its channels before the bus.
+        extra += [str(self.scenario_path), *self._overrides()]
+        return self.spawn("view", view_argv(self.run_id, self.endpoint, host, port, extra))
+
+    def _view_ready(self) -> None:
+        """Wait until the view is subscribed.
 
         The agents start only then: the world cannot start before they are up, so the
         view sees tick 0. The cost is the view's start-up, about a second, no longer
         overlapping the agents' imports.
         """
-        from platoon.tools.view.process import view_argv
-
-        extra = [*wait, *self._secure(), *(["--wait-client"] if self.opts.view_wait else [])]
-        view = self.spawn("view", view_argv(self.run_id, self.endpoint, host, port, extra))
+        view = self.children["view"]
         self.wait_for(lambda: view.ready_at is not None, self.opts.startup_timeout_s, "the view")
-        if self.opts.view_wait:
-            self.wait_for(
-                lambda: self.view_watched, self.opts.startup_timeout_s, "a Foxglove client"
-            )
 
     def wait_world(self) -> None:
         world = self.children["world"]

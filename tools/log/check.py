@@ -75,5 +75,6 @@ def summarise_log(rec: RecordedRun) -> dict[str, Any]:
     return summarise_messages(
         rec,
         mode="log",
-        extra={"log": str(rec.log.path), "salvaged": not rec.log.complete},
+        # A recovered copy of a salvaged file is complete, but the run in it is not.
+        extra={"log": str(rec.log.path), "salvaged": rec.log.lost_data},
     )

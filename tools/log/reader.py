@@ -49,6 +49,8 @@ PROFILE: Final[str] = "platoon"
 MESSAGE_ENCODING: Final[str] = "msgpack"
 METADATA_RUN: Final[str] = "platoon.run"
 METADATA_RECORDER: Final[str] = "platoon.recorder"
+#: What ``platoon recover`` read and lost, in the clean copy it writes.
+METADATA_RECOVER: Final[str] = "platoon.recover"
 ATTACHMENT_SCENARIO: Final[str] = "scenario.toml"
 #: Longest wall time between two finished chunks: the most a SIGKILL can lose.
 FLUSH_INTERVAL_S: Final[float] = 0.5
@@ -120,6 +122,20 @@ class LogFile:
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     attachments: dict[str, bytes] = field(default_factory=dict)
     messages: list[LoggedMessage] = field(default_factory=list)
+
+    @property
+    def lost_data(self) -> bool:
+        """Part of the run may be missing: the file is unfinished, or it is the copy
+        ``platoon recover`` made of a file that lost messages (or may have)."""
+        if not self.complete:
+            return True
+        meta = self.metadata.get(METADATA_RECOVER)
+        if meta is None:
+            return False
+        got = {k: json.loads(v) for k, v in meta.items()}
+        lost = got.get("messages_lost")
+        skipped = got.get("skipped_chunks", 0) or got.get("skipped_records", 0)
+        return bool(got.get("truncated")) or lost is None or lost > 0 or bool(skipped)
 
     @property
     def run(self) -> dict[str, Any]:

@@ -49,7 +49,7 @@ from typing import Any, BinaryIO, Final
 
 from platoon.protocol.errors import PlatoonError
 from platoon.tools.log import writelock
-from platoon.tools.log.reader import LogError
+from platoon.tools.log.reader import METADATA_RECOVER, LogError
 
 __all__ = [
     "METADATA_RECOVER",
@@ -61,7 +61,6 @@ __all__ = [
 ]
 
 #: The metadata record a recovered file carries.
-METADATA_RECOVER: Final[str] = "platoon.recover"
 #: The MCAP magic at the start (and end) of every file.
 MAGIC: Final[bytes] = b"\x89MCAP0\r\n"
 #: Opcode and length before every record.

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from platoon.protocol.errors import PlatoonError
+from platoon.protocol.faults import WHERE_AND_WHEN
 from platoon.protocol.trajectory import FALLBACK_BRAKE, FALLBACK_HOLD, Trajectory
 from platoon.tools.exits import verdict_exit
 from platoon.tools.verdict.status import (
@@ -461,8 +462,7 @@ def _timeline_rows(record: RunRecord) -> list[_Row]:
         kind = str(f.get("kind", ""))
         robot = str(f.get("robot", ""))
         where = f"{f['link']}/{robot}" if f.get("link") else f"{robot} ({f.get('process', '')})"
-        skip = {"kind", "robot", "link", "process", "start", "end"}
-        params = ", ".join(f"{k} = {v}" for k, v in f.items() if k not in skip)
+        params = ", ".join(f"{k} = {v}" for k, v in f.items() if k not in WHERE_AND_WHEN)
         rows.append(
             _Row(
                 float(f.get("start", 0.0)),

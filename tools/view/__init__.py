@@ -5,7 +5,9 @@
 Zenoh client of the world and a Foxglove WebSocket server (docs/view.md).
 """
 
-__all__ = ["DEFAULT_VIEW_PORT"]
+__all__ = ["DEFAULT_VIEW_HOST", "DEFAULT_VIEW_PORT"]
 
 #: The Foxglove app's default connection is ws://localhost:8765.
 DEFAULT_VIEW_PORT = 8765
+#: The view serves on loopback unless told otherwise (its WebSocket is plain ws://).
+DEFAULT_VIEW_HOST = "127.0.0.1"

@@ -53,6 +53,8 @@ from foxglove.messages import (
 
 from platoon.protocol.scenario import Scenario
 from platoon.protocol.wire import EventMsg, FaultMsg, StateMsg
+from platoon.tools.console import json_safe
+from platoon.tools.verdict.status import NOT_VERIFIED
 from platoon.tools.view.scene import Platoon, RobotView, reference_paths
 
 __all__ = ["FRAME", "ViewChannels", "topics"]
@@ -120,8 +122,13 @@ _SCHEMAS: dict[str, dict[str, Any]] = {
         "properties": {
             "k": {"type": "integer"},
             "t": _NUMBER,
-            "final": {"type": "boolean", "description": "true once the run has ended"},
-            "verdict": {"type": "string"},
+            "final": {"type": "boolean", "description": "the view's last, at the end"},
+            "complete": {
+                "type": "boolean",
+                "description": "every tick of a run the world ended was received",
+            },
+            "verdict": {"type": "string", "description": "NOT VERIFIED unless complete"},
+            "so_far": {"type": "string", "description": "the checks on the ticks so far"},
             "checks": {
                 "type": "array",
                 "items": {
@@ -235,19 +242,21 @@ class ViewChannels:
             )
         if self.command[rid].has_sinks() and s.applied is not None and s.requested is not None:
             self.command[rid].log(
-                {
-                    "k": s.k,
-                    "t": t,
-                    "a_requested": s.requested[0],
-                    "omega_requested": s.requested[1],
-                    "a_applied": s.applied[0],
-                    "omega_applied": s.applied[1],
-                    "a_limit": self.limits.accel,
-                    "omega_limit": self.limits.omega,
-                    "saturated": tuple(s.applied) != tuple(s.requested),
-                    "fallback": s.fallback,
-                    "age": s.age,
-                },
+                json_safe(
+                    {
+                        "k": s.k,
+                        "t": t,
+                        "a_requested": s.requested[0],
+                        "omega_requested": s.requested[1],
+                        "a_applied": s.applied[0],
+                        "omega_applied": s.applied[1],
+                        "a_limit": self.limits.accel,
+                        "omega_limit": self.limits.omega,
+                        "saturated": tuple(s.applied) != tuple(s.requested),
+                        "fallback": s.fallback,
+                        "age": s.age,
+                    }
+                ),
                 log_time=log_time,
             )
 
@@ -391,26 +400,37 @@ class ViewChannels:
             log_time=log_time,
         )
 
-    def publish_checks(self, summary: dict[str, Any], k: int, log_time: int, final: bool) -> None:
-        """The checks of a summary of the ticks so far."""
+    def publish_checks(
+        self, summary: dict[str, Any], k: int, log_time: int, *, final: bool, complete: bool
+    ) -> None:
+        """The checks of a summary of the ticks received so far.
+
+        ``verdict`` is the summary's only when ``complete`` (the view received every tick
+        of a run the world ended); before that it is NOT VERIFIED, and ``so_far`` is what
+        the checks say on the ticks received, which is not a guarantee.
+        """
         self.checks.log(
-            {
-                "k": k,
-                "t": k * self.scenario.sim.dt,
-                "final": final,
-                "verdict": summary["verdict"],
-                "checks": [
-                    {
-                        "name": c["name"],
-                        "robot": c["robot"],
-                        "status": c["status"],
-                        "value": c["value"],
-                        "limit": c["limit"],
-                        "coverage": c["coverage"],
-                    }
-                    for c in summary["checks"]
-                ],
-            },
+            json_safe(
+                {
+                    "k": k,
+                    "t": k * self.scenario.sim.dt,
+                    "final": final,
+                    "complete": complete,
+                    "verdict": summary["verdict"] if complete else NOT_VERIFIED,
+                    "so_far": summary["verdict"],
+                    "checks": [
+                        {
+                            "name": c["name"],
+                            "robot": c["robot"],
+                            "status": c["status"],
+                            "value": c["value"],
+                            "limit": c["limit"],
+                            "coverage": c["coverage"],
+                        }
+                        for c in summary["checks"]
+                    ],
+                }
+            ),
             log_time=log_time,
         )
 

@@ -39,6 +39,7 @@ from platoon.protocol.wire import (
     StateMsg,
     decode,
 )
+from platoon.tools.view import DEFAULT_VIEW_HOST, DEFAULT_VIEW_PORT
 
 __all__ = ["ViewOptions", "ViewStats", "serve_view"]
 
@@ -58,6 +59,10 @@ CHECKS_PERIOD_S = 1.0
 CHECKS_BUDGET = 10.0
 #: Longest wait of the main loop, s: how soon a signal or the run's end is noticed.
 POLL_S = 0.1
+#: At the end, samples are taken until none came for QUIET_S, for at most TAIL_S: what
+#: is still on its way (loopback delivers in well under a millisecond) is not lost.
+QUIET_S = 0.2
+TAIL_S = 2.0
 
 
 class ViewError(PlatoonError, RuntimeError):
@@ -75,18 +80,19 @@ class ViewOptions:
     host, port : str, int
         Where the Foxglove WebSocket server listens (port 0: any free port).
     scenario : Scenario or None
-        The run's scenario; None asks the world for it (a replay has no world: the
-        replay passes the log's).
+        The run's scenario (a replay passes the log's: it has no world); None asks the
+        world for it. With it, the channels exist before the view joins the bus.
     fetch_timeout_s : float
         Wall seconds to wait for the world's scenario.
     wait_client : bool
-        Once ready, wait until a Foxglove client subscribes to a channel, then print
-        ``watched`` (``--wait-client``: a launcher or a replay starts only then).
+        Wait until a Foxglove client subscribes to a channel, then print ``watched``
+        (``--wait-client``: a launcher or a replay starts only then). With ``scenario``
+        the wait comes before the view joins the bus, else once it has the scenario.
     """
 
     run: str
-    host: str = "127.0.0.1"
-    port: int = 8765
+    host: str = DEFAULT_VIEW_HOST
+    port: int = DEFAULT_VIEW_PORT
     scenario: Scenario | None = None
     fetch_timeout_s: float = 30.0
     wait_client: bool = False
@@ -178,12 +184,8 @@ def serve_view(
     """
     import foxglove
 
-    from platoon.tools.view.channels import ViewChannels
-    from platoon.tools.view.scene import Platoon
-
     keys = RunKeys(opts.run)
     _Stop.requested = False
-    previous = {s: signal.signal(s, _Stop.handler) for s in (signal.SIGINT, signal.SIGTERM)}
     wake = threading.Event()
     buf = _DropOldest(wake)
     alive: deque[tuple[str, bool]] = deque()
@@ -205,8 +207,23 @@ def serve_view(
         )
     except RuntimeError as exc:  # the binding's error for a port in use
         raise ViewError(f"cannot serve ws://{opts.host}:{opts.port}: {exc}") from None
-    status(f"serving ws://{opts.host}:{server.port}")
+    previous: dict[int, Any] = {}
     try:
+        status(f"serving ws://{opts.host}:{server.port}")
+
+        def await_client() -> None:
+            # Ctrl-C here is a KeyboardInterrupt, as it is during the fetch below.
+            while not watched.wait(POLL_S):
+                pass
+            status("watched")
+
+        view = None
+        if opts.scenario is not None:
+            view = _View(keys, opts.scenario, context)
+            if opts.wait_client:
+                # Before the bus: a launcher starts the world only after this line, so the
+                # world's start-up clock does not run while a person opens the app.
+                await_client()
         with zenoh.open(conf) as session:
             subs = [
                 session.declare_subscriber(f"{keys.root}/state/*", buf.sink("state")),
@@ -221,17 +238,20 @@ def serve_view(
                 ),
             ]
             try:
-                scenario = opts.scenario
-                if scenario is None:
+                if view is None:
                     _, scenario = fetch_scenario(session, opts.run, opts.fetch_timeout_s)
-                view = _View(keys, scenario, ViewChannels(context, scenario), Platoon(scenario))
+                    view = _View(keys, scenario, context)
+                    if opts.wait_client:
+                        await_client()
+                # From here SIGINT/SIGTERM only end the loop, so the last scene and checks
+                # go out.
+                for sig in (signal.SIGINT, signal.SIGTERM):
+                    previous[sig] = signal.signal(sig, _Stop.handler)
                 status("ready")
-                if opts.wait_client:
-                    while not watched.wait(POLL_S):
-                        if _Stop.requested:
-                            break
-                    status("watched")
                 view.loop(buf, alive, wake)
+                # What arrived since the last pass (the run's last ticks, its stop event),
+                # and what is still on its way from a replay that has just stopped.
+                view.drain_tail(buf, alive, wake)
             finally:
                 for sub in subs:
                     sub.undeclare()
@@ -240,8 +260,8 @@ def serve_view(
             return view.stats
     finally:
         server.stop()
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 _TYPES: dict[str, type] = {
@@ -254,14 +274,19 @@ _TYPES: dict[str, type] = {
 
 
 class _View:
-    def __init__(self, keys: RunKeys, scenario: Scenario, channels: Any, platoon: Any) -> None:
+    """The view of one run: its channels in Foxglove ``context``, the platoon it shows,
+    and the messages its checks are computed from."""
+
+    def __init__(self, keys: RunKeys, scenario: Scenario, context: Any) -> None:
         from platoon.tools.log.session import RunMessages
+        from platoon.tools.view.channels import ViewChannels
+        from platoon.tools.view.scene import Platoon
 
         self.keys = keys
         self.run = keys.run
         self.scenario = scenario
-        self.ch = channels
-        self.platoon = platoon
+        self.ch = ViewChannels(context, scenario)
+        self.platoon = Platoon(scenario)
         self.msgs = RunMessages(run=keys.run, scenario=scenario, keys=keys)
         self.stats = ViewStats()
         self.dt_ns = round(scenario.sim.dt * 1e9)
@@ -282,27 +307,47 @@ class _View:
         while not _Stop.requested and not self.world_gone:
             wake.wait(POLL_S)
             wake.clear()
-            items = buf.drain()
-            for tag, sample in items:
-                self.take(tag, sample)
-            self.stats.dropped = buf.dropped
-            while alive:
-                self.liveliness(*alive.popleft())
+            self.take_all(buf, alive)
             now = time.monotonic()
             if now >= self.next_scene and self.stats.last_k > self.scene_k:
-                paths = now >= self.next_paths
-                k = self.stats.last_k
-                self.ch.scene.log(
-                    self.ch.scene_update(self.platoon, self.log_time(k), paths=paths),
-                    log_time=self.log_time(k),
-                )
-                self.stats.scenes += 1
-                self.scene_k = k
+                self.scene(paths=now >= self.next_paths)
                 self.next_scene = now + 1.0 / SCENE_HZ
-                if paths:
+                if now >= self.next_paths:
                     self.next_paths = now + 1.0 / PATH_HZ
             if now >= self.next_checks and self.ch.checks.has_sinks():
                 self.checks(final=False)
+
+    def take_all(self, buf: _DropOldest, alive: deque[tuple[str, bool]]) -> int:
+        """Handle every buffered sample and liveliness change; return how many."""
+        items = buf.drain()
+        for tag, sample in items:
+            self.take(tag, sample)
+        self.stats.dropped = buf.dropped
+        n = len(items) + len(alive)
+        while alive:
+            self.liveliness(*alive.popleft())
+        return n
+
+    def drain_tail(
+        self, buf: _DropOldest, alive: deque[tuple[str, bool]], wake: threading.Event
+    ) -> None:
+        """Take samples until none came for :data:`QUIET_S` (at most :data:`TAIL_S`)."""
+        end = time.monotonic() + TAIL_S
+        self.take_all(buf, alive)
+        while time.monotonic() < end:
+            wake.wait(QUIET_S)
+            wake.clear()
+            if not self.take_all(buf, alive):
+                return
+
+    def scene(self, *, paths: bool) -> None:
+        k = self.stats.last_k
+        self.ch.scene.log(
+            self.ch.scene_update(self.platoon, self.log_time(k), paths=paths),
+            log_time=self.log_time(k),
+        )
+        self.stats.scenes += 1
+        self.scene_k = k
 
     def take(self, tag: str, sample: Any) -> None:
         key = str(sample.key_expr)
@@ -346,6 +391,14 @@ class _View:
             elif self.world_seen:
                 self.world_gone = True
 
+    def complete(self) -> bool:
+        """The view received the whole run: the world ended it, nothing was dropped, and
+        every robot's state of every tick arrived."""
+        if not self.world_gone or self.stats.dropped:
+            return False
+        want = set(range(self.scenario.ticks + 1))
+        return all({s.k for s in self.msgs.states.get(r, [])} >= want for r in self.platoon.robots)
+
     def checks(self, *, final: bool) -> None:
         from platoon.tools.log.check import summarise_messages
 
@@ -354,20 +407,15 @@ class _View:
         t0 = time.perf_counter()
         summary = summarise_messages(self.msgs, mode="live")
         k = self.stats.last_k
-        self.ch.publish_checks(summary, k, self.log_time(k), final)
+        self.ch.publish_checks(summary, k, self.log_time(k), final=final, complete=self.complete())
         self.stats.checks += 1
         spent = time.perf_counter() - t0
         self.next_checks = time.monotonic() + max(CHECKS_PERIOD_S, CHECKS_BUDGET * spent)
 
     def finish(self) -> None:
         """The last scene (with paths) and, for a watcher, the final checks."""
-        k = self.stats.last_k
-        if k >= 0:
-            self.ch.scene.log(
-                self.ch.scene_update(self.platoon, self.log_time(k), paths=True),
-                log_time=self.log_time(k),
-            )
-            self.stats.scenes += 1
+        if self.stats.last_k >= 0:
+            self.scene(paths=True)
             if self.ch.checks.has_sinks():
                 self.checks(final=True)
         if self.stats.dropped:

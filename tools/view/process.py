@@ -11,16 +11,17 @@ import queue
 import signal
 import subprocess
 import threading
+import time
 from collections.abc import Callable, Sequence
 from typing import IO, cast
 
 from platoon.protocol.errors import PlatoonError
-from platoon.tools.launch.children import DIE_WITH_PARENT_ENV, platoon_exe
+from platoon.tools.launch.children import DIE_WITH_PARENT_ENV, STOP_GRACE_S, platoon_exe
 
 __all__ = ["ViewFailed", "ViewProcess", "local_endpoint", "view_argv"]
 
-#: Wall seconds a view child gets to stop after SIGTERM before it is killed.
-STOP_GRACE_S = 5.0
+#: Wall seconds between two looks at a stop flag while waiting for the view.
+POLL_S = 0.1
 
 
 def view_argv(
@@ -87,16 +88,23 @@ class ViewProcess:
         for line in stream:
             self.errors.append(line.rstrip("\n"))
 
-    def wait_for(self, word: str, timeout: float) -> None:
-        """Return once the view prints status ``word`` (``serving``, ``ready``).
+    def wait_for(self, word: str, timeout: float, stop: Callable[[], bool] = lambda: False) -> None:
+        """Return once the view prints status ``word`` (``serving``, ``watched``, ``ready``).
 
-        Raises :class:`ViewFailed` if it ends or stays silent for ``timeout`` seconds.
+        Raises :class:`ViewFailed` if it ends, stays silent for ``timeout`` seconds, or
+        ``stop()`` turns true (checked every :data:`POLL_S`).
         """
+        deadline = time.monotonic() + timeout
         while True:
+            left = deadline - time.monotonic()
+            if stop():
+                raise ViewFailed(f"stopped while waiting for the view to be {word}")
+            if left <= 0:
+                raise ViewFailed(f"the view was not {word} within {timeout:g} s")
             try:
-                line = self.lines.get(timeout=timeout)
+                line = self.lines.get(timeout=min(left, POLL_S))
             except queue.Empty:
-                raise ViewFailed(f"the view was not {word} within {timeout:g} s") from None
+                continue
             if line is None:
                 self.proc.wait()
                 why = self.errors[-1] if self.errors else f"exit status {self.proc.returncode}"
