@@ -203,8 +203,6 @@ def test_a_replay_waits_for_its_watcher_and_shows_every_tick(recorded_case2: Pat
             free_loopback_endpoint(),
             "--end",
             str(end_s),
-            "--rate",
-            "2",
         )
     )
     try:

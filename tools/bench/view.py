@@ -47,19 +47,22 @@ class _Watcher(threading.Thread):
             with connect(
                 self.url, subprotocols=["foxglove.sdk.v1"], open_timeout=CONNECT_TIMEOUT_S
             ) as ws:
-                while True:
-                    msg = json.loads(ws.recv(timeout=CONNECT_TIMEOUT_S))
-                    if msg.get("op") == "advertise":
-                        subs = [
-                            {"id": i + 1, "channelId": ch["id"]}
-                            for i, ch in enumerate(msg["channels"])
-                        ]
-                        ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
-                        break
+                subscribed = 0
                 try:
                     while True:
-                        ws.recv()
-                        self.frames += 1
+                        frame = ws.recv(timeout=CONNECT_TIMEOUT_S)
+                        if isinstance(frame, bytes):
+                            self.frames += 1
+                            continue
+                        # The server advertises its channels in several messages: take
+                        # each as it comes.
+                        msg = json.loads(frame)
+                        if msg.get("op") == "advertise":
+                            subs = []
+                            for ch in msg["channels"]:
+                                subscribed += 1
+                                subs.append({"id": subscribed, "channelId": ch["id"]})
+                            ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
                 except ConnectionClosed:
                     return
         except (OSError, TimeoutError, ValueError) as exc:

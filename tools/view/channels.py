@@ -227,6 +227,12 @@ class ViewChannels:
         self.events = LogChannel("/platoon/events", context=context)
         self.faults = LogChannel("/platoon/faults", context=context)
 
+    def watched(self) -> bool:
+        """A client subscribes to at least one of the view's channels."""
+        singles = (self.scene, self.checks, self.events, self.faults)
+        per_robot = (*self.pose.values(), *self.errors.values(), *self.command.values())
+        return any(c.has_sinks() for c in (*singles, *per_robot))
+
     # ------------------------------------------------------------------ per tick
 
     def robot(self, s: StateMsg, log_time: int) -> None:

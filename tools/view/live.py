@@ -1,12 +1,14 @@
 """``platoon view``: serve a running platoon's bus to the Foxglove app, live.
 
-The view is one more client of the world, like the recorder, but it must never slow the
-run it watches. So it subscribes only to what it shows and checks (``state``, ``cmd``,
-events, faults, gains: not the measurements), and its subscribers hand samples
-to bounded drop-oldest buffers: when the view falls behind it drops the oldest samples
-(and counts them) instead of pushing back on the world through Zenoh's ``BLOCK``
-congestion control. Decoding, the scene, the checks and every Foxglove call happen on
-the main thread, never in a Zenoh callback.
+The view is one more client of the world, like the recorder, but it must not slow the
+run it watches. So it subscribes only to what it shows (``state``, events, faults,
+gains; the commands only while a client watches the checks; never the measurements);
+each subscription is a ring buffer kept by Zenoh, which drops the oldest samples when
+the view falls behind instead of pushing back on the world through ``BLOCK`` congestion
+control, and costs no Python call per sample; and the main thread wakes at the scene's
+rate, decoding only the newest states unless a client needs every tick. Decoding, the
+scene, the checks and every Foxglove call happen on the main thread, never in a Zenoh
+callback.
 
 Time: every message's log time is the wall clock at which the view saw tick 0 plus the
 sim time of its tick, so the app's timeline reads in sim seconds from a real date.
@@ -45,13 +47,22 @@ __all__ = ["ViewOptions", "ViewStats", "serve_view"]
 
 log = logging.getLogger("platoon.view")
 
-#: Samples each drop-oldest buffer holds: a few seconds of a 32-robot run at 100 Hz.
+#: Samples each subscription's ring holds: seconds of a 32-robot run at 100 Hz, and far
+#: more than arrive between two passes of the main loop at any tick rate.
 BUFFER_SAMPLES = 16384
 #: Most scene updates per wall second: the app renders at screen rate, and a scene at
 #: every tick of a lockstep run (1000 ticks/s) would cost the view more than it shows.
 SCENE_HZ = 30.0
 #: Most path refreshes per wall second (paths are the largest entities).
 PATH_HZ = 2.0
+#: The per-robot series (pose, error, command) carry every tick while the run goes at
+#: less than twice this many ticks per wall second (a realtime run at 100 Hz: every
+#: tick), and every stride-th tick of a faster one (stride = ticks/s // SERIES_HZ), so
+#: that a fast lockstep run's series stay near this rate: the app plots them at screen
+#: rate, and each one is a message to every client. The tick rate is measured over
+#: RATE_WINDOW_S.
+SERIES_HZ = 100.0
+RATE_WINDOW_S = 2.0
 #: Shortest wall time between two evaluations of the checks; an evaluation that took
 #: ``d`` seconds waits at least ``CHECKS_BUDGET * d`` before the next, so the checks
 #: never take more than 1/CHECKS_BUDGET of the view's time.
@@ -113,35 +124,36 @@ class ViewStats:
         return dict(self.__dict__)
 
 
-class _DropOldest:
-    """A Zenoh callback target that keeps the newest samples and counts the others.
+class _Rings:
+    """The view's subscriptions, each read from a ring buffer kept by Zenoh.
 
-    The callback only appends under a lock held for a few instructions and sets an event:
-    no Zenoh call, no decoding, and it never waits for the main thread.
+    A ring holds the newest :data:`BUFFER_SAMPLES` samples and drops the oldest when full,
+    in Zenoh's own thread, without calling into Python: the view's receive path takes no
+    GIL per sample and never blocks the session, however far behind the view falls. The
+    main thread drains the rings with ``try_recv``. Drops show as gaps in each key's
+    ``seq`` (:meth:`_View.decode` counts them).
     """
 
-    def __init__(self, wake: threading.Event, capacity: int = BUFFER_SAMPLES) -> None:
-        self.items: deque[tuple[str, Any]] = deque()
-        self.capacity = capacity
-        self.wake = wake
-        self.dropped = 0
-        self.lock = threading.Lock()
+    def __init__(self, session: zenoh.Session) -> None:
+        self.session = session
+        self.subs: list[tuple[str, Any]] = []
 
-    def sink(self, tag: str) -> Callable[[Any], None]:
-        def callback(sample: Any) -> None:
-            with self.lock:
-                if len(self.items) >= self.capacity:
-                    self.items.popleft()
-                    self.dropped += 1
-                self.items.append((tag, sample))
-            self.wake.set()
+    def add(self, key: str, tag: str) -> Any:
+        sub = self.session.declare_subscriber(key, zenoh.handlers.RingChannel(BUFFER_SAMPLES))
+        self.subs.append((tag, sub))
+        return sub
 
-        return callback
-
-    def drain(self) -> deque[tuple[str, Any]]:
-        with self.lock:
-            out, self.items = self.items, deque()
+    def drain(self) -> list[tuple[str, Any]]:
+        out = []
+        for tag, sub in self.subs:
+            while (sample := sub.try_recv()) is not None:
+                out.append((tag, sample))
         return out
+
+    def close(self) -> None:
+        for _, sub in self.subs:
+            sub.undeclare()
+        self.subs = []
 
 
 class _Watched:
@@ -187,7 +199,6 @@ def serve_view(
     keys = RunKeys(opts.run)
     _Stop.requested = False
     wake = threading.Event()
-    buf = _DropOldest(wake)
     alive: deque[tuple[str, bool]] = deque()
 
     def on_alive(sample: Any) -> None:
@@ -225,18 +236,18 @@ def serve_view(
                 # world's start-up clock does not run while a person opens the app.
                 await_client()
         with zenoh.open(conf) as session:
-            subs = [
-                session.declare_subscriber(f"{keys.root}/state/*", buf.sink("state")),
-                # The checks need each applied command's feedback part (u_fb).
-                session.declare_subscriber(keys.cmd_all, buf.sink("cmd")),
-                session.declare_subscriber(keys.events, buf.sink("event")),
-                session.declare_subscriber(f"{keys.root}/agent/*/events", buf.sink("event")),
-                session.declare_subscriber(keys.faults, buf.sink("fault")),
-                session.declare_subscriber(keys.gains_all, buf.sink("gains")),
-                session.liveliness().declare_subscriber(
-                    f"{keys.root}/alive/**", on_alive, history=True
-                ),
-            ]
+            buf = _Rings(session)
+            for key, tag in (
+                (keys.events, "event"),
+                (f"{keys.root}/agent/*/events", "event"),
+                (keys.faults, "fault"),
+                (keys.gains_all, "gains"),
+            ):
+                buf.add(key, tag)
+            # Rare, and it ends the view: a callback that only appends and wakes the loop.
+            alive_sub = session.liveliness().declare_subscriber(
+                f"{keys.root}/alive/**", on_alive, history=True
+            )
             try:
                 if view is None:
                     _, scenario = fetch_scenario(session, opts.run, opts.fetch_timeout_s)
@@ -247,14 +258,17 @@ def serve_view(
                 # go out.
                 for sig in (signal.SIGINT, signal.SIGTERM):
                     previous[sig] = signal.signal(sig, _Stop.handler)
+                # A client already watching the checks (--wait-client) gets the commands
+                # from before tick 0.
+                view.watch(buf)
                 status("ready")
                 view.loop(buf, alive, wake)
                 # What arrived since the last pass (the run's last ticks, its stop event),
                 # and what is still on its way from a replay that has just stopped.
-                view.drain_tail(buf, alive, wake)
+                view.drain_tail(buf, alive)
             finally:
-                for sub in subs:
-                    sub.undeclare()
+                alive_sub.undeclare()
+                buf.close()
             view.finish()
             status("finished")
             return view.stats
@@ -297,47 +311,103 @@ class _View:
         self.next_paths = 0.0
         self.next_checks = 0.0
         self.scene_k = -1
+        self.cmd_sub: Any = None
+        self.state_sub: Any = None
+        # Per-robot series carry every stride-th tick (1 below 2·SERIES_HZ ticks/s).
+        self.stride = 1
+        self.paced_at: float | None = None
+        self.paced_k = -1
+        self.last_seq: dict[str, int] = {}  # per key, to count what a full ring dropped
 
     def log_time(self, k: int) -> int:
         if self.epoch_ns is None:
             self.epoch_ns = time.time_ns() - k * self.dt_ns
         return self.epoch_ns + k * self.dt_ns
 
-    def loop(self, buf: _DropOldest, alive: deque[tuple[str, bool]], wake: threading.Event) -> None:
+    def needs_every_state(self) -> bool:
+        """A client subscribes to a channel that needs every tick (pose, error, command,
+        checks); otherwise the scene needs only the newest states."""
+        ch = self.ch
+        if ch.checks.has_sinks():
+            return True
+        return any(c.has_sinks() for cs in (ch.pose, ch.errors, ch.command) for c in cs.values())
+
+    def loop(self, buf: _Rings, alive: deque[tuple[str, bool]], wake: threading.Event) -> None:
         while not _Stop.requested and not self.world_gone:
-            wake.wait(POLL_S)
+            # Wake at the scene's rate (or at once for a liveliness change), not the bus's.
+            wake.wait(max(0.0, min(POLL_S, self.next_scene - time.monotonic())))
             wake.clear()
-            self.take_all(buf, alive)
+            self.watch(buf)
+            self.pace(now=time.monotonic())
+            self.take_all(buf, alive, every=self.needs_every_state())
             now = time.monotonic()
-            if now >= self.next_scene and self.stats.last_k > self.scene_k:
+            if (
+                now >= self.next_scene
+                and self.stats.last_k > self.scene_k
+                and self.ch.scene.has_sinks()  # nobody watching: build no scene
+            ):
                 self.scene(paths=now >= self.next_paths)
-                self.next_scene = now + 1.0 / SCENE_HZ
                 if now >= self.next_paths:
                     self.next_paths = now + 1.0 / PATH_HZ
+            if now >= self.next_scene:
+                self.next_scene = now + 1.0 / SCENE_HZ
             if now >= self.next_checks and self.ch.checks.has_sinks():
                 self.checks(final=False)
 
-    def take_all(self, buf: _DropOldest, alive: deque[tuple[str, bool]]) -> int:
-        """Handle every buffered sample and liveliness change; return how many."""
+    def watch(self, buf: _Rings) -> None:
+        """Subscribe to the states once a client subscribes to any channel, and to the
+        commands once one watches the checks.
+
+        Unwatched, the view takes no per-tick traffic at all: the world routes nothing to
+        it. The checks need each command's feedback part (u_fb); commands are the express
+        control traffic the world routes on its critical path, so the view asks for them
+        only then (docs/view.md, "Cost").
+        """
+        if self.state_sub is None and self.ch.watched():
+            self.state_sub = buf.add(f"{self.keys.root}/state/*", "state")
+        if self.cmd_sub is None and self.ch.checks.has_sinks():
+            self.cmd_sub = buf.add(self.keys.cmd_all, "cmd")
+
+    def pace(self, now: float) -> None:
+        """Update the tick rate seen, and the stride of the per-robot series from it."""
+        if self.paced_at is not None and now > self.paced_at + RATE_WINDOW_S:
+            rate = (self.stats.last_k - self.paced_k) / (now - self.paced_at)
+            self.stride = max(1, int(rate // SERIES_HZ))
+            self.paced_at, self.paced_k = now, self.stats.last_k
+        elif self.paced_at is None and self.stats.last_k >= 0:
+            self.paced_at, self.paced_k = now, self.stats.last_k
+
+    def take_all(self, buf: _Rings, alive: deque[tuple[str, bool]], *, every: bool = True) -> int:
+        """Handle the buffered samples and liveliness changes; return how many.
+
+        With ``every`` false only the newest states are decoded: those of the newest tick
+        every robot has in the batch, else each robot's last one.
+        """
         items = buf.drain()
-        for tag, sample in items:
-            self.take(tag, sample)
-        self.stats.dropped = buf.dropped
+        if every:
+            for tag, sample in items:
+                self.take(tag, sample)
+        else:
+            states = [item for item in items if item[0] == "state"]
+            for tag, sample in items:
+                if tag != "state":
+                    self.take(tag, sample)
+            self.take_newest(states[-2 * len(self.platoon.robots) :])
+            # Skipped on purpose, not lost: the next gap counts from the newest.
+            self.last_seq.clear()
         n = len(items) + len(alive)
         while alive:
             self.liveliness(*alive.popleft())
         return n
 
-    def drain_tail(
-        self, buf: _DropOldest, alive: deque[tuple[str, bool]], wake: threading.Event
-    ) -> None:
+    def drain_tail(self, buf: _Rings, alive: deque[tuple[str, bool]]) -> None:
         """Take samples until none came for :data:`QUIET_S` (at most :data:`TAIL_S`)."""
         end = time.monotonic() + TAIL_S
-        self.take_all(buf, alive)
+        every = self.needs_every_state()
+        self.take_all(buf, alive, every=every)
         while time.monotonic() < end:
-            wake.wait(QUIET_S)
-            wake.clear()
-            if not self.take_all(buf, alive):
+            time.sleep(QUIET_S)  # a ring has no wake-up: look again after the quiet time
+            if not self.take_all(buf, alive, every=every):
                 return
 
     def scene(self, *, paths: bool) -> None:
@@ -349,37 +419,64 @@ class _View:
         self.stats.scenes += 1
         self.scene_k = k
 
-    def take(self, tag: str, sample: Any) -> None:
+    def decode(self, tag: str, sample: Any) -> tuple[str | None, Any] | None:
+        """``(robot of the key, message)``, or None (counted) for what does not decode."""
         key = str(sample.key_expr)
         where = route(key, self.run)
         if where is None:
-            return
-        cls = _TYPES[tag]
+            return None
         try:
-            msg = decode(cls, sample.payload.to_bytes(), run=self.run, robot=where.robot)
+            msg = decode(_TYPES[tag], sample.payload.to_bytes(), run=self.run, robot=where.robot)
         except ProtocolError as exc:
             self.stats.undecodable += 1
             log.debug("undecodable %s: %s", key, exc)
+            return None
+        prev = self.last_seq.get(key)
+        if prev is not None and msg.seq > prev + 1:
+            self.stats.dropped += msg.seq - prev - 1  # pushed out of a full ring
+        self.last_seq[key] = msg.seq
+        return where.robot, msg
+
+    def take_newest(self, samples: list[tuple[str, Any]]) -> None:
+        got = [d for d in (self.decode(tag, s) for tag, s in samples) if d is not None]
+        states = [m for _, m in got if isinstance(m, StateMsg) and m.robot in self.platoon.robots]
+        ticks = {m.k for m in states}
+        n = len(self.platoon.robots)
+        whole = [k for k in ticks if sum(1 for m in states if m.k == k) >= n]
+        if whole:
+            states = [m for m in states if m.k == max(whole)]
+        for msg in states:
+            self.state(msg, keep=False)
+
+    def take(self, tag: str, sample: Any) -> None:
+        got = self.decode(tag, sample)
+        if got is None:
             return
+        robot, msg = got
         if isinstance(msg, StateMsg):
-            if msg.robot not in self.platoon.robots:
-                return
-            self.stats.states += 1
-            self.stats.last_k = max(self.stats.last_k, msg.k)
-            t = self.log_time(msg.k)
-            self.ch.robot(msg, t)
-            for r in self.platoon.update(msg):
-                self.ch.error(r, t)
-            self.msgs.add(msg, where.robot)
-        elif isinstance(msg, EventMsg):
-            source = "world" if where.robot is None else f"agent {where.robot}"
+            if msg.robot in self.platoon.robots:
+                self.state(msg, keep=True)
+            return
+        if isinstance(msg, EventMsg):
+            source = "world" if robot is None else f"agent {robot}"
             self.ch.event(msg, self.log_time(msg.k), source)
-            self.msgs.add(msg, where.robot)
         elif isinstance(msg, FaultMsg):
             self.ch.fault(msg, self.log_time(msg.k))
-            self.msgs.add(msg, where.robot)
-        else:
-            self.msgs.add(msg, where.robot)
+        self.msgs.add(msg, robot)
+
+    def state(self, msg: StateMsg, *, keep: bool) -> None:
+        """Show one robot's state; ``keep`` it for the checks (every state is needed)."""
+        self.stats.states += 1
+        self.stats.last_k = max(self.stats.last_k, msg.k)
+        t = self.log_time(msg.k)
+        series = msg.k % self.stride == 0
+        if series:
+            self.ch.robot(msg, t)
+        for r in self.platoon.update(msg):
+            if series:
+                self.ch.error(r, t)
+        if keep:
+            self.msgs.add(msg, msg.robot)
 
     def liveliness(self, key: str, up: bool) -> None:
         what = key.removeprefix(f"{self.keys.root}/alive/")
@@ -392,12 +489,18 @@ class _View:
                 self.world_gone = True
 
     def complete(self) -> bool:
-        """The view received the whole run: the world ended it, nothing was dropped, and
-        every robot's state of every tick arrived."""
+        """The view received the whole run: the world ended it, nothing was dropped, every
+        robot's state of every tick arrived, and so did its command of tick 0 (the view
+        asked for the commands in time)."""
         if not self.world_gone or self.stats.dropped:
             return False
         want = set(range(self.scenario.ticks + 1))
-        return all({s.k for s in self.msgs.states.get(r, [])} >= want for r in self.platoon.robots)
+        states = all(
+            {s.k for s in self.msgs.states.get(r, [])} >= want for r in self.platoon.robots
+        )
+        # Each robot's first command answers tick 0: a later subscription would miss it.
+        cmds = all(any(c.k == 0 for c in self.msgs.cmds.get(r, [])) for r in self.platoon.robots)
+        return states and cmds
 
     def checks(self, *, final: bool) -> None:
         from platoon.tools.log.check import summarise_messages
