@@ -36,12 +36,13 @@ def test_quick_bench_measures_every_figure(tmp_path: Path) -> None:
     assert set(figs) == {"echo", "lockstep", "lmi", "realtime", "inprocess", "recorder", "view"}
     for n in map(str, QUICK.ns):
         assert figs["echo"][n]["ticks_per_s"]["median"] > 0
+        assert figs["echo"][n]["lean_ticks_per_s"]["median"] > 0
         row = figs["lockstep"][n]
         for key in ("ticks_per_s_rec", "ticks_per_s_norec", "startup_s_rec"):
             assert row[key]["median"] > 0, key
         assert row["round_trip_p99_us_rec"]["median"] >= row["round_trip_p50_us_rec"]["median"]
         assert row["recorded_gaps"]["max"] == 0
-        assert r["derived"][n]["ratio_to_floor"] > 0
+        assert r["derived"][n]["ratio_to_floor"] > 0 and r["derived"][n]["ratio_to_our_echo"] > 0
     assert set(figs["lmi"]) == {"decay", "input-bound", "noise", "verify-gain"}
     for row in figs["lmi"].values():
         assert row["cold_s"]["median"] > 0 and row["warm_s"]["median"] > 0

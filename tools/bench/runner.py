@@ -3,9 +3,10 @@
 Every figure is measured in the same invocation, side by side, as the median of several
 repetitions with their spread (min–max):
 
-- **echo floor**: lockstep ticks/s of the echo platoon (:mod:`platoon.tools.bench.echo`), N agent
-  processes over the same sessions, QoS, inbox and encodings, with no physics, control,
-  channel model or recording;
+- **echo floors**: lockstep ticks/s of the echo platoons (:mod:`platoon.tools.bench.echo`),
+  N agent processes with no physics, control, channel model or recording: the *lean*
+  floor (raw msgpack, FIFO channels read with ``recv()``), which every ratio is taken
+  against, and the echo with our inbox and validating encodings, kept as a second column;
 - **lockstep**: ticks/s of a real ``platoon run`` of a chain of N robots (a leader and
   N-1 followers), recording on, and again with ``--no-record``; the world's per-tick round
   trip (``world.json`` ``lockstep``), and start-up to tick 0 (the summary's);
@@ -131,11 +132,20 @@ def _echo(plan: Plan, tmp: Path, note: Callable[[str], None]) -> dict[str, Any]:
 
     out = {}
     for n in plan.ns:
-        note(f"echo floor, N = {n}")
-        runs = [echo_floor(n, plan.ticks) for _ in range(plan.reps)]
+        runs: dict[bool, list[Any]] = {True: [], False: []}
+        for _ in range(plan.reps):
+            for lean in (True, False):  # interleaved: a drift of the load hits both
+                note(f"echo floor, N = {n}, {'lean' if lean else 'our encoding'}")
+                runs[lean].append(echo_floor(n, plan.ticks, lean=lean))
         out[str(n)] = {
-            "ticks_per_s": _stat([r.ticks_per_s for r in runs]),
-            "round_trip_p50_us": _stat([float(statistics.median(r.tick_ns)) / 1e3 for r in runs]),
+            "lean_ticks_per_s": _stat([r.ticks_per_s for r in runs[True]]),
+            "lean_round_trip_p50_us": _stat(
+                [float(statistics.median(r.tick_ns)) / 1e3 for r in runs[True]]
+            ),
+            "ticks_per_s": _stat([r.ticks_per_s for r in runs[False]]),
+            "round_trip_p50_us": _stat(
+                [float(statistics.median(r.tick_ns)) / 1e3 for r in runs[False]]
+            ),
         }
     return out
 
@@ -294,7 +304,9 @@ def derived(figs: dict[str, Any]) -> dict[str, Any]:
             "us_per_robot_tick": 1e6 / (rec * int(n)),
         }
         if n in echo:
-            d["ratio_to_floor"] = rec / echo[n]["ticks_per_s"]["median"]
+            # Against the lean floor; and against the echo with our encoding, as before.
+            d["ratio_to_floor"] = rec / echo[n]["lean_ticks_per_s"]["median"]
+            d["ratio_to_our_echo"] = rec / echo[n]["ticks_per_s"]["median"]
         out[n] = d
     for n, row in figs.get("view", {}).items():
         off = row["ticks_per_s_off"]["median"]
@@ -332,10 +344,12 @@ def render(result: dict[str, Any]) -> None:
         t = Table(title="Lockstep (ticks/s), chain of N robots")
         for col in (
             "N",
-            "echo floor",
+            "lean floor",
+            "our echo",
             "rec",
             "no rec",
             "ratio",
+            "ratio (our echo)",
             "rec cost",
             "µs/robot·tick",
             "round trip p50/p99 µs",
@@ -349,10 +363,12 @@ def render(result: dict[str, Any]) -> None:
             d = der.get(n, {})
             t.add_row(
                 n,
+                _fmt(e["lean_ticks_per_s"]) if e else "—",
                 _fmt(e["ticks_per_s"]) if e else "—",
                 _fmt(lk["ticks_per_s_rec"]) if lk else "—",
                 _fmt(lk["ticks_per_s_norec"]) if lk else "—",
                 f"{d['ratio_to_floor']:.2f}" if "ratio_to_floor" in d else "—",
+                f"{d['ratio_to_our_echo']:.2f}" if "ratio_to_our_echo" in d else "—",
                 f"{100 * d['recording_overhead']:.0f} %" if lk else "—",
                 f"{d['us_per_robot_tick']:.0f}" if lk else "—",
                 f"{lk['round_trip_p50_us_rec']['median']:.0f} / "
