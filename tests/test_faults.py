@@ -31,7 +31,7 @@ from platoon.protocol.faults import (
 from platoon.protocol.messages import Command, Measurement
 from platoon.protocol.scenario import load_scenario, parse_fault, parse_scenario
 from platoon.protocol.trajectory import FALLBACK_BRAKE, FALLBACK_HOLD, FALLBACK_NONE
-from platoon.protocol.wire import FaultCtlMsg, encode
+from platoon.tools.bus.live_faults import request_payload
 from platoon.tools.inprocess import run_in_process
 from platoon.world.actuator import Actuator, PolicyAbort
 from platoon.world.channel import Channel, FaultEvent
@@ -617,17 +617,8 @@ def test_scheduled_faults_are_named_by_index_or_their_name() -> None:
 
 def _ctl(ch: Channel, k: int, op: str, **fields: Any) -> Outcome:
     """A live-fault request as the world gets it: encoded, decoded, applied at tick ``k``."""
-    msg = FaultCtlMsg(
-        run="r",
-        seq=0,
-        k=0,
-        op=op,
-        spec=fields.get("spec"),
-        robot=fields.get("robot"),
-        link=fields.get("link"),
-        name=fields.get("name"),
-    )
-    return apply_request(encode(msg), run="r", k=k, dt=DT, robots=set(ROBOTS), channel=ch)
+    payload = request_payload("r", op, **fields)
+    return apply_request(payload, run="r", k=k, dt=DT, robots=set(ROBOTS), channel=ch)
 
 
 def test_named_live_faults_are_listed_and_removed_one_by_one() -> None:

@@ -19,6 +19,7 @@ __all__ = [
     "FaultRequestError",
     "list_faults",
     "request_fault",
+    "request_payload",
 ]
 
 #: Wall seconds to wait for the world's reply.
@@ -44,6 +45,24 @@ class FaultRequestError(PlatoonError, RuntimeError):
     """The world refused a live fault; the message is its reason."""
 
 
+def request_payload(run: str, op: str, **fields: Any) -> bytes:
+    """The encoded ``fault_ctl`` request of ``op`` (``spec``, ``robot``, ``link``, ``name``)."""
+    from platoon.protocol.wire import FaultCtlMsg, encode
+
+    return encode(
+        FaultCtlMsg(
+            run=run,
+            seq=0,
+            k=0,
+            op=op,
+            spec=fields.get("spec"),
+            robot=fields.get("robot"),
+            link=fields.get("link"),
+            name=fields.get("name"),
+        )
+    )
+
+
 def _ask(conf: Any, run: str, op: str, **fields: Any) -> list[Any]:
     """Send one ``fault_ctl`` request; the world's replies in the order it sent them.
 
@@ -57,25 +76,16 @@ def _ask(conf: Any, run: str, op: str, **fields: Any) -> list[Any]:
     import zenoh
 
     from platoon.protocol.discovery import NoWorld
-    from platoon.protocol.wire import FaultCtlMsg, ProtocolError, decode_event, encode
+    from platoon.protocol.wire import ProtocolError, decode_event
 
     keys = RunKeys(run)
-    msg = FaultCtlMsg(
-        run=run,
-        seq=0,
-        k=0,
-        op=op,
-        spec=fields.get("spec"),
-        robot=fields.get("robot"),
-        link=fields.get("link"),
-        name=fields.get("name"),
-    )
+    payload = request_payload(run, op, **fields)
     with zenoh.open(conf) as session:
         # A list has several replies on the one key: consolidation would keep only one.
         replies = list(
             session.get(
                 keys.control_fault,
-                payload=encode(msg),
+                payload=payload,
                 timeout=REPLY_TIMEOUT_S,
                 consolidation=zenoh.ConsolidationMode.NONE,
             )
