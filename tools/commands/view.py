@@ -109,11 +109,11 @@ def command(
         check_run_id(run_id)
         scenario = None
         if scenario_file is not None and log_file is not None:
-            raise click.UsageError("view: give SCENARIO or --log, not both")
+            raise click.UsageError("give SCENARIO or --log, not both")
         if scenario_file is not None:
             scenario = scenario_with_overrides(scenario_file, seed, noise_free)
         elif seed is not None or noise_free:
-            raise click.UsageError("view: --seed and --noise-free apply to a SCENARIO file")
+            raise click.UsageError("--seed and --noise-free apply to a SCENARIO file")
         if log_file is not None:
             from platoon.tools.log.reader import open_log
             from platoon.tools.log.session import load_run
