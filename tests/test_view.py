@@ -14,6 +14,7 @@ import math
 import socket
 from pathlib import Path
 
+import foxglove
 import numpy as np
 import pytest
 from foxglove_client import FoxgloveClient
@@ -21,7 +22,7 @@ from helpers import Child, platoon_argv, run_cli, scenario, short_scenario
 
 from platoon.protocol.trajectory import Trajectory
 from platoon.protocol.wire import StateMsg
-from platoon.tools.view.channels import topics
+from platoon.tools.view.channels import ViewChannels
 from platoon.tools.view.scene import Platoon
 
 SCENARIO = "paper-5.2-formation-case2-printed"
@@ -67,7 +68,18 @@ def test_a_foxglove_client_sees_the_run_the_world_ran(tmp_path: Path) -> None:
         got = []
         with FoxgloveClient(url) as client:
             # The view advertises every channel the docs name, with its schema.
-            want = topics(scenario(SCENARIO))
+            want = ViewChannels(foxglove.Context(), scenario(SCENARIO)).topics()
+            named = {
+                "/platoon/scene": "foxglove.SceneUpdate",
+                "/platoon/checks": "platoon.Checks",
+                "/platoon/events": "foxglove.Log",
+                "/platoon/faults": "foxglove.Log",
+            }
+            for r in ROBOTS:
+                named[f"/platoon/{r}/pose"] = "foxglove.PoseInFrame"
+                named[f"/platoon/{r}/error"] = "platoon.Error"
+                named[f"/platoon/{r}/command"] = "platoon.Command"
+            assert want == named
             client.wait_channels(list(want), 30)
             assert {t: c["schemaName"] for t, c in client.channels.items()} == want
             client.subscribe(names)

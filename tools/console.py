@@ -8,7 +8,7 @@ from typing import Any
 
 from rich.console import Console
 
-__all__ = ["json_safe", "wide_console"]
+__all__ = ["fmt_value", "json_safe", "wide_console"]
 
 #: Width of tables written to a pipe or file (a terminal uses its own width).
 PIPE_WIDTH = 140
@@ -28,3 +28,14 @@ def json_safe(x: Any) -> Any:
     if isinstance(x, (list, tuple)):
         return [json_safe(v) for v in x]
     return x
+
+
+def fmt_value(x: Any) -> str:
+    """A value for a table cell: 4 significant digits, ``—`` for none, yes/no for a bool."""
+    if x is None:
+        return "—"
+    if isinstance(x, bool):
+        return "yes" if x else "no"
+    if isinstance(x, float):
+        return "NaN" if math.isnan(x) else f"{x:.4g}"
+    return str(x)

@@ -19,7 +19,7 @@ from platoon.protocol.constants import DEFAULT_HOLD_S, DEFAULT_POLICY
 from platoon.protocol.progress import WorldProgress
 from platoon.protocol.scenario import Scenario, load_scenario
 from platoon.protocol.trajectory import Trajectory
-from platoon.tools.console import json_safe, wide_console
+from platoon.tools.console import fmt_value, json_safe, wide_console
 from platoon.tools.launch.launcher import LaunchOptions
 from platoon.tools.launch.launcher import launch as launch_run
 from platoon.tools.verdict.status import FAILED, NOT_EVALUATED, PASSED
@@ -95,16 +95,6 @@ def write_outputs(
     return written
 
 
-def _fmt(x: Any) -> str:
-    if x is None:
-        return "—"
-    if isinstance(x, bool):
-        return "yes" if x else "no"
-    if isinstance(x, float):
-        return f"{x:.4g}"
-    return str(x)
-
-
 _RESULT = {
     PASSED: "[green]pass[/]",
     FAILED: "[red]FAIL[/]",
@@ -138,11 +128,11 @@ def print_summary(summary: dict[str, Any], console: Console) -> None:
             r["role"],
             r["design"]["method"],
             f"{K[0][0]:.4g}, {K[0][2]:.4g}",
-            _fmt(r["final_position_error"]),
-            _fmt(r["steady_state_position_error"]),
-            _fmt(r["max_feedback_norm"]),
-            _fmt(r["eta"]),
-            _fmt(r["noise_bound"]),
+            fmt_value(r["final_position_error"]),
+            fmt_value(r["steady_state_position_error"]),
+            fmt_value(r["max_feedback_norm"]),
+            fmt_value(r["eta"]),
+            fmt_value(r["noise_bound"]),
             str(r["saturations"]["total"]),
         )
     console.print(robots)
@@ -157,8 +147,8 @@ def print_summary(summary: dict[str, Any], console: Console) -> None:
             c["name"],
             c["robot"],
             result,
-            _fmt(c["value"]),
-            _fmt(c["limit"]),
+            fmt_value(c["value"]),
+            fmt_value(c["limit"]),
             f"{c['coverage']:.0%}",
         )
     console.print(checks)
@@ -171,11 +161,11 @@ def print_summary(summary: dict[str, Any], console: Console) -> None:
             chain.add_row(
                 link["robot"],
                 link["follows"],
-                _fmt(link["peak_error"]),
-                _fmt(link["peak_ratio"]),
-                _fmt(link["steady_error"]),
-                _fmt(link["steady_ratio"]),
-                _fmt(string["slot_distance"][link["robot"]]["steady"]),
+                fmt_value(link["peak_error"]),
+                fmt_value(link["peak_ratio"]),
+                fmt_value(link["steady_error"]),
+                fmt_value(link["steady_ratio"]),
+                fmt_value(string["slot_distance"][link["robot"]]["steady"]),
             )
         console.print(chain)
     links = summary.get("faults", {}).get("links", {})
@@ -333,8 +323,8 @@ def verdict_lines(summary: dict[str, Any]) -> list[str]:
             lines.append(f"  failed: {name}: {c['note']}")
         else:
             lines.append(
-                f"  failed: {name}: first at t = {c['at']:.2f} s; worst {_fmt(c['value'])} "
-                f"against the limit {_fmt(c['limit'])}"
+                f"  failed: {name}: first at t = {c['at']:.2f} s; worst {fmt_value(c['value'])} "
+                f"against the limit {fmt_value(c['limit'])}"
             )
     lines += [f"  not verified: {why}" for why in summary["not_verified"]]
     return lines

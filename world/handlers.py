@@ -13,7 +13,6 @@ import zenoh
 
 from platoon.protocol.wire import (
     CmdMsg,
-    EventMsg,
     GainsMsg,
     ProtocolError,
     ScenarioMsg,
@@ -215,12 +214,5 @@ class BusHandlers:
         replies += [("fault", text) for text in outcome.faults]
         with query:
             for kind, detail in replies:
-                reply = EventMsg(
-                    run=self.opts.run,
-                    seq=self.bus.next_seq(self.keys.control_fault),
-                    k=k,
-                    kind=kind,
-                    robot=None,
-                    detail=detail,
-                )
-                query.reply(self.keys.control_fault, encode(reply))
+                key = self.keys.control_fault
+                query.reply(key, self.bus.event_payload(key, k, kind, None, detail))

@@ -163,6 +163,22 @@ class _WorldBus:
         self.seq[key] = n + 1
         return n
 
+    def event_payload(self, key: str, k: int, kind: str, robot: str | None, detail: str) -> bytes:
+        """An encoded event of tick ``k`` on ``key`` (the next ``seq`` of that key).
+
+        A refused message's key or reason may be long: the detail is cut to
+        ``MAX_DETAIL_CHARS`` so that the event stays decodable.
+        """
+        msg = EventMsg(
+            run=self.keys.run,
+            seq=self.next_seq(key),
+            k=k,
+            kind=kind,
+            robot=robot,
+            detail=detail[:MAX_DETAIL_CHARS],
+        )
+        return encode(msg)
+
     def close(self) -> None:
         for entity in (
             self.token,
@@ -232,17 +248,8 @@ class _WorldServer(BusHandlers, ProcessFaults, Clocks):
 
     def event(self, kind: str, robot: str | None, detail: str) -> None:
         k = self.world.k
-        # A refused message's key or reason may be long; the event must stay decodable.
         detail = detail[:MAX_DETAIL_CHARS]
-        msg = EventMsg(
-            run=self.opts.run,
-            seq=self.bus.next_seq(self.keys.events),
-            k=k,
-            kind=kind,
-            robot=robot,
-            detail=detail,
-        )
-        self.bus.event_pub.put(encode(msg))
+        self.bus.event_pub.put(self.bus.event_payload(self.keys.events, k, kind, robot, detail))
         self.stats.published[self.keys.events] += 1
         self.events.append({"k": k, "kind": kind, "robot": robot, "detail": detail})
         log.info("event %s robot=%s k=%d: %s", kind, robot, k, detail)

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import html
 import json
-import math
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
@@ -31,6 +30,7 @@ import numpy as np
 from platoon.protocol.errors import PlatoonError
 from platoon.protocol.faults import WHERE_AND_WHEN
 from platoon.protocol.trajectory import FALLBACK_BRAKE, FALLBACK_HOLD, Trajectory
+from platoon.tools.console import fmt_value
 from platoon.tools.exits import verdict_exit
 from platoon.tools.verdict.status import (
     FAILED,
@@ -171,13 +171,7 @@ def _e(x: object) -> str:
 
 def _num(x: Any) -> str:
     """A number for a table cell (escaped): 4 significant digits, ``—`` for none."""
-    if x is None:
-        return "—"
-    if isinstance(x, bool):
-        return "yes" if x else "no"
-    if isinstance(x, float):
-        return "NaN" if math.isnan(x) else _e(f"{x:.4g}")
-    return _e(x)
+    return _e(fmt_value(x))
 
 
 def _table(head: Sequence[str], rows: Iterable[Sequence[str]], cls: str = "") -> str:

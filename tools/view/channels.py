@@ -57,7 +57,7 @@ from platoon.tools.console import json_safe
 from platoon.tools.verdict.status import NOT_VERIFIED
 from platoon.tools.view.scene import Platoon, RobotView, reference_paths
 
-__all__ = ["FRAME", "ViewChannels", "topics"]
+__all__ = ["FRAME", "ViewChannels"]
 
 #: The one frame every pose and entity is given in.
 FRAME = "world"
@@ -154,19 +154,6 @@ def _schema(name: str) -> foxglove.Schema:
     )
 
 
-def topics(scenario: Scenario) -> dict[str, str]:
-    """Every topic the view serves for ``scenario``, and its schema name."""
-    out = {"/platoon/scene": "foxglove.SceneUpdate"}
-    for r in scenario.robots:
-        out[f"/platoon/{r.id}/pose"] = "foxglove.PoseInFrame"
-        out[f"/platoon/{r.id}/error"] = "platoon.Error"
-        out[f"/platoon/{r.id}/command"] = "platoon.Command"
-    out["/platoon/checks"] = "platoon.Checks"
-    out["/platoon/events"] = "foxglove.Log"
-    out["/platoon/faults"] = "foxglove.Log"
-    return out
-
-
 def _stamp(ns: int) -> Timestamp:
     return Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
 
@@ -227,11 +214,18 @@ class ViewChannels:
         self.events = LogChannel("/platoon/events", context=context)
         self.faults = LogChannel("/platoon/faults", context=context)
 
+    def all(self) -> list[Any]:
+        """Every channel of the view."""
+        per_robot = (*self.pose.values(), *self.errors.values(), *self.command.values())
+        return [self.scene, *per_robot, self.checks, self.events, self.faults]
+
+    def topics(self) -> dict[str, str]:
+        """Every topic the view serves, and its schema name (what it advertises)."""
+        return {c.topic(): c.schema_name() for c in self.all()}
+
     def watched(self) -> bool:
         """A client subscribes to at least one of the view's channels."""
-        singles = (self.scene, self.checks, self.events, self.faults)
-        per_robot = (*self.pose.values(), *self.errors.values(), *self.command.values())
-        return any(c.has_sinks() for c in (*singles, *per_robot))
+        return any(c.has_sinks() for c in self.all())
 
     # ------------------------------------------------------------------ per tick
 
@@ -442,4 +436,4 @@ class ViewChannels:
 
 
 #: Event kinds that report normal progress; every other kind is shown as a warning.
-_INFO_EVENTS = frozenset({"start", "stop", "agent_joined", "ok"})
+_INFO_EVENTS = frozenset({"start", "stop", "agent_joined", "agent_responsive", "live_fault"})

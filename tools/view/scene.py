@@ -112,10 +112,6 @@ class Platoon:
         r.target = (lead.x + float(d[0]), lead.y + float(d[1]))
         return True
 
-    def complete(self, k: int) -> bool:
-        """Every robot's newest state is of tick ``k``."""
-        return all(r.k == k for r in self.robots.values())
-
 
 def reference_paths(scenario: Scenario) -> dict[str, list[tuple[float, float]]]:
     """Each leader's reference over the whole run, :data:`REFERENCE_POINTS` samples."""
