@@ -27,7 +27,7 @@ import zenoh
 
 from platoon.agents.build import Controller, build_controller
 from platoon.protocol.bus import CMD_QOS, DATA_QOS, Inbox
-from platoon.protocol.constants import DEFAULT_DEADLINE_S
+from platoon.protocol.constants import DEFAULT_DEADLINE_S, DEFAULT_FETCH_TIMEOUT_S
 from platoon.protocol.discovery import NoWorld, fetch_scenario
 from platoon.protocol.errors import PlatoonError
 from platoon.protocol.heap import freeze_startup_heap
@@ -88,7 +88,7 @@ class AgentOptions:
 
     robot: str
     run: str | None = None
-    fetch_timeout_s: float = 30.0
+    fetch_timeout_s: float = DEFAULT_FETCH_TIMEOUT_S
     controller: str | None = None
 
 
@@ -344,7 +344,9 @@ def serve(
     scenario : Scenario or None
         The scenario; None fetches it from the world's queryable.
     status : callable
-        Called with status lines (``ready``) for a launcher to follow.
+        Called with status lines for a launcher to follow: ``startup session=S fetch=S
+        design=S`` (wall seconds to open the session, to fetch the scenario and to build
+        the controller with its LMI design), then ``ready``, and ``done: …`` at the end.
 
     Returns
     -------
@@ -362,7 +364,9 @@ def serve(
     if opts.run is not None:
         check_run_id(opts.run)
     with zenoh.open(conf) as session:
+        t_session = time.perf_counter()
         run, served = fetch_scenario(session, opts.run, opts.fetch_timeout_s)
+        t_fetch = time.perf_counter()
         if scenario is None:
             scenario = served
         elif scenario != served:
@@ -378,9 +382,15 @@ def serve(
                 f"robot {opts.robot!r} is not in scenario {scenario.name!r} (ids: {ids})"
             ) from None
         controller = build_controller(scenario, opts.robot, opts.controller)
-        agent = _Agent(session, run, scenario, controller, time.perf_counter() - t0)
+        t_design = time.perf_counter()
+        agent = _Agent(session, run, scenario, controller, t_design - t0)
         try:
             freeze_startup_heap()
+            # Where the start-up went (the launcher puts it in summary.json's "agents").
+            status(
+                f"startup session={t_session - t0:.4f} fetch={t_fetch - t_session:.4f} "
+                f"design={t_design - t_fetch:.4f}"
+            )
             status("ready")
             sent = agent.loop(opts.fetch_timeout_s)
             status(f"done: {sent} commands, {agent.rejected} rejected, {agent.stale} stale")

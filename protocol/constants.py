@@ -44,6 +44,7 @@ SCENARIO_SCHEMA_VERSION: Final[int] = 1
 #: Runtime defaults of the world process (``platoon world`` / ``platoon run``).
 DEFAULT_DEADLINE_S: Final[float] = 5.0  # lockstep: wall seconds to wait for a tick's commands
 DEFAULT_STARTUP_TIMEOUT_S: Final[float] = 60.0  # wall seconds to wait for every agent
+DEFAULT_FETCH_TIMEOUT_S: Final[float] = 30.0  # wall seconds an agent waits for its world
 DEFAULT_HOLD_S: Final[float] = 0.5  # sim seconds to hold a lost robot's last command
 DEFAULT_POLICY: Final[str] = "hold-brake"
 #: What a robot without a fresh command gets (``hold-brake`` holds, then brakes to a stop;

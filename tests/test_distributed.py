@@ -39,24 +39,30 @@ def _strip_timing(x: Any) -> Any:
 # Printed gains take the same path once the agent has its K: the README's main job (§5.2,
 # printed gains) runs in full, under attack, in tests/test_fuzz_world.py, and for 20 s in
 # secure mode in tests/test_security.py.
+# Agents forked from the template (the default) in all but one case, which starts each
+# agent from scratch (`--agent-start exec`, as by hand).
 LOCKSTEP_CASES = [
-    ("paper-4.1-single-designed", 10.0),
-    ("paper-5.1-formation-case1-designed", 10.0),
-    ("paper-5.2-formation-case2-designed", 10.0),
-    ("chain-10-lemniscate", 5.0),
+    ("paper-4.1-single-designed", 10.0, "fork"),
+    ("paper-5.1-formation-case1-designed", 10.0, "exec"),
+    ("paper-5.2-formation-case2-designed", 10.0, "fork"),
+    ("chain-10-lemniscate", 5.0, "fork"),
 ]
 
 
-@pytest.mark.parametrize(("name", "duration"), LOCKSTEP_CASES)
+@pytest.mark.parametrize(("name", "duration", "agent_start"), LOCKSTEP_CASES)
 def test_lockstep_is_bit_identical_to_in_process(
-    tmp_path: Path, name: str, duration: float
+    tmp_path: Path, name: str, duration: float, agent_start: str
 ) -> None:
     path = short_scenario(tmp_path, name, duration)
     out = tmp_path / "dist"
-    res = run_cli("run", "--allow-not-verified", str(path), "--out", str(out), "--no-plots", "-q")
+    res = run_cli(
+        "run", "--allow-not-verified", str(path), "--out", str(out), "--no-plots", "-q",
+        "--agent-start", agent_start,
+    )  # fmt: skip
     assert res.returncode == 0, res.stderr
     dist = json.loads((out / "summary.json").read_text())
     assert dist["mode"] == "distributed"
+    assert dist["agent_start"] == agent_start
     ref_result = run_in_process(load_scenario(path))
     ref = summarise_in_process(ref_result)
     got = Trajectory.load(out / "trajectory.npz")

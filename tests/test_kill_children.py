@@ -25,6 +25,9 @@ CASES = {
     "world": ("world", {4}),
     # The run completes, but the log has no statistics: 4.
     "recorder": ("record", {4}),
+    # Its agents die with it; the world holds, then brakes, their robots to the end of a
+    # run that completes: NOT VERIFIED (allowed here, 0) or, if a check failed, 1.
+    "template": ("agent-template", {0, 1}),
 }
 
 

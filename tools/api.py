@@ -14,11 +14,10 @@ import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import msgspec
 
-from platoon.agents.lmi import GainResult, design_from_spec
 from platoon.protocol.constants import (
     DEFAULT_DEADLINE_S,
     DEFAULT_HOLD_S,
@@ -29,11 +28,16 @@ from platoon.protocol.errors import ScenarioError
 from platoon.protocol.scenario import Scenario, load_scenario, parse_design, parse_scenario
 from platoon.protocol.trajectory import Trajectory
 from platoon.tools.console import json_safe
+from platoon.tools.launch import AGENT_STARTS, DEFAULT_AGENT_START
 from platoon.tools.launch.launcher import LaunchOptions
-from platoon.tools.log.reader import LogFile
-from platoon.tools.log.reader import open_log as _open_log
-from platoon.tools.log.session import RecordedRun, load_run
 from platoon.tools.runner import execute
+
+if TYPE_CHECKING:
+    # Imported when used: the LMI stack (cvxpy) and the log session's (the in-process
+    # loop's SciPy) would delay every `platoon run` by a second (docs/performance.md).
+    from platoon.agents.lmi import GainResult
+    from platoon.tools.log.reader import LogFile
+    from platoon.tools.log.session import RecordedRun
 
 __all__ = [
     "Check",
@@ -191,6 +195,7 @@ def run(
     view: tuple[str, int] | None = None,
     view_wait: bool = False,
     status: Callable[[str], None] | None = None,
+    agent_start: str = DEFAULT_AGENT_START,
 ) -> RunResult:
     """Run a scenario, as ``platoon run`` does (it calls this), and return its results.
 
@@ -237,6 +242,10 @@ def run(
         subscribed, bounded by ``startup_timeout_s`` (``--view-wait``).
     status : callable, optional
         Distributed: called with the launcher's status lines (the view's address).
+    agent_start : {"fork", "exec"}
+        Distributed: fork our agents from one template process that imported the
+        numerical stack once (the default, a faster start), or start each from scratch
+        as ``platoon agent`` (``--agent-start``, docs/performance.md).
 
     Returns
     -------
@@ -256,6 +265,10 @@ def run(
         raise ScenarioError("--agent-command starts a process, and --in-process starts none")
     if in_process and view is not None:
         raise ScenarioError("--view watches the bus, and --in-process has none")
+    if agent_start not in AGENT_STARTS:
+        raise ScenarioError(
+            f"agent_start must be one of {', '.join(AGENT_STARTS)}, not {agent_start!r}"
+        )
     out_dir = None if out is None else Path(out)
     source: Path | Scenario = scenario if isinstance(scenario, Scenario) else Path(scenario)
     launch = None
@@ -278,6 +291,7 @@ def run(
             view=view,
             view_wait=view_wait,
             status=status,
+            agent_start=agent_start,
         )
     outputs = execute(
         source,
@@ -341,6 +355,8 @@ def design(method: str, *, delta_e: float | None = None, **params: Any) -> GainR
     platoon.protocol.errors.DesignError
         The LMIs are infeasible or the solver failed.
     """
+    from platoon.agents.lmi import design_from_spec
+
     spec = parse_design({"method": method, **params})
     return design_from_spec(spec, delta_e=delta_e)
 
@@ -394,5 +410,8 @@ def open_log(path: PathLike) -> LogSession:
     platoon.tools.log.reader.LogError
         The file is missing, not MCAP, or not a platoon log.
     """
+    from platoon.tools.log.reader import open_log as _open_log
+    from platoon.tools.log.session import load_run
+
     log = _open_log(Path(path))
     return LogSession(file=log, recorded=load_run(log))

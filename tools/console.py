@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import logging
 import math
 import sys
 from typing import Any
 
 from rich.console import Console
 
-__all__ = ["fmt_value", "json_safe", "wide_console"]
+__all__ = ["fmt_value", "json_safe", "setup_logging", "wide_console"]
 
 #: Width of tables written to a pipe or file (a terminal uses its own width).
 PIPE_WIDTH = 140
@@ -39,3 +40,12 @@ def fmt_value(x: Any) -> str:
     if isinstance(x, float):
         return "NaN" if math.isnan(x) else f"{x:.4g}"
     return str(x)
+
+
+def setup_logging(verbose: bool) -> None:
+    """INFO to stderr with ``-v``, WARNING otherwise (every command, and a forked agent)."""
+    logging.basicConfig(
+        level=logging.INFO if verbose else logging.WARNING,
+        format="%(name)s: %(levelname)s: %(message)s",
+        stream=sys.stderr,
+    )

@@ -101,7 +101,7 @@ def _table() -> tuple[_Row, ...]:
     from platoon.agents.controller import ControllerStepError
     from platoon.agents.process import WorldLost
     from platoon.protocol.discovery import NoWorld
-    from platoon.tools.launch.launcher import LaunchError
+    from platoon.tools.launch import LaunchError
     from platoon.world.actuator import PolicyAbort
     from platoon.world.errors import StartupTimeout, WorldFailure
 

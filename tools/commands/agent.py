@@ -1,4 +1,4 @@
-"""``platoon agent --robot ID``: one robot's controller."""
+"""``platoon agent --robot ID``: one robot's controller (several robots: one process each)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,6 @@ from platoon.tools.commands.options import (
     connect_timeout_option,
     fetch_timeout_option,
     override_options,
-    scenario_with_overrides,
     secure_option,
     setup_logging,
     verbose_option,
@@ -23,7 +22,14 @@ __all__ = ["command"]
 
 @click.command("agent")
 @click.argument("scenario", type=click.Path(dir_okay=False, path_type=Path), required=False)
-@click.option("--robot", required=True, help="Id of the robot this agent controls.")
+@click.option(
+    "--robot",
+    "robots",
+    required=True,
+    multiple=True,
+    help="Id of the robot this agent controls. Repeated: one agent process per robot, "
+    "forked from this one once it has imported the numerical stack.",
+)
 @connect_option
 @connect_timeout_option
 @secure_option
@@ -40,7 +46,7 @@ __all__ = ["command"]
 @verbose_option
 def command(
     scenario: Path | None,
-    robot: str,
+    robots: tuple[str, ...],
     connect: tuple[str, ...],
     connect_timeout_s: float,
     secure: Path | None,
@@ -53,30 +59,42 @@ def command(
 ) -> None:
     """Control one robot: solve its gains, then answer every measurement with (a, omega).
 
-    Without SCENARIO the agent fetches the scenario from the world.
+    Without SCENARIO the agent fetches the scenario from the world. With --robot given
+    several times, each robot gets its own agent process (its own session and LMI solve),
+    forked from this one; this one waits for them all.
     """
-    from platoon.agents.process import AgentOptions, serve
-    from platoon.tools.bus.config import client_config
-    from platoon.tools.bus.endpoints import default_endpoint
-    from platoon.tools.bus.security import robot_identity
+    from platoon.tools.launch.agent import AgentCommand, agent_main
     from platoon.tools.launch.children import die_with_parent
 
     die_with_parent()
     setup_logging(verbose)
-    with exit_on_error(f"agent {robot}: "):
+    cmds = [
+        AgentCommand(
+            robot=robot,
+            scenario=None if scenario is None else str(scenario),
+            connect=connect,
+            connect_timeout_s=connect_timeout_s,
+            secure=None if secure is None else str(secure),
+            run=run_id,
+            controller=controller,
+            seed=seed,
+            noise_free=noise_free,
+            fetch_timeout_s=fetch_timeout_s,
+            verbose=verbose,
+        )
+        for robot in robots
+    ]
+    with exit_on_error(f"agent {robots[0]}: " if len(robots) == 1 else "agent: "):
+        if len(set(robots)) != len(robots):
+            raise click.BadParameter("a robot is given twice", param_hint="--robot")
         if controller is not None:  # fail before waiting for a world, not after
             from platoon.agents.controller import load_controller
 
             load_controller(controller, Path.cwd())
-        scen = None if scenario is None else scenario_with_overrides(scenario, seed, noise_free)
-        identity = None if secure is None else robot_identity(robot)
-        conf = client_config(
-            list(connect) or [default_endpoint(secure)],
-            timeout_s=connect_timeout_s,
-            secure=secure,
-            identity=identity,
-        )
-        opts = AgentOptions(
-            robot=robot, run=run_id, fetch_timeout_s=fetch_timeout_s, controller=controller
-        )
-        serve(conf, opts, scen, status=lambda word: click.echo(f"platoon-agent {robot}: {word}"))
+        scen = cmds[0].load_scenario()  # a bad file fails once, here
+    if len(cmds) == 1:
+        agent_main(cmds[0], scen)
+        return
+    from platoon.tools.launch.template import fork_each
+
+    fork_each({c.robot: (c.title(), lambda c=c: agent_main(c, scen)) for c in cmds})

@@ -7,8 +7,6 @@ result as one JSON object, ``-q`` prints only the final line, ``-v`` logs to std
 from __future__ import annotations
 
 import json
-import logging
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +15,7 @@ import click
 from platoon.protocol.constants import (
     CLOCKS,
     DEFAULT_DEADLINE_S,
+    DEFAULT_FETCH_TIMEOUT_S,
     DEFAULT_HOLD_S,
     DEFAULT_POLICY,
     DEFAULT_STARTUP_TIMEOUT_S,
@@ -28,7 +27,7 @@ from platoon.tools.bus.endpoints import (
     DEFAULT_ENDPOINT,
     DEFAULT_SECURE_ENDPOINT,
 )
-from platoon.tools.console import json_safe
+from platoon.tools.console import json_safe, setup_logging
 
 __all__ = [
     "connect_option",
@@ -133,7 +132,7 @@ fetch_timeout_option = click.option(
     "--fetch-timeout",
     "fetch_timeout_s",
     type=click.FloatRange(min=0.0, min_open=True),
-    default=30.0,
+    default=DEFAULT_FETCH_TIMEOUT_S,
     show_default=True,
     help="Wall seconds to wait for the world's scenario.",
 )
@@ -149,15 +148,6 @@ def emit(result: Any, line: str, *, as_json: bool) -> None:
         click.echo(json.dumps(json_safe(result), allow_nan=False))
     else:
         click.echo(line)
-
-
-def setup_logging(verbose: bool) -> None:
-    """INFO to stderr with ``-v``, WARNING otherwise."""
-    logging.basicConfig(
-        level=logging.INFO if verbose else logging.WARNING,
-        format="%(name)s: %(levelname)s: %(message)s",
-        stream=sys.stderr,
-    )
 
 
 def override_options(f: Any) -> Any:

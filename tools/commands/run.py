@@ -22,6 +22,7 @@ from platoon.tools.commands.options import (
     view_options,
 )
 from platoon.tools.exits import exit_on_error, verdict_exit
+from platoon.tools.launch import AGENT_STARTS, DEFAULT_AGENT_START
 
 __all__ = ["command"]
 
@@ -59,6 +60,14 @@ __all__ = ["command"]
     help="Distributed: start COMMAND instead of our agent for ROBOT (repeatable); "
     "{robot}, {run}, {connect} and {scenario} are substituted (docs/controllers.md).",
 )
+@click.option(
+    "--agent-start",
+    type=click.Choice(AGENT_STARTS),
+    default=DEFAULT_AGENT_START,
+    show_default=True,
+    help="Distributed: fork our agents from one process that imported the numerical "
+    'stack once, or start each from scratch (docs/performance.md, "Start-up").',
+)
 @view_options("the run")
 @click.option(
     "--view-wait",
@@ -86,6 +95,7 @@ def command(
     secure: Path | None,
     no_plots: bool,
     agent_commands: tuple[str, ...],
+    agent_start: str,
     view: bool,
     view_host: str,
     view_port: int,
@@ -127,6 +137,7 @@ def command(
             listen=listen,
             secure=secure,
             agent_commands=commands,
+            agent_start=agent_start,
             progress=not (quiet or as_json),
             view=view_address(view, view_host, view_port, view_wait=view_wait),
             view_wait=view_wait,

@@ -22,6 +22,7 @@ import shlex
 import shutil
 import signal
 import subprocess
+import sys
 import threading
 import time
 from collections import deque
@@ -40,23 +41,17 @@ from platoon.protocol.constants import (
     DEFAULT_POLICY,
     DEFAULT_STARTUP_TIMEOUT_S,
 )
-from platoon.protocol.errors import PlatoonError
 from platoon.protocol.faults import PROCESS_KINDS
 from platoon.protocol.progress import WorldProgress
 from platoon.protocol.scenario import Scenario
 from platoon.protocol.trajectory import Trajectory
 from platoon.tools.bus.config import free_loopback_endpoint
+from platoon.tools.launch import DEFAULT_AGENT_START, LaunchError
+from platoon.tools.launch.agent import AgentCommand
 from platoon.tools.launch.children import DIE_WITH_PARENT_ENV, STOP_GRACE_S, platoon_exe
+from platoon.tools.launch.template import TEMPLATE_EXITED, AgentTemplate, ForkedProcess
 
 __all__ = ["LaunchError", "LaunchOptions", "agent_command_argv", "launch"]
-
-
-class LaunchError(PlatoonError, RuntimeError):
-    """A child failed; ``status`` is the exit status ``platoon run`` should return."""
-
-    def __init__(self, message: str, status: int) -> None:
-        super().__init__(message)
-        self.status = status
 
 
 @dataclass(frozen=True)
@@ -87,6 +82,8 @@ class LaunchOptions:
     status: Callable[[str], None] | None = None
     #: Called with each of the world's progress lines (:class:`WorldProgress`).
     progress: Callable[[WorldProgress], None] | None = None
+    #: One of :data:`platoon.tools.launch.AGENT_STARTS`.
+    agent_start: str = DEFAULT_AGENT_START
 
 
 def agent_command_argv(
@@ -118,7 +115,7 @@ def agent_command_argv(
 class _Child:
     name: str
     argv: list[str]
-    proc: subprocess.Popen[str]
+    proc: subprocess.Popen[str] | ForkedProcess
     started: float
     log: IO[str]
     tail: deque[str] = field(default_factory=lambda: deque(maxlen=20))
@@ -126,6 +123,8 @@ class _Child:
     returncode: int | None = None
     group: bool = False  # in its own process group: signals go to the whole group
     eofs: int = 0  # pipes (stdout, stderr) read to their end
+    phases: dict[str, float] = field(default_factory=dict)  # an agent's start-up phases
+    agent: AgentCommand | None = None  # one of our agents: what it runs
 
     def send(self, sig: int) -> None:
         """Send ``sig`` to the child (to its whole process group if it has one)."""
@@ -138,6 +137,8 @@ class _Child:
             pass  # already gone
 
     def last_error(self) -> str:
+        if isinstance(self.proc, ForkedProcess) and self.proc.error is not None:
+            return f"{self.proc.error} (logs/template.log)"
         for line in reversed(self.tail):
             if "error:" in line:
                 return line.split("error:", 1)[1].strip()
@@ -149,6 +150,12 @@ class _Child:
                 return f"killed by signal {-rc}"
         return self.tail[-1] if self.tail else f"exited with status {rc}"
 
+
+#: An agent's start-up status line (agents/process.py): wall seconds of each phase.
+_AGENT_STARTUP = re.compile(
+    r": startup session=(?P<session_s>[0-9.]+) fetch=(?P<fetch_s>[0-9.]+) "
+    r"design=(?P<design_s>[0-9.]+)$"
+)
 
 #: An agent's last status line (agents/process.py): what it sent and what it refused.
 _AGENT_DONE = re.compile(
@@ -181,6 +188,7 @@ class _Launcher:
         # What each agent refused, from its last status line (summed over restarts).
         self.agent_counts: dict[str, dict[str, int]] = {}
         self.view_watched = False
+        self.template: AgentTemplate | None = None
 
     def _secure(self) -> list[str]:
         return [] if self.opts.secure is None else ["--secure", str(self.opts.secure)]
@@ -194,7 +202,12 @@ class _Launcher:
         return args
 
     def spawn(
-        self, name: str, argv: list[str], log_name: str | None = None, group: bool = False
+        self,
+        name: str,
+        argv: list[str],
+        log_name: str | None = None,
+        group: bool = False,
+        pass_fds: tuple[int, ...] = (),
     ) -> _Child:
         """Start a child; ``group``: in its own process group, signalled as a whole.
 
@@ -203,6 +216,7 @@ class _Launcher:
         """
         env = dict(os.environ, **{DIE_WITH_PARENT_ENV: str(os.getpid())})
         log = (self.logs / f"{log_name or name}.log").open("w")
+        started = time.perf_counter()
         proc = subprocess.Popen(
             argv,
             stdin=subprocess.PIPE if name == "world" and self.proc_faults else subprocess.DEVNULL,
@@ -212,14 +226,40 @@ class _Launcher:
             bufsize=1,
             env=env,
             start_new_session=group,
+            pass_fds=pass_fds,
         )
-        child = _Child(
-            name=name, argv=argv, proc=proc, started=time.perf_counter(), log=log, group=group
-        )
-        self.children[name] = child
+        return self._follow(_Child(name, argv, proc, started, log, group=group))
+
+    def _follow(self, child: _Child) -> _Child:
+        self.children[child.name] = child
+        proc = child.proc
         for stream, kind in ((proc.stdout, "out"), (proc.stderr, "err")):
             threading.Thread(target=self._pump, args=(child, stream, kind), daemon=True).start()
         return child
+
+    def start_agent(self, cmd: AgentCommand, log_name: str | None = None) -> _Child:
+        """Start one of our agents: forked from the template if there is one."""
+        name = f"agent-{cmd.robot}"
+        if self.template is None:
+            child = self.spawn(name, cmd.argv(), log_name)
+        else:
+            log = (self.logs / f"{log_name or name}.log").open("w")
+            started = time.perf_counter()
+            try:
+                proc = self.template.fork(cmd)
+            except Exception:
+                log.close()
+                raise
+            child = self._follow(_Child(name, cmd.argv(), proc, started, log))
+        child.agent = cmd
+        return child
+
+    def _start_template(self) -> None:
+        """Start the agent template: its imports overlap the world's start-up."""
+        self.template = AgentTemplate(
+            spawn=lambda argv, fd: self.spawn("template", argv, pass_fds=(fd,)).proc,
+            notify=lambda: self.events.put(("wake", None, "")),  # type: ignore[arg-type]
+        )
 
     def _pump(self, child: _Child, stream: IO[str], kind: str) -> None:
         for line in stream:
@@ -234,6 +274,8 @@ class _Launcher:
             return None
 
     def _note(self, kind: str, child: _Child, line: str) -> None:
+        if kind == "wake":  # the template answered: a waiting predicate may now hold
+            return
         if kind in ("out", "err"):
             child.log.write(line + "\n")
             child.log.flush()
@@ -244,6 +286,9 @@ class _Launcher:
                 self.world_running_at = time.perf_counter()
             if kind == "out" and child.name.startswith("agent-"):
                 self._agent_done(child.name.removeprefix("agent-"), line)
+                m = _AGENT_STARTUP.search(line)
+                if m is not None:
+                    child.phases = {k: float(v) for k, v in m.groupdict().items()}
             if child.name == "view" and kind == "out" and line.endswith(": watched"):
                 self.view_watched = True
             if child.name == "view" and kind == "out" and ": serving " in line:
@@ -284,7 +329,11 @@ class _Launcher:
             elif action == "restart":
                 n = self.restarts[robot] = self.restarts.get(robot, 0) + 1
                 self.replaced.append(child)
-                self.spawn(name, child.argv, log_name=f"{name}.restart{n}", group=child.group)
+                log_name = f"{name}.restart{n}"
+                if child.agent is not None:
+                    self.start_agent(child.agent, log_name=log_name)
+                else:
+                    self.spawn(name, child.argv, log_name=log_name, group=child.group)
             elif action == "freeze":
                 child.send(signal.SIGSTOP)
                 self.frozen.add(name)
@@ -324,11 +373,20 @@ class _Launcher:
         if world is not None and world.returncode is not None and world.returncode != 0:
             raise LaunchError(f"world failed: {world.last_error()}", world.returncode)
         if self.world_running_at is None:
-            for child in self.children.values():
-                if child.name != "world" and child.returncode not in (None, 0):
-                    raise LaunchError(
-                        f"{child.name} failed to start: {child.last_error()}", child.returncode
-                    )
+            template = self.children.get("template")
+            for child in sorted(self.children.values(), key=lambda c: c.name != "template"):
+                if child.name == "world" or child.returncode in (None, 0):
+                    continue
+                if (
+                    isinstance(child.proc, ForkedProcess)
+                    and child.proc.error == TEMPLATE_EXITED
+                    and template is not None
+                    and template.returncode is None
+                ):
+                    continue  # the template's own failure, reported once its exit is read
+                raise LaunchError(
+                    f"{child.name} failed to start: {child.last_error()}", child.returncode
+                )
 
     def start(self) -> None:
         self.logs.mkdir(parents=True, exist_ok=True)
@@ -367,6 +425,11 @@ class _Launcher:
             world_argv.append("--expect-recorder")
         if self.proc_faults:
             world_argv.append("--process-faults")
+        foreign = dict(o.agent_commands)
+        ours = any(r.id not in foreign for r in self.scenario.robots)
+        # The template needs Linux (pidfds, the parent-death signal); elsewhere, exec.
+        if o.agent_start == "fork" and ours and sys.platform.startswith("linux"):
+            self._start_template()
         self.spawn("world", world_argv)
         # The recorder and the agents start at once, not after the world listens: their
         # imports (an agent's cvxpy above all) overlap the world's start-up, and each keeps
@@ -394,26 +457,20 @@ class _Launcher:
             if "view" not in self.children:
                 self._spawn_view(wait, *o.view)
             self._view_ready()
-        foreign = dict(o.agent_commands)
         for robot in self.scenario.robots:
             if robot.id in foreign:
                 continue
-            self.spawn(
-                f"agent-{robot.id}",
-                [
-                    platoon_exe(),
-                    "agent",
-                    "--robot",
-                    robot.id,
-                    "--connect",
-                    self.endpoint,
-                    *wait,
-                    "--run",
-                    self.run_id,
-                    scen,
-                    *self._overrides(),
-                    *self._secure(),
-                ],
+            self.start_agent(
+                AgentCommand(
+                    robot=robot.id,
+                    scenario=scen,
+                    connect=(self.endpoint,),
+                    connect_timeout_s=o.startup_timeout_s,
+                    secure=None if o.secure is None else str(o.secure),
+                    run=self.run_id,
+                    seed=o.seed,
+                    noise_free=o.noise_free,
+                )
             )
         if foreign:
             # A foreign agent need not retry its connection as ours do: start it once the
@@ -459,7 +516,12 @@ class _Launcher:
         self._check_failures()
 
     def stop_all(self) -> None:
-        """Ask every child still running to stop; kill those that do not."""
+        """Ask every child still running to stop; kill those that do not.
+
+        The template exits once its agents have ended; waiting for it is waiting for them.
+        """
+        if self.template is not None:
+            self.template.close()
         for child in self.children.values():
             self._thaw(child)  # a stopped process would not see SIGTERM
         alive = [c for c in self.children.values() if c.proc.poll() is None]
@@ -588,9 +650,16 @@ def _summary(launcher: _Launcher) -> dict[str, Any]:
         child = launcher.children.get(f"agent-{rid}")
         ready = None if child is None or child.ready_at is None else child.ready_at - child.started
         startup[rid] = {"ready_s": ready, "solve_s": report["agents"][rid]["startup_s"]}
+        if child is not None:
+            startup[rid]["started_s"] = child.started - launcher.t0
+            proc = child.proc
+            if isinstance(proc, ForkedProcess) and proc.forked_at is not None:
+                startup[rid]["fork_s"] = proc.forked_at - child.started
+            startup[rid].update(child.phases)
     to_tick0 = (
         None if launcher.world_running_at is None else launcher.world_running_at - launcher.t0
     )
+    template = launcher.children.get("template")
     bus = dict(report["bus"])
     bus["events"] = len(report["events"])
     bus["agents"] = {rid: launcher.agent_counts.get(rid) for rid in designs}
@@ -615,6 +684,12 @@ def _summary(launcher: _Launcher) -> dict[str, Any]:
         "bus": bus,
         "agents": startup,
         "startup_to_tick0_s": to_tick0,
+        "agent_start": "exec" if template is None else "fork",
+        "template_ready_s": (
+            None
+            if template is None or template.ready_at is None
+            else template.ready_at - launcher.t0
+        ),
         "realtime": report["realtime"],
         "exit_codes": {c.name: c.returncode for c in launcher.children.values()},
     }
