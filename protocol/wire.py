@@ -24,9 +24,11 @@ reaches a controller or the integrator.
 from __future__ import annotations
 
 import math
+import operator
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Annotated, Any, ClassVar, Final, TypeVar
+from typing import Annotated, Any, ClassVar, Final, Literal, TypeVar
 
 import msgpack
 import msgspec
@@ -56,6 +58,7 @@ __all__ = [
     "ScenarioMsg",
     "StateMsg",
     "decode",
+    "decode_checked",
     "decode_cmd",
     "decode_event",
     "decode_fault",
@@ -441,12 +444,27 @@ def _body_fields(cls: type) -> tuple[FieldSpec, ...]:
 
 
 def encode(msg: Message | LivelinessRecord) -> bytes:
-    """The msgpack payload of ``msg``, its fields in wire order."""
+    """The msgpack payload of ``msg``, its fields in wire order.
+
+    The payload is built by msgspec from the message type's flat wire struct
+    (:data:`_COMPILED`); a message holding a value msgspec does not encode falls back to
+    msgpack-python, whose bytes are the same for every value both encode
+    (``tests/test_wire.py`` checks it).
+    """
     cls = type(msg)
     plan = _PLANS.get(cls)
     if plan is None:
         raise TypeError(f"not a message: {cls.__name__}")
     body = getattr(msg, plan.body_attr) if plan.body_attr else msg
+    compiled = _COMPILED[cls]
+    try:
+        return _ENCODER.encode(compiled.pack(msg, body))
+    except (TypeError, msgspec.EncodeError):
+        return _encode_dict(msg, plan, body)
+
+
+def _encode_dict(msg: Message | LivelinessRecord, plan: _Plan, body: Any) -> bytes:
+    """:func:`encode` by a map built field by field (the reference encoding)."""
     d: dict[str, Any] = {"schema": WIRE_SCHEMA, "type": plan.type, "run": msg.run}
     if plan.sequenced:
         d["seq"] = msg.seq  # type: ignore[union-attr]
@@ -672,11 +690,31 @@ M = TypeVar("M", bound=Message | LivelinessRecord)
 def decode(cls: type[M], payload: bytes, *, run: str, robot: str | None = None) -> M:
     """Decode and validate a payload of message type ``cls`` for ``run`` (and ``robot``).
 
+    A payload goes first through msgspec's compiled decoder of the type's flat wire
+    struct (:data:`_COMPILED`), which accepts only what the field-by-field checks accept;
+    one it refuses is decoded again by those checks (:func:`decode_checked`), which name
+    the first rule it breaks. Both give the same message for every payload they accept.
+
     Raises
     ------
     ProtocolError
         The first rule the payload breaks, in the order of the declaration.
     """
+    compiled = _COMPILED[cls]
+    if compiled.decoder is not None and len(payload) <= MAX_PAYLOAD_BYTES:
+        try:
+            wire = compiled.decoder.decode(payload)
+        except msgspec.DecodeError:  # ValidationError included
+            pass
+        else:
+            msg = compiled.unpack(wire, run, robot)
+            if msg is not None:
+                return msg  # type: ignore[no-any-return]
+    return decode_checked(cls, payload, run=run, robot=robot)
+
+
+def decode_checked(cls: type[M], payload: bytes, *, run: str, robot: str | None = None) -> M:
+    """:func:`decode` by the field-by-field checks alone, which name the rule broken."""
     plan = _PLANS[cls]
     d = _unpack(payload, plan.type, run)
     extra = set(d) - plan.required - plan.optional
@@ -700,6 +738,139 @@ def decode(cls: type[M], payload: bytes, *, run: str, robot: str | None = None) 
         if values[field] == value and values[needed] is None:
             raise ProtocolError(f"{field} {value!r} needs a {needed}")
     return msg
+
+
+# --------------------------------------------------------------------------- compiled
+
+
+#: The largest finite double: a ``number`` field's range, so that NaN and ±inf fail it.
+_FLOAT_MAX: Final[float] = sys.float_info.max
+_FINITE = Annotated[float, msgspec.Meta(ge=-_FLOAT_MAX, le=_FLOAT_MAX)]
+
+
+def _fast_type(f: FieldSpec) -> Any:
+    """The msgspec type accepting exactly the values :func:`_checker` accepts for ``f``,
+    or None when it has none (``matrix`` and ``json-map`` fields, a gap in a range)."""
+    w = f.wire
+    t: Any
+    if w.kind == "int":
+        if w.minimum not in (0, -1):
+            return None  # admitted: the minimum and [0, top], not one range
+        top = INT_MAX if w.maximum is None else w.maximum
+        t = Annotated[int, msgspec.Meta(ge=w.minimum, le=top)]
+        if w.choices:
+            t = Literal[tuple(c for c in w.choices if w.minimum <= c <= top)]  # type: ignore[valid-type]
+    elif w.kind == "number":
+        t = _FINITE
+    elif w.kind == "str":
+        limit = DEFAULT_STR_CHARS if w.limit is None else w.limit
+        t = Annotated[str, msgspec.Meta(max_length=limit)]
+        if w.choices:
+            t = Literal[tuple(c for c in w.choices if len(c) <= limit)]  # type: ignore[valid-type]
+    elif w.kind == "bool":
+        t = bool
+    elif w.kind == "vec":
+        t = tuple[(_FINITE,) * len(w.parts)]  # type: ignore[misc]
+    else:
+        return None
+    return t | None if f.nullable else t
+
+
+@dataclass(frozen=True)
+class _Compiled:
+    """A message type's flat wire structs: its fields in wire order, header first.
+
+    ``decoder`` (None if a field has no exact msgspec type) decodes into a struct whose
+    field types and ranges are the declaration's; the rules across fields and against
+    the key (run, robot, ``NEEDS``) are checked by :meth:`unpack`. ``packer`` is a struct
+    of the same fields, untyped, for encoding.
+    """
+
+    cls: type
+    plan: _Plan
+    decoder: msgspec.msgpack.Decoder[Any] | None
+    packer: type
+    key_robot: tuple[str, ...]
+    #: The body's wire values of a message (a tuple, in wire order; ``k`` first if
+    #: sequenced), and of a decoded wire struct.
+    values: Callable[[Any], tuple[Any, ...]]
+    #: The message from ``(run, seq, values)`` (seq ignored if not sequenced).
+    build: Callable[[str, int, tuple[Any, ...]], Any]
+
+    def pack(self, msg: Any, body: Any) -> Any:
+        if self.plan.sequenced:
+            return self.packer(WIRE_SCHEMA, self.plan.type, msg.run, msg.seq, *self.values(body))
+        return self.packer(WIRE_SCHEMA, self.plan.type, msg.run, *self.values(body))
+
+    def unpack(self, wire: Any, run: str, robot: str | None) -> Any:
+        """The message of a decoded wire struct, or None if it breaks a rule across
+        fields (then the checked decoder names it)."""
+        if wire.run != run:
+            return None
+        if robot is not None and any(getattr(wire, n) != robot for n in self.key_robot):
+            return None
+        for field, value, needed in self.plan.needs:
+            if getattr(wire, field) == value and getattr(wire, needed) is None:
+                return None
+        return self.build(run, wire.seq if self.plan.sequenced else 0, self.values(wire))
+
+
+def _compile(cls: type) -> _Compiled:
+    plan = _PLANS[cls]
+    header: list[tuple[str, Any]] = [
+        ("schema", Literal[WIRE_SCHEMA]),
+        ("type", Literal[plan.type]),  # type: ignore[valid-type]
+        ("run", str),
+    ]
+    if plan.sequenced:
+        counter = Annotated[int, msgspec.Meta(ge=0, le=INT_MAX)]
+        header += [("seq", counter), ("k", counter)]
+    specs = _body_fields(cls)
+    types = [_fast_type(f) for f in specs]
+    decoder = None
+    if all(t is not None for t in types):
+        fields: list[Any] = list(header)
+        for f, t in zip(specs, types, strict=True):
+            fields.append((f.name, t, f.default) if f.wire.optional else (f.name, t))
+        # Optional fields carry defaults, so they must come last in a struct: keyword-only.
+        wire = msgspec.defstruct(
+            f"{cls.__name__}Wire", fields, kw_only=True, forbid_unknown_fields=True
+        )
+        decoder = msgspec.msgpack.Decoder(wire)
+    names = [n for n, _ in header] + [f.name for f in specs]
+    packer = msgspec.defstruct(f"{cls.__name__}Pack", names)
+    key_robot = tuple(f.name for f in specs if f.wire.key_robot)
+    body_names = (("k",) if plan.sequenced else ()) + plan.names
+    values = operator.attrgetter(*body_names)
+    if len(body_names) == 1:  # attrgetter of one name returns the value, not a tuple
+        one = values
+        values = lambda obj: (one(obj),)  # noqa: E731
+    return _Compiled(cls, plan, decoder, packer, key_robot, values, _builder(cls, plan, body_names))
+
+
+def _builder(cls: type, plan: _Plan, body_names: tuple[str, ...]) -> Any:
+    """How :meth:`_Compiled.unpack` makes a message from its run, seq and wire values:
+    positionally where the struct's fields are in wire order, else by keyword."""
+    body: Any = plan.body
+    if plan.body_attr is not None:
+        if body.__struct_fields__ == body_names and cls.__struct_fields__[:2] == ("run", "seq"):
+            return lambda run, seq, v: cls(run, seq, body(*v))
+        attr = plan.body_attr
+        return lambda run, seq, v: cls(
+            run=run, seq=seq, **{attr: body(**dict(zip(body_names, v, strict=True)))}
+        )
+    head = ("run", "seq") if plan.sequenced else ("run",)
+    if cls.__struct_fields__ == head + body_names:
+        if plan.sequenced:
+            return lambda run, seq, v: cls(run, seq, *v)
+        return lambda run, seq, v: cls(run, *v)
+    if plan.sequenced:
+        return lambda run, seq, v: cls(run=run, seq=seq, **dict(zip(body_names, v, strict=True)))
+    return lambda run, seq, v: cls(run=run, **dict(zip(body_names, v, strict=True)))
+
+
+_COMPILED: Final[dict[type, _Compiled]] = {cls: _compile(cls) for cls in RECORD_TYPES.values()}
+_ENCODER: Final = msgspec.msgpack.Encoder()
 
 
 def _decoder(cls: type[M]) -> Callable[..., M]:

@@ -987,3 +987,93 @@ def test_run_id_property() -> None:
             check_run_id(broken)
         with pytest.raises(KeyLayoutError):
             check_run_id(run + "x" * (65 - len(run)))
+
+
+# ------------------------------------------------------------ the compiled fast path
+
+
+def _outcome(decoder: Callable[..., Any], cls: type, payload: bytes, robot: str | None) -> str:
+    """What a decoder made of a payload, in a form that tells 3 from 3.0 and -0.0 from 0.0."""
+    try:
+        return "ok " + repr(decoder(cls, payload, run=RUN, robot=robot))
+    except ProtocolError as exc:
+        return f"refused: {exc}"
+
+
+def _variants(kind: str, rng: random.Random) -> Iterator[bytes]:
+    """Payloads near a valid one: valid ones with other values, and broken ones."""
+    import fuzz
+
+    base = raw(kind)
+    yield pack(base)
+    for _ in range(80):
+        d = dict(base)
+        for key, value in base.items():
+            bad = rng.random() < 0.06  # most variants stay valid: a few fields go wrong
+            if isinstance(value, float):
+                good = [rng.uniform(-1e6, 1e6), -0.0, 0, 3, 2**53 + 1, 1e308, 5e-324]
+                wrong = [*SPECIAL_FLOATS[:3], True, None, "1", [1.0]]
+                d[key] = rng.choice(wrong if bad else good)
+            elif isinstance(value, list) and value and all(isinstance(x, float) for x in value):
+                good = [[rng.uniform(-9, 9) for _ in value], [0, -0.0, 1][: len(value)]]
+                wrong = [[1.0] * (len(value) + 1), None, [math.nan] * len(value), []]
+                d[key] = rng.choice(wrong if bad else good)
+            elif isinstance(value, int) and not isinstance(value, bool) and key != "schema":
+                good = [value, 0, 1, I63 - 1] if key != "lead_k" and key != "age" else [value, -1]
+                d[key] = rng.choice([-2, I63, 2**64 - 1, 1.0, False] if bad else good)
+            elif isinstance(value, str) and key not in ("type", "run", "robot", "method"):
+                good = [value, "", "é" * 64, "x" * 200]
+                d[key] = rng.choice(["é" * 5000, 7, b"x"] if bad else good)
+        if rng.random() < 0.1:
+            d.pop(rng.choice(sorted(d)))
+        if rng.random() < 0.05:
+            d["extra"] = 1
+        yield pack(d)
+    muts = fuzz._mutations(base, rng)
+    for _ in range(40):
+        i = rng.randrange(len(muts) - 2)  # not the megabyte ones
+        yield muts[i]()
+
+
+@pytest.mark.parametrize("kind", TYPES)
+def test_the_compiled_decoder_agrees_with_the_checked_one_on_every_payload(kind: str) -> None:
+    """The fast path accepts exactly what the field-by-field checks accept, and gives the
+    same message (the same types and bits); what it refuses, the checks name."""
+    from platoon.protocol.wire import MESSAGE_TYPES, decode, decode_checked
+
+    cls = MESSAGE_TYPES[kind]
+    rng = random.Random(f"compiled-{kind}")
+    accepted = 0
+    for payload in _variants(kind, rng):
+        for robot in (ROBOT, None, "f2") if kind in WITH_ROBOT else (None,):
+            fast = _outcome(decode, cls, payload, robot)
+            checked = _outcome(decode_checked, cls, payload, robot)
+            assert fast == checked, payload
+            accepted += fast.startswith("ok")
+    assert accepted > 10  # the variants include valid messages, not only broken ones
+
+
+def test_the_hot_messages_have_a_compiled_decoder() -> None:
+    from platoon.protocol.wire import _COMPILED
+
+    for cls in (MeasMsg, CmdMsg, StateMsg, EventMsg):
+        assert _COMPILED[cls].decoder is not None, cls.__name__
+
+
+@pytest.mark.parametrize("kind", TYPES)
+def test_msgspec_encodes_the_same_bytes_as_the_reference_encoding(kind: str) -> None:
+    from platoon.protocol.wire import _PLANS, MESSAGE_TYPES, _encode_dict, decode_checked
+
+    cls = MESSAGE_TYPES[kind]
+    plan = _PLANS[cls]
+    rng = random.Random(f"encode-{kind}")
+    seen = 0
+    for payload in _variants(kind, rng):
+        try:
+            msg = decode_checked(cls, payload, run=RUN, robot=None)
+        except ProtocolError:
+            continue
+        body = getattr(msg, plan.body_attr) if plan.body_attr else msg
+        assert encode(msg) == _encode_dict(msg, plan, body)
+        seen += 1
+    assert seen > 5
