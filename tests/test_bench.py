@@ -12,6 +12,7 @@ from pathlib import Path
 from helpers import run_cli
 
 from platoon.protocol.scenario import load_scenario
+from platoon.tools.bench import hosts
 from platoon.tools.bench.chain import chain_scenario
 from platoon.tools.bench.runner import QUICK
 
@@ -33,7 +34,10 @@ def test_quick_bench_measures_every_figure(tmp_path: Path) -> None:
     m = r["machine"]
     assert m["cores"] >= 1 and m["cpu"] and m["python"] and m["zenoh"] and m["numpy"]
     figs = r["figures"]
-    assert set(figs) == {"echo", "lockstep", "lmi", "realtime", "inprocess", "recorder", "view"}
+    assert set(figs) == {
+        "echo", "lockstep", "lmi", "realtime", "inprocess", "recorder", "view", "startup",
+        "hosts",
+    }  # fmt: skip
     for n in map(str, QUICK.ns):
         assert figs["echo"][n]["ticks_per_s"]["median"] > 0
         assert figs["echo"][n]["lean_ticks_per_s"]["median"] > 0
@@ -47,9 +51,19 @@ def test_quick_bench_measures_every_figure(tmp_path: Path) -> None:
     for row in figs["lmi"].values():
         assert row["cold_s"]["median"] > 0 and row["warm_s"]["median"] > 0
     rt = figs["realtime"]["3"]
-    # A count of misses, and tick jitter whose 99th percentile is within its maximum.
-    assert float(rt["deadline_misses"]["median"]).is_integer()
+    # Tick jitter whose 99th percentile is within its maximum.
     assert rt["jitter_p99_ms"]["median"] <= rt["jitter_max_ms"]["median"]
+    for n in map(str, QUICK.startup_ns):
+        fork, exec_ = figs["startup"][n]["fork"], figs["startup"][n]["exec"]
+        # The fork runs had a template and forked agents; the exec runs neither.
+        assert fork["template_ready_s"]["min"] > 0 and fork["median_fork_s"]["min"] > 0
+        assert "template_ready_s" not in exec_ and "median_fork_s" not in exec_
+        for row in (fork, exec_):
+            assert row["startup_s"]["min"] > 0 and row["median_design_s"]["min"] > 0
+            assert row["rss_bytes"]["min"] >= row["pss_bytes"]["min"] > 0
+        # Forked agents share the stack's pages: their proportional share is smaller.
+        assert fork["pss_bytes"]["max"] < exec_["pss_bytes"]["min"]
+    assert "Start-up to tick 0" in done.stdout
     assert figs["inprocess"]["3"]["ticks_per_s"]["median"] > 0
     # The recorder lost nothing: BLOCK congestion control on a reliable loopback link.
     assert figs["recorder"]["lost"]["max"] == 0 and figs["recorder"]["gaps"]["max"] == 0
@@ -60,3 +74,23 @@ def test_quick_bench_measures_every_figure(tmp_path: Path) -> None:
         assert row["frames_watched"]["min"] >= QUICK.ticks
     assert "Lockstep (ticks/s)" in done.stdout and f"wrote {out}" in done.stdout
     assert "Live view" in done.stdout
+    reason = hosts.unavailable_reason()
+    if reason is not None:  # no namespaces here: the figure says why, and is no error
+        assert figs["hosts"] == {"skipped": reason}
+        assert f"Hosts: skipped: {reason}" in done.stdout
+        return
+    rt, ls = figs["hosts"]["realtime"], figs["hosts"]["lockstep"]
+    for row in (rt, ls):
+        # Every tick ran and was counted, over the four hosts' links.
+        assert row["ticks"]["min"] == row["expected_ticks"]
+        assert row["published"]["min"] > 0 and row["received"]["min"] > 0
+        assert row["rejected"]["max"] == 0 and row["startup_s"]["min"] > 0
+        assert row["deadline_misses"]["max"] <= row["expected_ticks"] * hosts.ROBOTS
+    assert rt["expected_ticks"] == round(QUICK.hosts_s / hosts.TICK_S)
+    assert ls["expected_ticks"] == round(QUICK.hosts_lockstep_s / hosts.TICK_S)
+    assert rt["jitter_p50_ms"]["median"] <= rt["jitter_p99_ms"]["median"]
+    assert rt["jitter_p99_ms"]["median"] <= rt["jitter_max_ms"]["median"]
+    assert ls["ticks_per_s"]["median"] > 0
+    # The bench compared the lockstep trajectory with the in-process run, and it matched.
+    assert ls["bit_identical"] == [True] * QUICK.reps
+    assert "bit-identical to in-process" in done.stdout

@@ -16,7 +16,13 @@ repetitions with their spread (min–max):
 - **in-process reference** ticks/s (:func:`platoon.tools.inprocess.run_in_process`);
 - **recorder**: the rate a recorder sustains from a synthetic publisher, and its gaps;
 - **live view**: recorded lockstep ticks/s without a view, with ``--view``, and with a
-  Foxglove client subscribed to every channel (:mod:`platoon.tools.bench.view`).
+  Foxglove client subscribed to every channel (:mod:`platoon.tools.bench.view`);
+- **hosts**: 32 robots at 50 Hz across hosts, the world in one network namespace and the
+  agents in four, on rate-limited links (:mod:`platoon.tools.bench.hosts`): realtime for
+  ``Plan.hosts_s`` (deadline misses, jitter, bus counters, start-up to tick 0), and
+  lockstep for ``Plan.hosts_lockstep_s`` (ticks/s, and whether the trajectory is
+  bit-identical to the in-process reference). Skipped, with the reason, where namespaces
+  cannot be made (not root, no ``ip``).
 
 The harness asserts nothing about time: these machines are shared and noisy. Targets are
 compared in ``docs/performance.md``, by reading a run's output.
@@ -57,7 +63,10 @@ class Plan:
     inprocess_ticks: int
     lmi_reps: int
     recorder_messages: int
+    hosts_s: float
+    hosts_lockstep_s: float
     view_ns: tuple[int, ...] = ()
+    startup_ns: tuple[int, ...] = ()
 
 
 FULL = Plan(
@@ -71,6 +80,9 @@ FULL = Plan(
     lmi_reps=5,
     recorder_messages=60000,
     view_ns=(3, 10),
+    startup_ns=(3, 10, 32),
+    hosts_s=60.0,
+    hosts_lockstep_s=20.0,
 )
 QUICK = Plan(
     ns=(1, 3),
@@ -83,6 +95,9 @@ QUICK = Plan(
     lmi_reps=1,
     recorder_messages=3000,
     view_ns=(3,),
+    startup_ns=(3,),
+    hosts_s=3.0,
+    hosts_lockstep_s=2.0,
 )
 
 
@@ -264,6 +279,107 @@ def _view(plan: Plan, tmp: Path, note: Callable[[str], None]) -> dict[str, Any]:
     return out
 
 
+#: Sim seconds of a start-up run: long enough to read the agents' memory once the world
+#: runs (about a second of wall time or more), at least this much, and about
+#: ``STARTUP_ROBOT_S / N`` for N robots.
+STARTUP_MIN_S = 2.0
+STARTUP_ROBOT_S = 60.0
+
+
+def _startup(plan: Plan, tmp: Path, note: Callable[[str], None]) -> dict[str, Any]:
+    from platoon.tools.bench.startup import MODES, startup_run
+
+    out: dict[str, Any] = {}
+    for n in plan.startup_ns:
+        path = chain_scenario(tmp / f"startup-{n}.toml", n, max(STARTUP_MIN_S, STARTUP_ROBOT_S / n))
+        rows: dict[str, dict[str, list[float]]] = {m: {} for m in MODES}
+        for rep in range(plan.reps):
+            # Alternating which goes first: a drift of the load hits both.
+            for mode in MODES if rep % 2 == 0 else MODES[::-1]:
+                note(f"start-up, N = {n}, agents by {mode}")
+                got = startup_run(path, tmp / f"startup-{n}-{rep}-{mode}", n, mode)
+                for key, value in got.items():
+                    if isinstance(value, (int, float)) and not isinstance(value, bool):
+                        rows[mode].setdefault(key, []).append(float(value))
+        out[str(n)] = {m: {k: _stat(v) for k, v in r.items()} for m, r in rows.items()}
+    return out
+
+
+def _hosts(plan: Plan, tmp: Path, note: Callable[[str], None]) -> dict[str, Any]:
+    from platoon.protocol.scenario import load_scenario
+    from platoon.tools.bench import hosts
+    from platoon.tools.inprocess import run_in_process
+
+    reason = hosts.unavailable_reason()
+    if reason is not None:
+        note(f"hosts: skipped: {reason}")
+        return {"skipped": reason}
+    out: dict[str, Any] = {
+        "topology": {
+            "robots": hosts.ROBOTS,
+            "agent_hosts": hosts.AGENT_HOSTS,
+            "tick_s": hosts.TICK_S,
+            "rate_mbit": hosts.RATE_MBIT,
+            "burst_bytes": hosts.BURST_BYTES,
+            "latency_ms": hosts.LATENCY_MS,
+        }
+    }
+    rt_path = hosts.hosts_scenario(tmp / "hosts-rt.toml", plan.hosts_s)
+    ls_path = hosts.hosts_scenario(tmp / "hosts-ls.toml", plan.hosts_lockstep_s)
+    note(f"hosts: in-process reference, {plan.hosts_lockstep_s:g} s")
+    ref = run_in_process(load_scenario(ls_path)).trajectory
+    rows: dict[str, dict[str, list[float]]] = {"realtime": {}, "lockstep": {}}
+    identical: list[bool] = []
+
+    def counters(row: dict[str, list[float]], run: hosts.StarRun) -> None:
+        bus = run.world["bus"]
+        misses = bus["deadline_misses"].values()
+        for name, value in (
+            ("startup_s", run.startup_s),
+            ("published", sum(bus["published"].values())),
+            ("received", sum(bus["received"].values())),
+            ("rejected", sum(bus["rejected"].values())),
+            ("deadline_misses", sum(misses)),
+            ("deadline_misses_max_robot", max(misses, default=0)),
+            # The busiest link end's mean rate, and what the token buckets held back.
+            (
+                "link_mbit_s_max",
+                max(c["bytes"] for c in run.links.values()) * 8e-6 / run.world["wall_time"],
+            ),
+            ("tbf_overlimits", sum(c["overlimits"] for c in run.links.values())),
+            ("tbf_drops", sum(c["drops"] for c in run.links.values())),
+        ):
+            row.setdefault(name, []).append(float(value))
+
+    with hosts.Star() as star:
+        for rep in range(plan.reps):
+            note(
+                f"hosts: realtime {1 / hosts.TICK_S:g} Hz, {hosts.ROBOTS} robots on "
+                f"{hosts.AGENT_HOSTS} hosts, {plan.hosts_s:g} s"
+            )
+            run = hosts.run_star(star, rt_path, tmp / f"hosts-rt-{rep}", "realtime")
+            row = rows["realtime"]
+            counters(row, run)
+            rt = run.world["realtime"]
+            row.setdefault("ticks", []).append(float(rt["ticks"]))
+            for q in ("p50", "p99", "max"):
+                row.setdefault(f"jitter_{q}_ms", []).append(rt[f"jitter_{q}_s"] * 1e3)
+            note(f"hosts: lockstep, {plan.hosts_lockstep_s:g} s")
+            run = hosts.run_star(star, ls_path, tmp / f"hosts-ls-{rep}", "lockstep")
+            row = rows["lockstep"]
+            counters(row, run)
+            ticks = run.world["lockstep"]["ticks"]
+            row.setdefault("ticks", []).append(float(ticks))
+            row.setdefault("ticks_per_s", []).append(ticks / run.world["wall_time"])
+            identical.append(hosts.bit_identical(tmp / f"hosts-ls-{rep}" / "trajectory.npz", ref))
+    out["realtime"] = {name: _stat(v) for name, v in rows["realtime"].items()}
+    out["realtime"]["expected_ticks"] = load_scenario(rt_path).ticks
+    out["lockstep"] = {name: _stat(v) for name, v in rows["lockstep"].items()}
+    out["lockstep"]["expected_ticks"] = load_scenario(ls_path).ticks
+    out["lockstep"]["bit_identical"] = identical
+    return out
+
+
 #: The figures, in the order they are measured; each takes (plan, scratch dir, note).
 FIGURES: dict[str, Callable[[Plan, Path, Callable[[str], None]], dict[str, Any]]] = {
     "echo": _echo,
@@ -273,6 +389,8 @@ FIGURES: dict[str, Callable[[Plan, Path, Callable[[str], None]], dict[str, Any]]
     "inprocess": _inprocess,
     "recorder": _recorder,
     "view": _view,
+    "startup": _startup,
+    "hosts": _hosts,
 }
 
 
@@ -425,9 +543,100 @@ def render(result: dict[str, Any]) -> None:
                 _fmt(row["frames_watched"]),
             )
         console.print(t)
+    if "startup" in figs:
+        _render_startup(console, figs["startup"])
+    if "hosts" in figs:
+        _render_hosts(console, result["plan"], figs["hosts"])
     if "recorder" in figs:
         r = figs["recorder"]
         console.print(
             f"Recorder: {_fmt(r['messages_per_s'])} messages/s sustained from one publisher; "
             f"gaps {_fmt(r['gaps'])}, lost {_fmt(r['lost'])}."
         )
+
+
+def _render_hosts(console: Any, plan: dict[str, Any], h: dict[str, Any]) -> None:
+    from rich.table import Table
+
+    if "skipped" in h:
+        console.print(f"Hosts: skipped: {h['skipped']}.")
+        return
+    topo = h["topology"]
+    t = Table(
+        title=f"{topo['robots']} robots at {1 / topo['tick_s']:g} Hz, the world's host and "
+        f"{topo['agent_hosts']} agent hosts (network namespaces; tbf {topo['rate_mbit']} "
+        f"Mbit/s, burst {topo['burst_bytes'] // 1024} KiB, latency {topo['latency_ms']} ms)"
+    )
+    rt, ls = h["realtime"], h["lockstep"]
+    t.add_column("")
+    t.add_column(f"realtime, {plan['hosts_s']:g} s", justify="right")
+    t.add_column(f"lockstep, {plan['hosts_lockstep_s']:g} s", justify="right")
+
+    def both(key: str, digits: int = 0) -> tuple[str, str]:
+        return _fmt(rt[key], digits=digits), _fmt(ls[key], digits=digits)
+
+    jitter = " / ".join(_fmt(rt[f"jitter_{q}_ms"], digits=2) for q in ("p50", "p99", "max"))
+    rows = [
+        ("ticks (expected)", *(f"{_fmt(r['ticks'])} ({r['expected_ticks']})" for r in (rt, ls))),
+        ("ticks/s", "—", _fmt(ls["ticks_per_s"])),
+        ("deadline misses, total", *both("deadline_misses")),
+        ("deadline misses, max per robot", *both("deadline_misses_max_robot")),
+        ("jitter p50 / p99 / max ms", jitter, "—"),
+        ("messages published", *both("published")),
+        ("messages received", *both("received")),
+        ("messages rejected", *both("rejected")),
+        ("start-up to tick 0 s", *both("startup_s", digits=1)),
+        ("busiest link, mean Mbit/s", *both("link_mbit_s_max", digits=2)),
+        ("tbf overlimits / drops", *(f"{_fmt(r['tbf_overlimits'])} / {_fmt(r['tbf_drops'])}"
+                                     for r in (rt, ls))),
+        ("bit-identical to in-process", "—", ", ".join(map(str, ls["bit_identical"]))),
+    ]  # fmt: skip
+    for row in rows:
+        t.add_row(*row)
+    console.print(t)
+
+
+def _render_startup(console: Any, startup: dict[str, Any]) -> None:
+    from rich.table import Table
+
+    t = Table(
+        title="Start-up to tick 0 (s) and the agents' memory (MiB): forked from the template, "
+        "or each started from scratch (medians of the agents' phases)"
+    )
+    for col in (
+        "N",
+        "fork",
+        "exec",
+        "template ready",
+        "fork answered",
+        "session",
+        "fetch",
+        "design (fork / exec)",
+        "PSS (fork / exec)",
+        "RSS (fork / exec)",
+    ):
+        t.add_column(col, justify="right")
+    mib = 1.0 / (1 << 20)
+
+    def pair(f: dict[str, Any], e: dict[str, Any], key: str, scale: float = 1.0) -> str:
+        if key not in f or key not in e:
+            return "—"
+        digits = 0 if scale != 1.0 else 2
+        return f"{_fmt(f[key], scale, digits)} / {_fmt(e[key], scale, digits)}"
+
+    for n, row in startup.items():
+        f, e = row["fork"], row["exec"]
+
+        t.add_row(
+            n,
+            _fmt(f["startup_s"], digits=2),
+            _fmt(e["startup_s"], digits=2),
+            _fmt(f["template_ready_s"], digits=2) if "template_ready_s" in f else "—",
+            _fmt(f["median_fork_s"], digits=2) if "median_fork_s" in f else "—",
+            _fmt(f["median_session_s"], digits=3),
+            _fmt(f["median_fetch_s"], digits=3),
+            pair(f, e, "median_design_s"),
+            pair(f, e, "pss_bytes", mib),
+            pair(f, e, "rss_bytes", mib),
+        )
+    console.print(t)
