@@ -447,9 +447,10 @@ def encode(msg: Message | LivelinessRecord) -> bytes:
     """The msgpack payload of ``msg``, its fields in wire order.
 
     The payload is built by msgspec from the message type's flat wire struct
-    (:data:`_COMPILED`); a message holding a value msgspec does not encode falls back to
-    msgpack-python, whose bytes are the same for every value both encode
-    (``tests/test_wire.py`` checks it).
+    (:data:`_COMPILED`); a message holding a value msgspec does not encode, and every
+    message of a type with a free-form map or a matrix (whose values msgspec would accept
+    more widely), is built by msgpack-python, whose bytes are the same for every value
+    both encode (``tests/test_wire.py`` checks it).
     """
     cls = type(msg)
     plan = _PLANS.get(cls)
@@ -457,6 +458,10 @@ def encode(msg: Message | LivelinessRecord) -> bytes:
         raise TypeError(f"not a message: {cls.__name__}")
     body = getattr(msg, plan.body_attr) if plan.body_attr else msg
     compiled = _COMPILED[cls]
+    if compiled.decoder is None:
+        # A free-form map (or matrix) field: msgspec would encode values msgpack-python
+        # refuses (sets, datetimes, enums), which the checks would then reject on arrival.
+        return _encode_dict(msg, plan, body)
     try:
         return _ENCODER.encode(compiled.pack(msg, body))
     except (TypeError, msgspec.EncodeError):

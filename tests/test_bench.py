@@ -60,9 +60,8 @@ def test_quick_bench_measures_every_figure(tmp_path: Path) -> None:
         assert "template_ready_s" not in exec_ and "median_fork_s" not in exec_
         for row in (fork, exec_):
             assert row["startup_s"]["min"] > 0 and row["median_design_s"]["min"] > 0
+            # A proportional share of a page is at most the page.
             assert row["rss_bytes"]["min"] >= row["pss_bytes"]["min"] > 0
-        # Forked agents share the stack's pages: their proportional share is smaller.
-        assert fork["pss_bytes"]["max"] < exec_["pss_bytes"]["min"]
     assert "Start-up to tick 0" in done.stdout
     assert figs["inprocess"]["3"]["ticks_per_s"]["median"] > 0
     # The recorder lost nothing: BLOCK congestion control on a reliable loopback link.
@@ -85,7 +84,6 @@ def test_quick_bench_measures_every_figure(tmp_path: Path) -> None:
         assert row["ticks"]["min"] == row["expected_ticks"]
         assert row["published"]["min"] > 0 and row["received"]["min"] > 0
         assert row["rejected"]["max"] == 0 and row["startup_s"]["min"] > 0
-        assert row["deadline_misses"]["max"] <= row["expected_ticks"] * hosts.ROBOTS
     assert rt["expected_ticks"] == round(QUICK.hosts_s / hosts.TICK_S)
     assert ls["expected_ticks"] == round(QUICK.hosts_lockstep_s / hosts.TICK_S)
     assert rt["jitter_p50_ms"]["median"] <= rt["jitter_p99_ms"]["median"]

@@ -4,8 +4,9 @@ The hosts are :class:`platoon.tools.bench.hosts.Star`: a bridge in the world's n
 one rate-limited veth link per agent namespace. In each agent namespace one
 ``platoon agent --robot …`` command forks the agents of its 8 robots, which fetch the
 scenario from the world. Nothing about time is asserted here (``platoon bench --only
-hosts`` measures it): the lockstep run must be exactly the in-process run, and the
-realtime run must complete and count its ticks and messages.
+hosts`` measures it): the lockstep run must be exactly the in-process run. The realtime run
+over the same hosts is the quick bench's ``hosts`` figure, which ``tests/test_bench.py``
+runs and checks (every tick run and counted, nothing rejected, bit-identity in lockstep).
 """
 
 from __future__ import annotations
@@ -91,22 +92,3 @@ def test_lockstep_over_four_hosts_is_the_in_process_run(tmp_path: Path, star: ho
     got = np.load(tmp_path / "out" / "trajectory.npz")
     for key in ("state", "u", "requested"):
         assert np.array_equal(got[key], getattr(ref, key)), key
-
-
-def test_realtime_over_four_hosts_completes_and_counts(tmp_path: Path, star: hosts.Star) -> None:
-    path = hosts.hosts_scenario(tmp_path / "hosts.toml", RUN_S)
-    run = hosts.run_star(star, path, tmp_path / "out", "realtime", run="rt32")
-    scen = load_scenario(path)
-    ids = [r.id for r in scen.robots]
-    rt, bus, keys = run.world["realtime"], run.world["bus"], RunKeys("rt32")
-    assert rt["ticks"] == scen.ticks == 150
-    assert 0.0 <= rt["jitter_p50_s"] <= rt["jitter_p99_s"] <= rt["jitter_max_s"]
-    # One measurement per robot per tick went out; the commands that came back in time
-    # or late are counted, and the misses name only the run's robots. How many missed is
-    # the bench's figure, not a test's: the machine is shared.
-    assert {r: bus["published"].get(keys.meas(r)) for r in ids} == dict.fromkeys(ids, scen.ticks)
-    assert all(0 < bus["received"].get(keys.cmd(r), 0) <= scen.ticks for r in ids), bus
-    assert set(bus["deadline_misses"]) <= set(ids)
-    assert all(0 <= n <= scen.ticks for n in bus["deadline_misses"].values())
-    assert bus["rejected"] == {}
-    assert run.startup_s > 0.0

@@ -25,9 +25,10 @@ CASES = {
     "world": ("world", {4}),
     # The run completes, but the log has no statistics: 4.
     "recorder": ("record", {4}),
-    # Its agents die with it; the world holds, then brakes, their robots to the end of a
-    # run that completes: NOT VERIFIED (allowed here, 0) or, if a check failed, 1.
-    "template": ("agent-template", {0, 1}),
+    # Its agents die with it; the world holds, then brakes, their robots to the end of the
+    # run, and the launcher reports the template's death ("template failed: killed by
+    # SIGKILL; its agents died with it"): infrastructure, 4.
+    "template": ("agent-template", {4}),
 }
 
 
@@ -76,3 +77,7 @@ def test_killing_a_child_at_a_random_moment_leaves_nothing_behind(
         print(f"\n{kind} killed at tick {tick}: exit {status}: {errors[0]}")
         if kind == "world":
             assert errors[0] == "platoon: error: world failed: killed by SIGKILL"
+        if kind == "template":
+            assert errors[0] == (
+                "platoon: error: template failed: killed by SIGKILL; its agents died with it"
+            )

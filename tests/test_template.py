@@ -17,6 +17,7 @@ from helpers import BusProbe, Child, platoon_argv, run_cli, short_scenario
 from test_distributed import endpoint_when_up
 
 from platoon.tools.bus.config import free_loopback_endpoint
+from platoon.tools.launch.template import TEMPLATE_TITLE
 
 
 def _launch(tmp_path: Path, run: str, endpoint: str, duration: float, **env: str) -> Child:
@@ -51,7 +52,7 @@ def test_agents_are_forked_by_the_template_and_die_with_a_killed_launcher(
             probe.wait_tick(50, timeout=120)
             family = psutil.Process(launcher.proc.pid).children(recursive=True)
             titles = {p.pid: " ".join(p.cmdline()).strip() for p in family}
-            templates = [p for p in family if titles[p.pid] == "platoon agent-template"]
+            templates = [p for p in family if titles[p.pid] == TEMPLATE_TITLE]
             assert len(templates) == 1, titles
             agents = [p for p in family if titles[p.pid].startswith("platoon agent --robot ")]
             robots = {titles[p.pid].split()[3] for p in agents}
@@ -182,13 +183,10 @@ def test_several_robots_fail_like_their_first_failure_and_stop_on_sigterm(
         )
     )  # fmt: skip
     try:
-        family: list[psutil.Process] = []
-        me = psutil.Process(agents.proc.pid)
-        while len(family) < 2:  # both forked: the parent prints nothing until then
-            family = me.children()
-            if agents.proc.poll() is not None:
-                raise AssertionError(agents.err)
-            psutil.wait_procs([me], timeout=0.05)
+        agents.wait_line("platoon-agent a: forked, pid ", 60)
+        agents.wait_line("platoon-agent b: forked, pid ", 60)
+        family = psutil.Process(agents.proc.pid).children()
+        assert len(family) == 2, family
         agents.proc.send_signal(signal.SIGTERM)
         assert agents.wait(30) == 130, agents.err
         _, alive = psutil.wait_procs(family, timeout=30)

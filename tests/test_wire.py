@@ -1000,19 +1000,41 @@ def _outcome(decoder: Callable[..., Any], cls: type, payload: bytes, robot: str 
         return f"refused: {exc}"
 
 
+def _record(kind: str) -> Any:
+    """A valid record of type ``kind``: a message of SAMPLES, or a liveliness record."""
+    from platoon.protocol.wire import LivelinessRecord
+
+    if kind == LivelinessRecord.TYPE:
+        return LivelinessRecord(run=RUN, key=f"platoon/{RUN}/alive/agent/{ROBOT}", alive=True)
+    return SAMPLES[kind]()
+
+
+#: Every record type, the recorder's liveliness records included.
+RECORDS = (*TYPES, "liveliness")
+
+
 def _variants(kind: str, rng: random.Random) -> Iterator[bytes]:
     """Payloads near a valid one: valid ones with other values, and broken ones."""
     import fuzz
 
-    base = raw(kind)
+    from platoon.protocol.wire import DEFAULT_STR_CHARS, RECORD_TYPES, message_fields
+
+    base = msgpack.unpackb(encode(_record(kind)), raw=False)
     yield pack(base)
+    # Every string field at its limit and one past it, in characters (not bytes).
+    for f in message_fields(RECORD_TYPES[kind]):
+        if f.wire.kind == "str" and f.name in base:
+            limit = DEFAULT_STR_CHARS if f.wire.limit is None else f.wire.limit
+            for n in (limit, limit + 1):
+                for ch in ("x", "é", "😀"):
+                    yield pack({**base, f.name: ch * n})
     for _ in range(80):
         d = dict(base)
         for key, value in base.items():
             bad = rng.random() < 0.06  # most variants stay valid: a few fields go wrong
             if isinstance(value, float):
                 good = [rng.uniform(-1e6, 1e6), -0.0, 0, 3, 2**53 + 1, 1e308, 5e-324]
-                wrong = [*SPECIAL_FLOATS[:3], True, None, "1", [1.0]]
+                wrong = [math.nan, math.inf, -math.inf, True, None, "1", [1.0]]
                 d[key] = rng.choice(wrong if bad else good)
             elif isinstance(value, list) and value and all(isinstance(x, float) for x in value):
                 good = [[rng.uniform(-9, 9) for _ in value], [0, -0.0, 1][: len(value)]]
@@ -1035,13 +1057,13 @@ def _variants(kind: str, rng: random.Random) -> Iterator[bytes]:
         yield muts[i]()
 
 
-@pytest.mark.parametrize("kind", TYPES)
+@pytest.mark.parametrize("kind", RECORDS)
 def test_the_compiled_decoder_agrees_with_the_checked_one_on_every_payload(kind: str) -> None:
     """The fast path accepts exactly what the field-by-field checks accept, and gives the
     same message (the same types and bits); what it refuses, the checks name."""
-    from platoon.protocol.wire import MESSAGE_TYPES, decode, decode_checked
+    from platoon.protocol.wire import RECORD_TYPES, decode, decode_checked
 
-    cls = MESSAGE_TYPES[kind]
+    cls = RECORD_TYPES[kind]
     rng = random.Random(f"compiled-{kind}")
     accepted = 0
     for payload in _variants(kind, rng):
@@ -1060,11 +1082,23 @@ def test_the_hot_messages_have_a_compiled_decoder() -> None:
         assert _COMPILED[cls].decoder is not None, cls.__name__
 
 
-@pytest.mark.parametrize("kind", TYPES)
-def test_msgspec_encodes_the_same_bytes_as_the_reference_encoding(kind: str) -> None:
-    from platoon.protocol.wire import _PLANS, MESSAGE_TYPES, _encode_dict, decode_checked
+def test_free_form_maps_encode_only_what_the_reference_encoding_does() -> None:
+    """msgspec encodes sets, datetimes and the like; a message with a free-form map is
+    encoded by msgpack-python, which refuses them, as before."""
+    import datetime
 
-    cls = MESSAGE_TYPES[kind]
+    gains = _gains()
+    for value in ({1, 2}, datetime.datetime(2026, 1, 1)):
+        bad = msgspec.structs.replace(gains, certificate={**gains.certificate, "x": value})
+        with pytest.raises(TypeError):
+            encode(bad)
+
+
+@pytest.mark.parametrize("kind", RECORDS)
+def test_msgspec_encodes_the_same_bytes_as_the_reference_encoding(kind: str) -> None:
+    from platoon.protocol.wire import _PLANS, RECORD_TYPES, _encode_dict, decode_checked
+
+    cls = RECORD_TYPES[kind]
     plan = _PLANS[cls]
     rng = random.Random(f"encode-{kind}")
     seen = 0

@@ -30,11 +30,13 @@ import psutil
 
 from platoon.tools.bench import BenchError
 from platoon.tools.bench.chain import platoon_argv
+from platoon.tools.launch import AGENT_STARTS
+from platoon.tools.launch.template import TEMPLATE_TITLE
 
 __all__ = ["MODES", "startup_run"]
 
 #: The two ways ``platoon run`` starts its agents (``--agent-start``), in bench order.
-MODES = ("fork", "exec")
+MODES = AGENT_STARTS
 
 #: Wall seconds between two looks at the run (its world's log, then its memory).
 SAMPLE_S = 0.1
@@ -83,7 +85,7 @@ def _memory(root: psutil.Process, n: int) -> tuple[int, int, int] | None:
             continue
         pss += mem.pss
         rss += mem.rss
-        agents += title != "platoon agent-template"
+        agents += title != TEMPLATE_TITLE
     return (pss, rss, agents) if agents >= n else None
 
 
@@ -91,7 +93,11 @@ def startup_run(path: Path, out: Path, n: int, mode: str) -> dict[str, Any]:
     """One run of the ``n``-robot scenario at ``path`` with ``--agent-start mode``."""
     argv = platoon_argv("run", str(path), "--out", str(out), "--no-plots", "-q")
     argv += ["--no-record", "--allow-failed-checks", "--agent-start", mode]
-    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    out.mkdir(parents=True, exist_ok=True)
+    # Its stderr to a file: a pipe read only at the end could fill and stall the run.
+    err_path = out / "platoon-run.stderr"
+    with err_path.open("w") as err_file:
+        proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=err_file)
     root = psutil.Process(proc.pid)
     best: tuple[int, int, int] | None = None
     samples = 0
@@ -113,9 +119,10 @@ def startup_run(path: Path, out: Path, n: int, mode: str) -> dict[str, Any]:
     finally:
         if proc.poll() is None:
             proc.kill()
-        _, err = proc.communicate()
+        proc.wait()
     if proc.returncode != 0:
-        raise BenchError(f"startup: platoon run --agent-start {mode} failed: {err.strip()[-300:]}")
+        lines = err_path.read_text().strip().splitlines() or [f"status {proc.returncode}"]
+        raise BenchError(f"startup: platoon run --agent-start {mode} failed: {lines[-1]}")
     summary = json.loads((out / "summary.json").read_text())
     agents = summary["agents"].values()
     phases = {

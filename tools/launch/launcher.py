@@ -46,7 +46,8 @@ from platoon.protocol.progress import WorldProgress
 from platoon.protocol.scenario import Scenario
 from platoon.protocol.trajectory import Trajectory
 from platoon.tools.bus.config import free_loopback_endpoint
-from platoon.tools.launch import DEFAULT_AGENT_START, LaunchError
+from platoon.tools.exits import EXIT_RUNTIME
+from platoon.tools.launch import AGENT_STARTS, DEFAULT_AGENT_START, LaunchError
 from platoon.tools.launch.agent import AgentCommand
 from platoon.tools.launch.children import DIE_WITH_PARENT_ENV, STOP_GRACE_S, platoon_exe
 from platoon.tools.launch.template import TEMPLATE_EXITED, AgentTemplate, ForkedProcess
@@ -138,7 +139,9 @@ class _Child:
 
     def last_error(self) -> str:
         if isinstance(self.proc, ForkedProcess) and self.proc.error is not None:
-            return f"{self.proc.error} (logs/template.log)"
+            if self.proc.error == TEMPLATE_EXITED:
+                return f"{self.proc.error} (logs/template.log)"
+            return self.proc.error
         for line in reversed(self.tail):
             if "error:" in line:
                 return line.split("error:", 1)[1].strip()
@@ -372,6 +375,17 @@ class _Launcher:
         world = self.children.get("world")
         if world is not None and world.returncode is not None and world.returncode != 0:
             raise LaunchError(f"world failed: {world.last_error()}", world.returncode)
+        template = self.children.get("template")
+        if (
+            self.world_running_at is not None
+            and template is not None
+            and template.returncode not in (None, 0)
+        ):
+            # Infrastructure, not a scenario's fault: its agents died with it.
+            raise LaunchError(
+                f"template failed: {template.last_error()}; its agents died with it",
+                template.returncode if template.returncode > 0 else EXIT_RUNTIME,
+            )
         if self.world_running_at is None:
             template = self.children.get("template")
             for child in sorted(self.children.values(), key=lambda c: c.name != "template"):
@@ -518,13 +532,16 @@ class _Launcher:
     def stop_all(self) -> None:
         """Ask every child still running to stop; kill those that do not.
 
-        The template exits once its agents have ended; waiting for it is waiting for them.
+        The template is never signalled while its agents run (its death would kill them
+        all at once): it is closed, exits once its agents have ended, and is killed only
+        if it has not by then.
         """
         if self.template is not None:
             self.template.close()
         for child in self.children.values():
             self._thaw(child)  # a stopped process would not see SIGTERM
-        alive = [c for c in self.children.values() if c.proc.poll() is None]
+        template = self.children.get("template")
+        alive = [c for c in self.children.values() if c.proc.poll() is None and c is not template]
         deadline = time.monotonic() + STOP_GRACE_S
         # Agents exit on the world's stop event; give them the grace period first.
         for child in alive:
@@ -538,6 +555,12 @@ class _Launcher:
             except subprocess.TimeoutExpired:
                 child.send(signal.SIGKILL)
                 child.proc.wait()
+        if template is not None:
+            try:
+                template.proc.wait(timeout=STOP_GRACE_S)
+            except subprocess.TimeoutExpired:
+                template.send(signal.SIGKILL)
+                template.proc.wait()
         for child in (*self.children.values(), *self.replaced):
             if child.group:  # whatever a foreign agent left behind in its group
                 child.send(signal.SIGKILL)
@@ -556,10 +579,13 @@ class _Launcher:
                 child.send(signal.SIGKILL)
             child.proc.wait()
             child.log.close()
+        for child in (*self.children.values(), *self.replaced):
+            if isinstance(child.proc, ForkedProcess):
+                child.proc.close()
 
     def terminate_all(self) -> None:
         for child in self.children.values():
-            if child.proc.poll() is None:
+            if child.proc.poll() is None and child.name != "template":
                 child.send(signal.SIGTERM)
         self.stop_all()
 
@@ -606,6 +632,10 @@ def launch(scenario_path: Path, scenario: Scenario, opts: LaunchOptions) -> dict
     if opts.agent_commands and opts.secure is not None:
         raise LaunchError(
             "--agent-command runs a program without our credentials; not with --secure", 2
+        )
+    if opts.agent_start not in AGENT_STARTS:
+        raise LaunchError(
+            f"agent_start must be one of {', '.join(AGENT_STARTS)}, not {opts.agent_start!r}", 2
         )
     launcher = _Launcher(scenario_path, scenario, opts)
     previous = signal.signal(signal.SIGTERM, _on_signal)

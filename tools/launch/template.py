@@ -9,7 +9,8 @@ and then forks one agent per robot on request. Each forked agent then runs exact
 Zenoh session, fetches the scenario and solves its own LMI, in its own process. The
 template never opens a session, so no Zenoh runtime exists when it forks (a forked Tokio
 runtime would be broken), and it is single-threaded when it forks but for the numerical
-library's own pool, which handles ``fork`` itself.
+libraries' own thread pools (OpenBLAS's, of numpy and of SciPy), which handle ``fork``
+themselves.
 
 The forked agents share the stack's pages with the template (copy on write) until they
 write to them; the frozen heap keeps Python's collector from touching them.
@@ -59,17 +60,17 @@ import traceback
 from collections.abc import Callable, Iterator
 from typing import Any, Final
 
-from platoon.protocol.errors import PlatoonError
 from platoon.tools.console import setup_logging
+from platoon.tools.exits import EXIT_RUNTIME
 from platoon.tools.launch.agent import AgentCommand, agent_main
 from platoon.tools.launch.children import DIE_WITH_PARENT_ENV, die_with_parent
 
 __all__ = [
     "PRELOAD",
     "TEMPLATE_EXITED",
+    "TEMPLATE_TITLE",
     "AgentTemplate",
     "ForkedProcess",
-    "TemplateError",
     "fork_each",
     "preload",
     "serve_template",
@@ -103,9 +104,12 @@ READY: Final[str] = "ready"
 #: Why a request failed when the template exited before answering it.
 TEMPLATE_EXITED: Final[str] = "the agent template exited"
 
+#: What ``ps`` shows of the template.
+TEMPLATE_TITLE: Final[str] = "platoon agent-template"
 
-class TemplateError(PlatoonError, RuntimeError):
-    """The template could not fork an agent, or is gone."""
+#: Wall seconds :meth:`ForkedProcess.send_signal` waits for the template's answer to the
+#: fork request of the process it signals.
+FORK_ANSWER_S: Final[float] = 5.0
 
 
 def preload() -> None:
@@ -140,8 +144,8 @@ def _child(cmd: AgentCommand, out_fd: int, err_fd: int, inherited: list[int]) ->
         os.dup2(err_fd, 2)
         for fd in (null, out_fd, err_fd):
             os.close(fd)
-        # The agent dies with the template, its parent.
-        os.environ[DIE_WITH_PARENT_ENV] = str(os.getppid())
+        # The agent dies with the template, its parent, whose pid the environment holds
+        # (serve_template): had it died already, the agent stops at once.
         die_with_parent()
         import setproctitle
 
@@ -171,13 +175,15 @@ def serve_template(fd: int) -> int:
     template takes requests.
     """
     die_with_parent()
+    # What the forked agents check their parent against (children.die_with_parent).
+    os.environ[DIE_WITH_PARENT_ENV] = str(os.getpid())
     # Ctrl-C reaches the whole terminal's process group: the launcher decides what stops.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     sock = socket.socket(fileno=fd)
     preload()
     import setproctitle
 
-    setproctitle.setproctitle("platoon agent-template")
+    setproctitle.setproctitle(TEMPLATE_TITLE)
     wake_r, wake_w = os.pipe()
     os.set_blocking(wake_w, False)
     signal.set_wakeup_fd(wake_w)
@@ -193,13 +199,13 @@ def serve_template(fd: int) -> int:
     while not (closing and not children):
         for key, _ in sel.select():
             if key.fileobj is sock:
-                msg, fds, _, _ = socket.recv_fds(sock, _PACKET, 2)
+                msg, fds, _, _ = socket.recv_fds(sock, _PACKET, 2, socket.MSG_CMSG_CLOEXEC)
                 if not msg:  # the launcher closed its end: wait for the agents to end
                     closing = True
                     sel.unregister(sock)
                     continue
                 own = [fd, wake_r, wake_w, sel.fileno()]
-                _fork_one(sock, json.loads(msg), fds, own, children)
+                _fork_one(sock, msg, fds, own, children)
             else:
                 os.read(wake_r, 4096)
                 _reap(sock, children)
@@ -207,13 +213,13 @@ def serve_template(fd: int) -> int:
 
 
 def _fork_one(
-    sock: socket.socket, req: dict[str, Any], fds: list[int], own: list[int], children: set[int]
+    sock: socket.socket, msg: bytes, fds: list[int], own: list[int], children: set[int]
 ) -> None:
     try:
         if len(fds) != 2:
             raise ValueError("a request needs two file descriptors")
-        cmd = AgentCommand.from_dict(req["agent"])
-    except (KeyError, TypeError, ValueError) as exc:
+        cmd = AgentCommand.from_dict(json.loads(msg)["agent"])
+    except (KeyError, TypeError, ValueError) as exc:  # JSONDecodeError is a ValueError
         for f in fds:
             os.close(f)
         _send(sock, {"error": f"a bad request: {exc}"})
@@ -289,28 +295,37 @@ def fork_each(jobs: dict[str, tuple[str, Callable[[], None]]]) -> None:
     os.environ[DIE_WITH_PARENT_ENV] = str(os.getpid())
     terminated = False
     names: dict[int, str] = {}
+    live: set[int] = set()  # forked and not yet reaped: the only pids ever signalled
 
     def forward(signum: int, frame: object) -> None:
         nonlocal terminated
         terminated = True
-        for pid in names:
+        for pid in live:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGTERM)
 
     previous = {
         signal.SIGTERM: signal.signal(signal.SIGTERM, forward),
         signal.SIGINT: signal.signal(signal.SIGINT, signal.SIG_IGN),
+        signal.SIGCHLD: signal.signal(signal.SIGCHLD, signal.SIG_DFL),  # waitpid reaps
     }
+    term = {signal.SIGTERM}
     try:
         for name, (title, job) in jobs.items():
+            if terminated:
+                break  # a SIGTERM came while forking: fork no more
             sys.stdout.flush()
             sys.stderr.flush()
+            # A SIGTERM waits until the new pid is in `live` (parent) or the child's own
+            # handlers are back (child): neither side can miss it or take the other's.
+            signal.pthread_sigmask(signal.SIG_BLOCK, term)
             pid = os.fork()
             if pid == 0:
                 code = 1
                 try:
                     for sig, handler in previous.items():
                         signal.signal(sig, handler)
+                    signal.pthread_sigmask(signal.SIG_UNBLOCK, term)
                     die_with_parent()
                     import setproctitle
 
@@ -327,9 +342,14 @@ def fork_each(jobs: dict[str, tuple[str, Callable[[], None]]]) -> None:
                         sys.stderr.flush()
                     os._exit(code)
             names[pid] = name
+            live.add(pid)
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, term)
+            # The event a caller (or a test) can wait on: this robot's process exists.
+            print(f"platoon-agent {name}: forked, pid {pid}", flush=True)
         statuses: dict[str, int] = {}
-        while len(statuses) < len(names):
+        while live:
             pid, status = os.waitpid(-1, 0)
+            live.discard(pid)
             if pid in names:
                 statuses[names[pid]] = os.waitstatus_to_exitcode(status)
     finally:
@@ -342,7 +362,14 @@ def fork_each(jobs: dict[str, tuple[str, Callable[[], None]]]) -> None:
         if code > 0:
             raise SystemExit(code)  # the agent printed its own error line
         if code < 0:
-            fail(f"agent {name}: killed by {signal.Signals(-code).name}", EXIT_RUNTIME)
+            fail(f"agent {name}: killed by {_signal_name(-code)}", EXIT_RUNTIME)
+
+
+def _signal_name(signum: int) -> str:
+    try:
+        return signal.Signals(signum).name
+    except ValueError:  # a real-time signal has no name
+        return f"signal {signum}"
 
 
 # --- the launcher's side ---------------------------------------------------------------------
@@ -351,7 +378,13 @@ def fork_each(jobs: dict[str, tuple[str, Callable[[], None]]]) -> None:
 class ForkedProcess:
     """An agent forked by the template, with the part of :class:`subprocess.Popen`'s
     interface the launcher uses (``pid``, ``returncode``, ``poll``, ``wait``,
-    ``send_signal``), and its output pipes (``stdout``, ``stderr``, text)."""
+    ``send_signal``), and its output pipes (``stdout``, ``stderr``, text).
+
+    Its pidfd stays open until :meth:`close`, so a signal sent after the agent was reaped
+    fails with :class:`ProcessLookupError` instead of reaching a process that took its
+    pid; a lock keeps the reader thread and the launcher's thread from using and closing
+    it at once.
+    """
 
     stdin = None
 
@@ -361,6 +394,7 @@ class ForkedProcess:
         self.pid: int = -1
         self.returncode: int | None = None
         self._pidfd: int | None = None
+        self._lock = threading.Lock()
         self._forked = threading.Event()
         self._exited = threading.Event()
         self.error: str | None = None
@@ -384,17 +418,32 @@ class ForkedProcess:
         return code
 
     def send_signal(self, sig: int) -> None:
-        """Signal the agent through its pidfd (never another process that took its pid)."""
-        if not self._forked.wait(5.0) or self._pidfd is None:
-            raise ProcessLookupError(f"the template never forked this agent: {self.error}")
-        if self.returncode is None:
-            signal.pidfd_send_signal(self._pidfd, sig)
+        """Signal the agent through its pidfd (never another process that took its pid).
+
+        Raises
+        ------
+        ProcessLookupError
+            The template never forked it, or it has ended.
+        """
+        self._forked.wait(FORK_ANSWER_S)
+        with self._lock:
+            if self._pidfd is None:
+                raise ProcessLookupError(f"no agent process: {self.error or 'not forked yet'}")
+            signal.pidfd_send_signal(self._pidfd, sig)  # ESRCH: ProcessLookupError
+
+    def close(self) -> None:
+        """Release the pidfd (the launcher is done with this process)."""
+        with self._lock:
+            if self._pidfd is not None:
+                os.close(self._pidfd)
+                self._pidfd = None
 
     def _set_forked(self, pid: int | None, pidfd: int | None, error: str | None) -> None:
         if pid is not None:
             self.pid = pid
         self.forked_at = time.perf_counter()
-        self._pidfd = pidfd
+        with self._lock:
+            self._pidfd = pidfd
         self.error = error
         self._forked.set()
         if error is not None:
@@ -402,9 +451,6 @@ class ForkedProcess:
 
     def _set_exit(self, status: int) -> None:
         self.returncode = status
-        if self._pidfd is not None:
-            os.close(self._pidfd)
-            self._pidfd = None
         self._exited.set()
 
 
@@ -429,9 +475,12 @@ class AgentTemplate:
         self._lock = threading.Lock()
         self._pending: list[ForkedProcess] = []  # requests not yet answered, in order
         self._by_pid: dict[int, ForkedProcess] = {}
-        self._closed = False
+        self._closed = False  # no more requests: closed by the launcher, or the template gone
         try:
             self.process = spawn(template_argv(theirs.fileno()), theirs.fileno())
+        except BaseException:
+            ours.close()
+            raise
         finally:
             theirs.close()
         self._reader = threading.Thread(target=self._read, name="template-reader", daemon=True)
@@ -445,27 +494,28 @@ class AgentTemplate:
 
     def fork(self, cmd: AgentCommand) -> ForkedProcess:
         """Ask for an agent running ``cmd``; returns at once (``forked`` tells when the
-        template answered)."""
+        template answered). Once the template is closed or gone, the process returned has
+        failed (``error`` says why), as a request the template did not answer would."""
         out_r, out_w = os.pipe()
         err_r, err_w = os.pipe()
         proc = ForkedProcess(os.fdopen(out_r, "r", buffering=1), os.fdopen(err_r, "r", buffering=1))
         try:
             with self._lock:
                 if self._closed:
-                    raise TemplateError("the agent template is closed")
-                self._pending.append(proc)
-                try:
-                    _send(self._sock, {"agent": cmd.to_dict()}, [out_w, err_w])
-                except OSError as exc:
-                    self._pending.remove(proc)
-                    raise TemplateError(f"the agent template is gone: {exc}") from None
-        except TemplateError:
-            proc.stdout.close()
-            proc.stderr.close()
-            raise
+                    error = TEMPLATE_EXITED
+                else:
+                    self._pending.append(proc)
+                    try:
+                        _send(self._sock, {"agent": cmd.to_dict()}, [out_w, err_w])
+                        error = None
+                    except OSError:
+                        self._pending.remove(proc)
+                        error = TEMPLATE_EXITED
         finally:
             os.close(out_w)
             os.close(err_w)
+        if error is not None:  # its pipes are at their end: the launcher reads EOF
+            proc._set_forked(None, None, error)
         return proc
 
     def close(self) -> None:
@@ -480,7 +530,9 @@ class AgentTemplate:
         try:
             while True:
                 try:
-                    msg, fds, _, _ = socket.recv_fds(self._sock, _PACKET, 1)
+                    msg, fds, _, _ = socket.recv_fds(
+                        self._sock, _PACKET, 1, socket.MSG_CMSG_CLOEXEC
+                    )
                 except OSError:
                     break
                 if not msg:
@@ -488,8 +540,10 @@ class AgentTemplate:
                 self._handle(json.loads(msg), fds)
                 self._notify()
         finally:
+            with self._lock:  # no request is being sent while the socket goes
+                self._closed = True
+                self._sock.close()
             self._gone()
-            self._sock.close()
             self._notify()
 
     def _handle(self, msg: dict[str, Any], fds: list[int]) -> None:
@@ -517,10 +571,8 @@ class AgentTemplate:
         for proc in pending:
             proc._set_forked(None, None, TEMPLATE_EXITED)
         for proc in list(self._by_pid.values()):
-            # Its parent-death signal is on its way; make sure, before the pidfd goes.
-            if proc._pidfd is not None:
-                with contextlib.suppress(OSError):
-                    signal.pidfd_send_signal(proc._pidfd, signal.SIGKILL)
+            with contextlib.suppress(OSError):  # ProcessLookupError: already gone
+                proc.send_signal(signal.SIGKILL)
             proc._set_exit(-signal.SIGKILL)
         self._by_pid.clear()
 
@@ -534,10 +586,11 @@ def _no_traceback() -> Iterator[None]:
             f"platoon-agent-template: error: cannot import the agents' stack: {exc}",
             file=sys.stderr,
         )
-        raise SystemExit(4) from None
+        raise SystemExit(EXIT_RUNTIME) from None
 
 
 def main(args: list[str] | None = None) -> int:
+    """``python -m platoon.tools.launch.template --fd N`` (started by the launcher)."""
     parser = argparse.ArgumentParser(prog="platoon-agent-template")
     parser.add_argument("--fd", type=int, required=True, help="the launcher's socket")
     ns = parser.parse_args(args)

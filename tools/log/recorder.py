@@ -35,7 +35,7 @@ import zenoh
 from mcap.writer import CompressionType, Writer
 
 from platoon.protocol.bus import Inbox
-from platoon.protocol.constants import DISTRIBUTION
+from platoon.protocol.constants import DEFAULT_FETCH_TIMEOUT_S, DISTRIBUTION
 from platoon.protocol.discovery import fetch_scenario
 from platoon.protocol.heap import freeze_startup_heap
 from platoon.protocol.keys import RunKeys
@@ -201,7 +201,7 @@ def record(
     out: Path,
     *,
     stats_path: Path | None = None,
-    fetch_timeout_s: float = 30.0,
+    fetch_timeout_s: float = DEFAULT_FETCH_TIMEOUT_S,
     status: Any = lambda line: None,
 ) -> dict[str, Any]:
     """Record run ``run`` to ``out`` until the world leaves, or SIGINT/SIGTERM.

@@ -28,6 +28,7 @@ from typing import Any
 
 import zenoh
 
+from platoon.protocol.constants import DEFAULT_FETCH_TIMEOUT_S
 from platoon.protocol.discovery import fetch_scenario
 from platoon.protocol.errors import PlatoonError
 from platoon.protocol.keys import RunKeys, route
@@ -105,7 +106,7 @@ class ViewOptions:
     host: str = DEFAULT_VIEW_HOST
     port: int = DEFAULT_VIEW_PORT
     scenario: Scenario | None = None
-    fetch_timeout_s: float = 30.0
+    fetch_timeout_s: float = DEFAULT_FETCH_TIMEOUT_S
     wait_client: bool = False
 
 
