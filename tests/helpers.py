@@ -38,6 +38,15 @@ def platoon_argv(*args: str) -> list[str]:
     return [str(Path(sys.executable).with_name("platoon")), *args]
 
 
+def launcher_argv(path: Path, out: Path, endpoint: str, run: str, *extra: str) -> list[str]:
+    """``platoon run PATH`` as the tests watch it: quiet, no plots, on a known endpoint and
+    run id (a ``BusProbe`` can follow it), NOT VERIFIED allowed."""
+    return platoon_argv(
+        "run", "--allow-not-verified", str(path), "--out", str(out), "--no-plots", "-q",
+        "--listen", endpoint, "--run", run, *extra,
+    )  # fmt: skip
+
+
 def short_scenario(tmp_path: Path, name: str, duration: float, **replacements: str) -> Path:
     """A copy of ``scenarios/<name>.toml`` with ``duration`` (and text replacements)."""
     text = (SCENARIOS / f"{name}.toml").read_text()

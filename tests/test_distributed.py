@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import psutil
 import pytest
-from helpers import BusProbe, Child, platoon_argv, run_cli, short_scenario
+from helpers import BusProbe, Child, launcher_argv, platoon_argv, run_cli, short_scenario
 
 from platoon.protocol.scenario import load_scenario
 from platoon.protocol.trajectory import Trajectory
@@ -276,23 +276,7 @@ def test_two_runs_side_by_side(tmp_path: Path) -> None:
 def test_sigterm_to_the_launcher_stops_every_child(tmp_path: Path) -> None:
     path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 300.0)
     endpoint = free_loopback_endpoint()
-    launcher = Child(
-        platoon_argv(
-            "run",
-            "--allow-not-verified",
-            str(path),
-            "--out",
-            str(tmp_path / "o"),
-            "--no-plots",
-            "-q",
-            "--listen",
-            endpoint,
-            "--run",
-            "term",
-            "--clock",
-            "realtime",
-        )
-    )
+    launcher = Child(launcher_argv(path, tmp_path / "o", endpoint, "term", "--clock", "realtime"))
     try:
         with BusProbe(endpoint_when_up(launcher, endpoint), "term") as probe:
             probe.wait_tick(50, timeout=120)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import psutil
 import pytest
-from helpers import BusProbe, Child, platoon_argv, short_scenario
+from helpers import BusProbe, Child, launcher_argv, short_scenario
 from test_distributed import endpoint_when_up
 
 from platoon.tools.bus.config import free_loopback_endpoint
@@ -41,21 +41,7 @@ def test_killing_a_child_at_a_random_moment_leaves_nothing_behind(
     path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 8.0)
     endpoint = free_loopback_endpoint()
     run = f"kill-{kind}"
-    launcher = Child(
-        platoon_argv(
-            "run",
-            "--allow-not-verified",
-            str(path),
-            "--out",
-            str(tmp_path / "o"),
-            "--no-plots",
-            "-q",
-            "--listen",
-            endpoint,
-            "--run",
-            run,
-        )
-    )
+    launcher = Child(launcher_argv(path, tmp_path / "o", endpoint, run))
     try:
         with BusProbe(endpoint_when_up(launcher, endpoint), run) as probe:
             probe.wait_tick(tick, timeout=120)

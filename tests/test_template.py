@@ -13,7 +13,7 @@ import signal
 from pathlib import Path
 
 import psutil
-from helpers import BusProbe, Child, platoon_argv, run_cli, short_scenario
+from helpers import BusProbe, Child, launcher_argv, platoon_argv, run_cli, short_scenario
 from test_distributed import endpoint_when_up
 
 from platoon.tools.bus.config import free_loopback_endpoint
@@ -24,21 +24,7 @@ def _launch(tmp_path: Path, run: str, endpoint: str, duration: float, **env: str
     import os
 
     path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", duration)
-    argv = platoon_argv(
-        "run",
-        "--allow-not-verified",
-        str(path),
-        "--out",
-        str(tmp_path / "o"),
-        "--no-plots",
-        "-q",
-        "--listen",
-        endpoint,
-        "--run",
-        run,
-        "--clock",
-        "realtime",
-    )
+    argv = launcher_argv(path, tmp_path / "o", endpoint, run, "--clock", "realtime")
     return Child(argv, env=dict(os.environ, **env) if env else None)
 
 

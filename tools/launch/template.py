@@ -58,7 +58,7 @@ import threading
 import time
 import traceback
 from collections.abc import Callable, Iterator
-from typing import Any, Final
+from typing import Any, Final, NoReturn
 
 from platoon.tools.console import setup_logging
 from platoon.tools.exits import EXIT_RUNTIME
@@ -128,10 +128,28 @@ def template_argv(fd: int) -> list[str]:
 # --- the template's side ---------------------------------------------------------------------
 
 
-def _child(cmd: AgentCommand, out_fd: int, err_fd: int, inherited: list[int]) -> None:
-    """In the forked process: become the agent, with its own output, then exit."""
+def _exit_after(job: Callable[[], None]) -> NoReturn:
+    """In a forked process: run ``job``, then exit with its status; never return to the
+    code that forked (the template's loop, or :func:`fork_each`'s)."""
     code = 1
     try:
+        job()
+        code = 0
+    except SystemExit as exc:
+        code = _exit_code(exc)
+    except BaseException:
+        traceback.print_exc()
+    finally:
+        with contextlib.suppress(BaseException):
+            sys.stdout.flush()
+            sys.stderr.flush()
+        os._exit(code)
+
+
+def _child(cmd: AgentCommand, out_fd: int, err_fd: int, inherited: list[int]) -> NoReturn:
+    """In the forked process: become the agent, with its own output, then exit."""
+
+    def become() -> None:
         for fd in inherited:
             os.close(fd)
         signal.set_wakeup_fd(-1)
@@ -151,17 +169,9 @@ def _child(cmd: AgentCommand, out_fd: int, err_fd: int, inherited: list[int]) ->
 
         setproctitle.setproctitle(cmd.title())
         setup_logging(cmd.verbose)
-        code = 0
         agent_main(cmd)
-    except SystemExit as exc:
-        code = _exit_code(exc)
-    except BaseException:  # a forked child must never return to the template's loop
-        traceback.print_exc()
-    finally:
-        with contextlib.suppress(BaseException):
-            sys.stdout.flush()
-            sys.stderr.flush()
-        os._exit(code)
+
+    _exit_after(become)
 
 
 def _send(sock: socket.socket, msg: dict[str, Any], fds: list[int] | None = None) -> None:
@@ -321,8 +331,8 @@ def fork_each(jobs: dict[str, tuple[str, Callable[[], None]]]) -> None:
             signal.pthread_sigmask(signal.SIG_BLOCK, term)
             pid = os.fork()
             if pid == 0:
-                code = 1
-                try:
+
+                def become(title: str = title, job: Callable[[], None] = job) -> None:
                     for sig, handler in previous.items():
                         signal.signal(sig, handler)
                     signal.pthread_sigmask(signal.SIG_UNBLOCK, term)
@@ -331,16 +341,8 @@ def fork_each(jobs: dict[str, tuple[str, Callable[[], None]]]) -> None:
 
                     setproctitle.setproctitle(title)
                     job()
-                    code = 0
-                except SystemExit as exc:
-                    code = _exit_code(exc)
-                except BaseException:  # a forked child must never return to the caller
-                    traceback.print_exc()
-                finally:
-                    with contextlib.suppress(BaseException):
-                        sys.stdout.flush()
-                        sys.stderr.flush()
-                    os._exit(code)
+
+                _exit_after(become)
             names[pid] = name
             live.add(pid)
             signal.pthread_sigmask(signal.SIG_UNBLOCK, term)
