@@ -118,6 +118,7 @@ __all__ = [
     "parse_design",
     "parse_fault",
     "parse_scenario",
+    "scenario_with_overrides",
 ]
 
 #: A robot id becomes a Zenoh key segment, so it is restricted to these characters.
@@ -1319,3 +1320,14 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
     except UnicodeDecodeError as exc:
         raise ScenarioError(f"{source}: not UTF-8 text (byte {exc.start})") from None
     return parse_scenario(text, source)
+
+
+def scenario_with_overrides(
+    path: str | os.PathLike[str], seed: int | None, noise_free: bool
+) -> Scenario:
+    """:func:`load_scenario`, then ``--seed`` and ``--noise-free`` (see
+    :meth:`Scenario.with_overrides`)."""
+    scenario = load_scenario(path)
+    if seed is not None or noise_free:
+        scenario = scenario.with_overrides(seed=seed, noise_free=noise_free)
+    return scenario

@@ -453,11 +453,11 @@ def encode(msg: Message | LivelinessRecord) -> bytes:
     both encode (``tests/test_wire.py`` checks it).
     """
     cls = type(msg)
-    plan = _PLANS.get(cls)
-    if plan is None:
+    compiled = _COMPILED.get(cls)
+    if compiled is None:
         raise TypeError(f"not a message: {cls.__name__}")
+    plan = compiled.plan
     body = getattr(msg, plan.body_attr) if plan.body_attr else msg
-    compiled = _COMPILED[cls]
     if compiled.decoder is None:
         # A free-form map (or matrix) field: msgspec would encode values msgpack-python
         # refuses (sets, datetimes, enums), which the checks would then reject on arrival.

@@ -28,7 +28,7 @@ from platoon.protocol.errors import ScenarioError
 from platoon.protocol.scenario import Scenario, load_scenario, parse_design, parse_scenario
 from platoon.protocol.trajectory import Trajectory
 from platoon.tools.console import json_safe
-from platoon.tools.launch import AGENT_STARTS, DEFAULT_AGENT_START
+from platoon.tools.launch import DEFAULT_AGENT_START
 from platoon.tools.launch.launcher import LaunchOptions
 from platoon.tools.runner import execute
 
@@ -265,10 +265,6 @@ def run(
         raise ScenarioError("--agent-command starts a process, and --in-process starts none")
     if in_process and view is not None:
         raise ScenarioError("--view watches the bus, and --in-process has none")
-    if agent_start not in AGENT_STARTS:
-        raise ScenarioError(
-            f"agent_start must be one of {', '.join(AGENT_STARTS)}, not {agent_start!r}"
-        )
     out_dir = None if out is None else Path(out)
     source: Path | Scenario = scenario if isinstance(scenario, Scenario) else Path(scenario)
     launch = None

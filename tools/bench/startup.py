@@ -50,13 +50,9 @@ RUN_TIMEOUT_S = 600.0
 _TITLES = ("platoon agent",)
 
 
-def _is_agent(proc: psutil.Process) -> bool:
-    try:
-        words = " ".join(proc.cmdline()).strip()
-    except psutil.Error:
-        return False
+def _is_agent(title: str) -> bool:
     # An exec'd agent's command line is the `platoon` script's path, then `agent`.
-    return words.startswith(_TITLES) or " agent --robot " in f" {words} "
+    return title.startswith(_TITLES) or " agent --robot " in f" {title} "
 
 
 def _running(world_log: Path) -> bool:
@@ -76,11 +72,11 @@ def _memory(root: psutil.Process, n: int) -> tuple[int, int, int] | None:
     except psutil.Error:
         return None
     for proc in family:
-        if not _is_agent(proc):
-            continue
         try:
-            mem = proc.memory_full_info()
             title = " ".join(proc.cmdline()).strip()
+            if not _is_agent(title):
+                continue
+            mem = proc.memory_full_info()
         except psutil.Error:
             continue
         pss += mem.pss

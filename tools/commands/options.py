@@ -21,7 +21,7 @@ from platoon.protocol.constants import (
     DEFAULT_STARTUP_TIMEOUT_S,
     POLICIES,
 )
-from platoon.protocol.scenario import Scenario, load_scenario
+from platoon.protocol.scenario import scenario_with_overrides
 from platoon.tools.bus.endpoints import (
     DEFAULT_CONNECT_TIMEOUT_S,
     DEFAULT_ENDPOINT,
@@ -202,14 +202,6 @@ def runtime_options(f: Any) -> Any:
         show_default=True,
         help="Lockstep or realtime.",
     )(f)
-
-
-def scenario_with_overrides(path: Path, seed: int | None, noise_free: bool) -> Scenario:
-    """Load the scenario at ``path`` and apply ``--seed`` and ``--noise-free``."""
-    scenario = load_scenario(path)
-    if seed is not None or noise_free:
-        scenario = scenario.with_overrides(seed=seed, noise_free=noise_free)
-    return scenario
 
 
 def view_options(what: str) -> Any:

@@ -17,7 +17,7 @@ from typing import Any
 import click
 
 from platoon.protocol.constants import DEFAULT_FETCH_TIMEOUT_S
-from platoon.protocol.scenario import Scenario, load_scenario
+from platoon.protocol.scenario import Scenario, scenario_with_overrides
 from platoon.tools.bus.endpoints import DEFAULT_CONNECT_TIMEOUT_S
 from platoon.tools.launch.children import platoon_exe
 
@@ -80,10 +80,7 @@ class AgentCommand:
         """The scenario file with ``--seed`` and ``--noise-free``, or None (fetch it)."""
         if self.scenario is None:
             return None
-        scenario = load_scenario(Path(self.scenario))
-        if self.seed is not None or self.noise_free:
-            scenario = scenario.with_overrides(seed=self.seed, noise_free=self.noise_free)
-        return scenario
+        return scenario_with_overrides(self.scenario, self.seed, self.noise_free)
 
 
 def serve_agent(cmd: AgentCommand, scenario: Scenario | None = None) -> None:

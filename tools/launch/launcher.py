@@ -387,7 +387,6 @@ class _Launcher:
                 template.returncode if template.returncode > 0 else EXIT_RUNTIME,
             )
         if self.world_running_at is None:
-            template = self.children.get("template")
             for child in sorted(self.children.values(), key=lambda c: c.name != "template"):
                 if child.name == "world" or child.returncode in (None, 0):
                     continue

@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import gc
 import json
 import os
 import selectors
@@ -60,6 +59,7 @@ import traceback
 from collections.abc import Callable, Iterator
 from typing import Any, Final, NoReturn
 
+from platoon.protocol.heap import freeze_startup_heap
 from platoon.tools.console import setup_logging
 from platoon.tools.exits import EXIT_RUNTIME
 from platoon.tools.launch.agent import AgentCommand, agent_main
@@ -201,8 +201,8 @@ def serve_template(fd: int) -> int:
     sel = selectors.DefaultSelector()
     sel.register(sock, selectors.EVENT_READ)
     sel.register(wake_r, selectors.EVENT_READ)
-    # What the agents inherit stays out of their collectors' reach (protocol/heap.py).
-    gc.freeze()
+    # What the agents inherit stays out of their collectors' reach.
+    freeze_startup_heap()
     print(f"platoon-agent-template: {READY}", flush=True)
     children: set[int] = set()
     closing = False
@@ -301,7 +301,7 @@ def fork_each(jobs: dict[str, tuple[str, Callable[[], None]]]) -> None:
     from platoon.tools.exits import EXIT_INTERRUPTED, EXIT_RUNTIME, fail
 
     preload()
-    gc.freeze()
+    freeze_startup_heap()
     os.environ[DIE_WITH_PARENT_ENV] = str(os.getpid())
     terminated = False
     names: dict[int, str] = {}
