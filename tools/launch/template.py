@@ -48,6 +48,7 @@ import argparse
 import contextlib
 import json
 import os
+import select
 import selectors
 import signal
 import socket
@@ -314,10 +315,18 @@ def fork_each(jobs: dict[str, tuple[str, Callable[[], None]]]) -> None:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGTERM)
 
+    # A signal may be delivered to any thread (the numerical libraries' pools run some),
+    # and then no blocking wait of the main thread is interrupted to run the handlers: the
+    # main thread waits on the signal wakeup pipe, which every signal writes to.
+    wake_r, wake_w = os.pipe()
+    os.set_blocking(wake_r, False)
+    os.set_blocking(wake_w, False)
+    previous_wakeup = signal.set_wakeup_fd(wake_w)
     previous = {
         signal.SIGTERM: signal.signal(signal.SIGTERM, forward),
         signal.SIGINT: signal.signal(signal.SIGINT, signal.SIG_IGN),
-        signal.SIGCHLD: signal.signal(signal.SIGCHLD, signal.SIG_DFL),  # waitpid reaps
+        # A handler of its own, so that a child's exit writes to the wakeup pipe.
+        signal.SIGCHLD: signal.signal(signal.SIGCHLD, lambda signum, frame: None),
     }
     term = {signal.SIGTERM}
     try:
@@ -333,6 +342,9 @@ def fork_each(jobs: dict[str, tuple[str, Callable[[], None]]]) -> None:
             if pid == 0:
 
                 def become(title: str = title, job: Callable[[], None] = job) -> None:
+                    signal.set_wakeup_fd(previous_wakeup)
+                    os.close(wake_r)
+                    os.close(wake_w)
                     for sig, handler in previous.items():
                         signal.signal(sig, handler)
                     signal.pthread_sigmask(signal.SIG_UNBLOCK, term)
@@ -350,13 +362,21 @@ def fork_each(jobs: dict[str, tuple[str, Callable[[], None]]]) -> None:
             print(f"platoon-agent {name}: forked, pid {pid}", flush=True)
         statuses: dict[str, int] = {}
         while live:
-            pid, status = os.waitpid(-1, 0)
+            pid, status = os.waitpid(-1, os.WNOHANG)
+            if pid == 0:  # none has ended: wait for a signal (a child's exit, a SIGTERM)
+                select.select([wake_r], [], [])
+                with contextlib.suppress(BlockingIOError):
+                    os.read(wake_r, 4096)
+                continue
             live.discard(pid)
             if pid in names:
                 statuses[names[pid]] = os.waitstatus_to_exitcode(status)
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+        signal.set_wakeup_fd(previous_wakeup)
+        os.close(wake_r)
+        os.close(wake_w)
     if terminated:
         fail("agent: interrupted; every agent process was stopped", EXIT_INTERRUPTED)
     for name in jobs:
