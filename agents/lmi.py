@@ -72,11 +72,9 @@ import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Any, Final, Literal
+from typing import TYPE_CHECKING, Any, Final, Literal
 
-import cvxpy as cp
 import numpy as np
-import scipy.linalg
 
 from platoon.protocol.constants import DEFAULT_LMI_MARGIN, LMI_CHECK_TOLERANCE
 from platoon.protocol.errors import (
@@ -92,6 +90,12 @@ from platoon.protocol.scenario import (
     InputBoundDesign,
     NoiseDesign,
 )
+
+# cvxpy and SciPy are imported by the functions that solve (the first solve pays for
+# them): the verdict, the log tools and the launcher's summary use only this module's
+# numpy half (B, the bounds), and cvxpy's import alone costs about 0.8 s of CPU.
+if TYPE_CHECKING:
+    import cvxpy as cp
 
 __all__ = [
     "A",
@@ -137,8 +141,6 @@ _I4: Final[np.ndarray] = _frozen(np.eye(_NX))
 _CLARABEL_SETTINGS: Final[Mapping[str, Any]] = MappingProxyType(
     {"max_iter": 200, "tol_gap_abs": 1e-8, "tol_gap_rel": 1e-8, "tol_feas": 1e-8}
 )
-#: Statuses whose point is examined at all; every point must still pass the numpy check.
-_USABLE_STATUSES: Final[frozenset[str]] = frozenset({cp.OPTIMAL, cp.OPTIMAL_INACCURATE})
 #: Relative width at which the bisection on κ stops (the noise bound scales with √κ, so
 #: it is then within 0.05 % of its minimum), and a cap on its solves.
 _KAPPA_RTOL: Final[float] = 1e-3
@@ -484,6 +486,9 @@ def _lmi_blocks(
     ``one`` multiplies the constant terms (``1`` normally; the homogenising variable ``s``
     in the min-κ problem with an input bound).
     """
+    import cvxpy as cp
+    import scipy.linalg
+
     T = p.scaling
     decay = R @ A.T + A @ R + S.T @ B.T + B @ S + p.alpha * R
     blocks: dict[str, tuple[cp.Expression, np.ndarray]] = {
@@ -562,6 +567,8 @@ class _Outcome:
 
 def _solve(problem: cp.Problem) -> tuple[str, float]:
     """Solve with Clarabel (settings passed per call); return (status, wall time)."""
+    import cvxpy as cp
+
     start = time.perf_counter()
     try:
         with warnings.catch_warnings():
@@ -573,8 +580,24 @@ def _solve(problem: cp.Problem) -> tuple[str, float]:
     return str(problem.status), time.perf_counter() - start
 
 
+def _usable(status: str) -> bool:
+    """A status whose point is examined at all; every point must still pass the numpy check."""
+    import cvxpy as cp
+
+    return status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
+
+
+def _optimal(status: str) -> bool:
+    """Clarabel solved the problem to its tolerances (``OPTIMAL``, not merely inaccurate)."""
+    import cvxpy as cp
+
+    return status == cp.OPTIMAL
+
+
 def _variables(p: _Problem) -> tuple[cp.Variable, Any, Any]:
     """``R = T R̂ T`` and ``S = Ŝ T`` (design) or ``S = K R`` (verification)."""
+    import cvxpy as cp
+
     T = p.scaling
     r_hat = cp.Variable((_NX, _NX), symmetric=True, name="R_hat")
     R = T @ r_hat @ T
@@ -602,6 +625,8 @@ def _phase1(p: _Problem) -> tuple[_Candidate, float, str, float]:
     strictly feasible, and the point is rescaled so that ``R ⪰ I`` and the margins are
     at least ``margin``.
     """
+    import cvxpy as cp
+
     r_hat, R, S = _variables(p)
     t = cp.Variable(name="t")
     offset = 0.0 if p.homogeneous else p.margin
@@ -613,7 +638,7 @@ def _phase1(p: _Problem) -> tuple[_Candidate, float, str, float]:
         constraints.append(_sym(_I4 - r_hat) >> 0)
     problem = cp.Problem(cp.Maximize(t), constraints)
     status, elapsed = _solve(problem)
-    if status not in _USABLE_STATUSES or t.value is None or r_hat.value is None:
+    if not _usable(status) or t.value is None or r_hat.value is None:
         raise DesignError(
             f"{p.method} LMI search for {p.describe()} failed: Clarabel returned "
             f"{status!r} on the phase-I (maximum-margin) problem, which is always feasible"
@@ -634,6 +659,8 @@ def _min_gain(p: _Problem) -> tuple[_Candidate | None, str, float]:
 
     Since ``R ⪰ I``, ``‖K‖₂ = ‖S R^{-1}‖₂ ≤ ‖S‖₂``: this minimises a bound on the gain.
     """
+    import cvxpy as cp
+
     r_hat, R, S = _variables(p)
     constraints = [
         _geq(F, W, p.margin * np.diag(1.0 / np.diag(W) ** 2))
@@ -642,7 +669,7 @@ def _min_gain(p: _Problem) -> tuple[_Candidate | None, str, float]:
     constraints.append(_sym(r_hat - _I4) >> 0)  # R ⪰ I (T = I: no input bound)
     problem = cp.Problem(cp.Minimize(cp.sigma_max(S)), constraints)
     status, elapsed = _solve(problem)
-    if status not in _USABLE_STATUSES or r_hat.value is None:
+    if not _usable(status) or r_hat.value is None:
         return None, status, elapsed
     return _candidate(p, R.value, S.value, status, "phase II (min |S|_2)"), status, elapsed
 
@@ -662,6 +689,8 @@ def _min_kappa(p: _Problem, upper: _Candidate) -> tuple[_Candidate, str, float, 
     itself is a whole face (for the noise design, ``k_v`` spans about [-2.7, -0.4] at
     ``κ*``). ``κ`` is a cvxpy Parameter, so the problem is compiled once.
     """
+    import cvxpy as cp
+
     r_hat, R, S = _variables(p)
     T = p.scaling
     one: Any = 1.0 if p.homogeneous else cp.Variable(nonneg=True, name="s")
@@ -683,7 +712,7 @@ def _min_kappa(p: _Problem, upper: _Candidate) -> tuple[_Candidate, str, float, 
         trial_status, dt = _solve(problem)
         elapsed, solves = elapsed + dt, solves + 1
         accepted = False
-        if trial_status in _USABLE_STATUSES and t.value is not None and t.value >= 0:
+        if _usable(trial_status) and t.value is not None and t.value >= 0:
             s_val = 1.0 if p.homogeneous else float(one.value)
             if s_val > 0:
                 cand = _candidate(
@@ -735,7 +764,7 @@ def _infeasible(p: _Problem, out: _Outcome, hint: str) -> DesignError:
     """
     threshold = LMI_CHECK_TOLERANCE if p.homogeneous else 0.0
     margins = ", ".join(f"{k}={v:.3g}" for k, v in out.best.margins.items())
-    if out.phase1_status == cp.OPTIMAL and out.t_star <= threshold:
+    if _optimal(out.phase1_status) and out.t_star <= threshold:
         return InfeasibleDesignError(
             f"{p.method} design infeasible for {p.describe()}: no R, S satisfy "
             f"{p.lmi_names()} ({hint}); the largest common LMI margin is t*={out.t_star:.3g} "
@@ -765,6 +794,8 @@ def _decay_rate(a_cl: np.ndarray, P: np.ndarray) -> float | None:
     """``-λmax`` of the pencil ``(A_clᵀP + P A_cl, P)``; ``None`` unless ``P ≻ 0``."""
     if not np.all(np.isfinite(P)) or np.linalg.eigvalsh(P)[0] <= 0:
         return None
+    import scipy.linalg
+
     q = _sym(a_cl.T @ P + P @ a_cl)
     return float(-scipy.linalg.eigh(q, P, eigvals_only=True)[-1])
 
@@ -816,6 +847,8 @@ def _result_from_lmi(
 
 def _lyapunov_p(a_cl: np.ndarray) -> np.ndarray:
     """``P`` solving ``A_clᵀ P + P A_cl = -I`` (scipy solves ``a X + X aᴴ = q``)."""
+    import scipy.linalg
+
     return _sym(scipy.linalg.solve_continuous_lyapunov(a_cl.T, -_I4))
 
 
@@ -1156,7 +1189,7 @@ def verify_gain(
     if out.certified:
         return _result_from_lmi(p, out, delta, "gain")
 
-    if out.phase1_status == cp.OPTIMAL:
+    if _optimal(out.phase1_status):
         verdict = "no R satisfies"
     else:
         verdict = f"inconclusive search ({out.phase1_status}) for an R satisfying"

@@ -35,7 +35,6 @@ from dataclasses import dataclass, field
 from typing import Protocol, TypeAlias, runtime_checkable
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from platoon.protocol.errors import PlatoonDimensionError, ScenarioError
 from platoon.protocol.scenario import CircleRef, LemniscateRef, RampRef, WaypointsRef
@@ -381,6 +380,10 @@ class Waypoints:
                     "consecutive waypoints must differ"
                 )
             knots.append(knots[-1] + chord)
+
+        # Imported here: SciPy's interpolate costs about 0.8 s to import, and only
+        # waypoint references need it (every tool that reads a scenario imports this module).
+        from scipy.interpolate import CubicSpline
 
         spline = CubicSpline(np.array(knots), np.array(pts), axis=0, bc_type="natural")
         c = spline.c  # shape (4, n - 1, 2), highest power first

@@ -27,6 +27,7 @@ Run ids and robot ids are single key segments: ``[A-Za-z0-9_-]``, 1–64 charact
 
 from __future__ import annotations
 
+import functools
 import re
 from dataclasses import dataclass
 from typing import Final
@@ -176,11 +177,18 @@ class Route:
     robot: str | None = None
 
 
+#: Distinct (key, run) pairs :func:`route` remembers: a run has a few keys per robot, and
+#: a log tool or the live view routes every message (a bound, since keys come off the bus).
+ROUTE_CACHE_SIZE: Final[int] = 4096
+
+
+@functools.lru_cache(maxsize=ROUTE_CACHE_SIZE)
 def route(key: str, run: str) -> Route | None:
     """The message type that key ``key`` of run ``run`` carries; None for any other key.
 
     This is the one table from key to message (docs/protocol.md, "Keys"); the log loader
-    (:mod:`platoon.tools.log.session`) and export use it.
+    (:mod:`platoon.tools.log.session`) and export use it. Results are cached: a pure
+    function of its two strings, and :class:`Route` is immutable.
     """
     prefix = f"{PREFIX}/{run}/"
     if not key.startswith(prefix):
