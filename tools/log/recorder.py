@@ -213,17 +213,21 @@ def record(
     """
     keys = RunKeys(run)
     _StopFlag.requested = False
-    previous = {s: signal.signal(s, _StopFlag.handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        with zenoh.open(conf) as session:
-            inbox = Inbox()
-            data_sub = session.declare_subscriber(
-                keys.everything, zenoh.handlers.FifoChannel(DATA_CAPACITY)
-            )
-            alive_sub = session.liveliness().declare_subscriber(
-                f"{keys.root}/alive/**", inbox.sink("alive"), history=True
-            )
-            _, scenario = fetch_scenario(session, run, fetch_timeout_s)
+    with zenoh.open(conf) as session:
+        inbox = Inbox()
+        data_sub = session.declare_subscriber(
+            keys.everything, zenoh.handlers.FifoChannel(DATA_CAPACITY)
+        )
+        alive_sub = session.liveliness().declare_subscriber(
+            f"{keys.root}/alive/**", inbox.sink("alive"), history=True
+        )
+        _, scenario = fetch_scenario(session, run, fetch_timeout_s)
+        # Only from here do SIGINT and SIGTERM merely end the loop (so that the file is
+        # finished). Before, there is no file to finish, and a flag would go unseen: a
+        # recorder still connecting sits in zenoh.open, where no Python handler runs, so a
+        # launcher stopping a failed run would wait out its grace period for nothing.
+        previous = {s: signal.signal(s, _StopFlag.handler) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
             out.parent.mkdir(parents=True, exist_ok=True)
             with _named(out), out.open("wb") as stream:
                 # Until the file is closed (or the process dies): `info` says "being written".
@@ -250,9 +254,9 @@ def record(
                     stats_path.write_text(json.dumps(stats, indent=2) + "\n")
             status("finished")
             return stats
-    finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+        finally:
+            for s, handler in previous.items():
+                signal.signal(s, handler)
 
 
 @contextlib.contextmanager
