@@ -61,6 +61,37 @@ def short_scenario(tmp_path: Path, name: str, duration: float, **replacements: s
     return path
 
 
+class HeldPort:
+    """A loopback port the test holds (a context manager) until clients have knocked on it.
+
+    While held, a client's attempt to connect is accepted and closed at once: the client
+    has then started (its imports are done) and failed to connect at least once, and it
+    keeps retrying until a world listens on :attr:`endpoint` after the port is released.
+    """
+
+    def __init__(self) -> None:
+        import socket
+
+        self.sock = socket.socket()
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.listen()
+        self.sock.settimeout(60.0)
+        self.endpoint = f"tcp/127.0.0.1:{self.sock.getsockname()[1]}"
+
+    def refuse(self, knocks: int) -> None:
+        """Wait for ``knocks`` connection attempts, refusing each by closing it."""
+        for _ in range(knocks):
+            conn, _ = self.sock.accept()
+            conn.close()
+
+    def __enter__(self) -> HeldPort:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.sock.close()
+
+
 class Child:
     """A child process whose stdout and stderr lines are collected by threads.
 
@@ -122,6 +153,35 @@ class Child:
 
     def wait(self, timeout: float) -> int:
         return self.proc.wait(timeout=timeout)
+
+    def dump_stacks(self, timeout: float) -> None:
+        """Have a running child print every thread's stack to its stderr, then kill it and
+        read its output to the end (for a failure report: where was it stuck?).
+
+        ``faulthandler`` writes the whole dump from its signal handler, so once its first
+        line has arrived the rest is in the pipe before the kill.
+        """
+        import queue
+        import signal
+
+        from platoon.tools.console import STACK_DUMP_SIGNAL
+
+        if self.proc.poll() is not None or STACK_DUMP_SIGNAL is None:
+            return
+        self.proc.send_signal(STACK_DUMP_SIGNAL)
+        try:
+            self.wait_line("(most recent call first)", timeout)
+        except AssertionError:
+            pass  # no dump came: report what there is
+        self.proc.send_signal(signal.SIGKILL)
+        self.proc.wait(timeout=timeout)
+        eofs = 0
+        while eofs < 2:  # both pumps have read to the end
+            try:
+                _, line = self.lines.get(timeout=timeout)
+            except queue.Empty:
+                return
+            eofs += line == "\0eof"
 
     def kill(self) -> None:
         if self.proc.poll() is None:

@@ -17,9 +17,10 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from helpers import Child, platoon_argv, run_cli, short_scenario
+from helpers import Child, HeldPort, platoon_argv, run_cli, short_scenario
 
 from platoon.tools.bus.config import free_loopback_endpoint
+from platoon.tools.console import STACK_DUMP_SIGNAL
 
 CASE2 = "paper-5.2-formation-case2-printed"
 ROBOTS = ("leader", "f1", "f2")
@@ -53,6 +54,48 @@ def test_a_missing_agent_times_out_naming_it(tmp_path: Path) -> None:
     assert got.returncode == 5, got.stderr
     line = _one_error_line(got.stderr)
     assert line.endswith("start-up timed out after 1 s: no agent for f1, f2, leader"), line
+
+
+def test_a_waiting_world_prints_its_stacks_on_sigusr1_and_goes_on(
+    tmp_path: Path, children: list[Child]
+) -> None:
+    path = short_scenario(tmp_path, CASE2, 1.0)
+    ep = free_loopback_endpoint()
+    world = Child(platoon_argv("world", str(path), "--listen", ep, "--startup-timeout", "600"))
+    children.append(world)
+    world.wait_line(": ready", 60)
+    assert STACK_DUMP_SIGNAL is not None  # POSIX
+    world.proc.send_signal(STACK_DUMP_SIGNAL)
+    world.wait_line("(most recent call first)", 30)
+    # Its main thread's stack names where it waits: for its agents.
+    world.wait_line("wait_for_agents", 30)
+    assert world.proc.poll() is None, "the stack dump ended the process"
+
+
+def test_an_agent_that_left_before_the_start_is_told_from_one_never_seen(
+    tmp_path: Path, children: list[Child]
+) -> None:
+    # The agent is started first and has knocked on the world's port (so its imports are
+    # done) before the world starts: it then joins within the world's short start-up wait.
+    path = short_scenario(tmp_path, CASE2, 1.0)
+    with HeldPort() as port:
+        ep = port.endpoint
+        argv = platoon_argv("agent", "--robot", "f1", "--connect", ep, "--run", "went")
+        agent = Child([*argv, "--connect-timeout", "120"])
+        children.append(agent)
+        port.refuse(1)
+    world = Child(
+        platoon_argv("world", str(path), "--listen", ep, "--run", "went", "--startup-timeout", "5")
+    )
+    children.append(world)
+    agent.wait_line(": ready", 60)
+    agent.proc.kill()
+    assert world.wait(60) == 5, world.err
+    line = world.err[-1]
+    assert line.endswith(
+        "start-up timed out after 5 s: no agent for f2, leader; "
+        "the agent of f1 left before the start"
+    ), world.err
 
 
 @pytest.fixture

@@ -221,11 +221,15 @@ def _last_words(world: Child, agents: list[Child]) -> str:
     """The world's and every agent's exit status and last stderr lines, for a failure.
 
     A world that times out names the agent it lacks; only that agent's own output says
-    why it never came up.
+    why it never came up. One still running is asked for its threads' stacks first (where
+    it is stuck), then killed.
     """
     lines = []
     for child in (world, *agents):
-        lines.append(f"{' '.join(child.argv[-8:])}: exit {child.proc.poll()}: {child.err[-5:]}")
+        status = child.proc.poll()
+        child.dump_stacks(10.0)
+        tail = child.err[-5:] if status is not None else child.err[-60:]
+        lines.append(f"{' '.join(child.argv[-8:])}: exit {status}: " + "\n  ".join(tail))
     return "\n".join(lines)
 
 

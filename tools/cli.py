@@ -17,6 +17,7 @@ import importlib
 import click
 
 from platoon.protocol.constants import DISTRIBUTION
+from platoon.tools.console import enable_stack_dumps
 from platoon.tools.exits import exit_on_error
 
 __all__ = ["cli", "main"]
@@ -67,5 +68,6 @@ def cli() -> None:
 
 def main() -> None:
     """Console-script entry point."""
+    enable_stack_dumps()
     with exit_on_error():
         cli(standalone_mode=True)

@@ -1,15 +1,32 @@
-"""What the CLI prints: rich consoles for its tables, and strict JSON."""
+"""What the CLI prints: rich consoles for its tables, and strict JSON; its logging, and
+the stack dump every platoon process gives on request."""
 
 from __future__ import annotations
 
+import faulthandler
 import logging
 import math
+import signal
 import sys
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from rich.console import Console
+if TYPE_CHECKING:
+    from rich.console import Console
 
-__all__ = ["fmt_value", "json_safe", "setup_logging", "wide_console"]
+__all__ = [
+    "STACK_DUMP_SIGNAL",
+    "enable_stack_dumps",
+    "fmt_value",
+    "json_safe",
+    "setup_logging",
+    "wide_console",
+]
+
+#: ``kill -USR1 PID`` makes a platoon process print every thread's Python stack to its
+#: stderr (its log under ``platoon run``) and go on: a hung process explains itself
+#: without a debugger (docs/cli.md, "Diagnosing a hung process"). None where the platform
+#: has no such signal.
+STACK_DUMP_SIGNAL: signal.Signals | None = getattr(signal, "SIGUSR1", None)
 
 #: Width of tables written to a pipe or file (a terminal uses its own width).
 PIPE_WIDTH = 140
@@ -17,6 +34,8 @@ PIPE_WIDTH = 140
 
 def wide_console() -> Console:
     """A stdout console; wide when stdout is not a terminal, so logs keep whole tables."""
+    from rich.console import Console  # here: every process imports this module at start
+
     return Console(width=None if sys.stdout.isatty() else PIPE_WIDTH)
 
 
@@ -40,6 +59,17 @@ def fmt_value(x: Any) -> str:
     if isinstance(x, float):
         return "NaN" if math.isnan(x) else f"{x:.4g}"
     return str(x)
+
+
+def enable_stack_dumps() -> None:
+    """Dump every thread's stack to stderr on :data:`STACK_DUMP_SIGNAL` (``faulthandler``).
+
+    The handler runs in C, so it answers even while the main thread waits inside Zenoh
+    or a solver, where no Python signal handler can run. A forked process inherits it,
+    and writes to its own stderr (file descriptor 2).
+    """
+    if STACK_DUMP_SIGNAL is not None:
+        faulthandler.register(STACK_DUMP_SIGNAL, file=sys.stderr, all_threads=True)
 
 
 def setup_logging(verbose: bool) -> None:

@@ -123,6 +123,7 @@ class BusHandlers:
             if robot in self.alive:
                 return
             self.alive.add(robot)
+            self.ever_alive.add(robot)
             self.responsive.add(robot)
             if self.started:
                 self.event("agent_joined", robot, "liveliness token appeared")

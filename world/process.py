@@ -222,6 +222,9 @@ class _WorldServer(BusHandlers, ProcessFaults, Clocks):
         self.stats = WorldStats()
         self.events: list[dict[str, Any]] = []
         self.alive: set[str] = set()
+        # Robots whose token has appeared at least once: a start-up timeout tells an agent
+        # that never reached the bus from one that came and went.
+        self.ever_alive: set[str] = set()
         self.responsive: set[str] = set(self.robots)
         self.gains: dict[str, GainsMsg] = {}
         self.started = False
@@ -284,11 +287,15 @@ class _WorldServer(BusHandlers, ProcessFaults, Clocks):
         while not ready():
             left = deadline - time.monotonic()
             if left <= 0.0:
-                missing = sorted(expected - self.alive)
+                missing = expected - self.alive
+                never = sorted(missing - self.ever_alive)
+                left = sorted(missing & self.ever_alive)
                 no_gains = sorted((expected & self.alive) - set(self.gains))
                 parts = []
-                if missing:
-                    parts.append("no agent for " + ", ".join(missing))
+                if never:
+                    parts.append("no agent for " + ", ".join(never))
+                if left:
+                    parts.append("the agent of " + ", ".join(left) + " left before the start")
                 if no_gains:
                     parts.append("no gains from " + ", ".join(no_gains))
                 if self.opts.expect_recorder and not self.recorder_present:
