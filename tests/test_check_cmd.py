@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from helpers import SCENARIOS, Child, platoon_argv, run_cli
+from helpers import SCENARIOS, Child, platoon_argv, run_cli, short_scenario
 
 from platoon.tools.bus.config import free_loopback_endpoint
 from platoon.tools.inprocess import run_in_process
@@ -20,6 +20,10 @@ from platoon.tools.runner import summarise_in_process
 
 RUN_TIMEOUT_S = 240
 CASE2 = SCENARIOS / "paper-5.2-formation-case2-printed.toml"
+#: Simulated seconds of the run by hand: half the shipped 60 s, and still long enough for
+#: the verdict to be PASSED (at 20 s it is NOT VERIFIED: the leader's and f2's noise
+#: bounds are evaluated on less than half of the run).
+BY_HAND_S = 30.0
 
 
 def test_check_agrees_with_the_runs_own_verdict(recorded_case2: Path, tmp_path: Path) -> None:
@@ -47,10 +51,11 @@ def test_check_agrees_with_the_runs_own_verdict(recorded_case2: Path, tmp_path: 
 def test_check_of_a_session_recorded_by_hand(tmp_path: Path) -> None:
     endpoint = free_loopback_endpoint()
     mcap = tmp_path / "by-hand.mcap"
+    scenario = short_scenario(tmp_path, CASE2.stem, BY_HAND_S)
     world = Child(
         platoon_argv(
             "world",
-            str(CASE2),
+            str(scenario),
             "--listen",
             endpoint,
             "--run",

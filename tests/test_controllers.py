@@ -12,7 +12,7 @@ from pathlib import Path
 
 import psutil
 import pytest
-from helpers import ROOT, SCENARIOS, platoon_argv, run_cli
+from helpers import ROOT, SCENARIOS, platoon_argv, run_cli, short_scenario
 
 from platoon.agents.build import build_controller
 from platoon.agents.controller import ControllerError, load_controller
@@ -174,13 +174,15 @@ def test_agent_command_runs_a_foreign_process_as_one_of_ours(tmp_path: Path) -> 
     exe = platoon_argv()[0]
     agent = f"exec {exe} agent --robot {{robot}} --run {{run}} --connect {{connect}} {{scenario}}"
     cmd = f"f1=sh -c 'echo FOREIGN-MARK; {agent}'"
-    res = run_cli("run", str(CASE2), "--agent-command", cmd, "-o", str(out), "-q", "--no-plots")
+    # 30 s of the 60: still long enough for the verdict to be PASSED.
+    case2 = short_scenario(tmp_path, CASE2.stem, 30.0)
+    res = run_cli("run", str(case2), "--agent-command", cmd, "-o", str(out), "-q", "--no-plots")
     assert res.returncode == 0, res.stdout + res.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["verdict"] == "PASSED" and summary["exit_codes"]["agent-f1"] == 0
     log = (out / "logs" / "agent-f1.log").read_text()
     assert log.startswith("FOREIGN-MARK\n") and "platoon-agent f1: ready" in log
-    ref = run_in_process(load_scenario(CASE2)).trajectory
+    ref = run_in_process(load_scenario(case2)).trajectory
     assert Trajectory.load(out / "trajectory.npz").equal(ref)
 
 

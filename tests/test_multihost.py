@@ -67,10 +67,20 @@ def test_world_and_agents_on_different_hosts(tmp_path: Path, hosts: TwoHosts) ->
 def test_agent_cannot_reach_the_world_from_an_isolated_host(
     tmp_path: Path, hosts: TwoHosts
 ) -> None:
-    # Nothing listens on host b: the agent must fail with a one-line bus error, not hang.
+    # Nothing listens on host b: the agent must fail with a one-line bus error, not hang
+    # (after its --connect-timeout, shortened from the default 10 s).
     res = Child(
         hosts.exec_argv(
-            hosts.a, platoon_argv("agent", "--robot", "f1", "--connect", f"tcp/{hosts.addr_b}:7447")
+            hosts.a,
+            platoon_argv(
+                "agent",
+                "--robot",
+                "f1",
+                "--connect",
+                f"tcp/{hosts.addr_b}:7447",
+                "--connect-timeout",
+                "1",
+            ),
         )
     )
     try:

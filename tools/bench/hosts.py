@@ -293,9 +293,10 @@ class Star:
             raise BenchError(f"namespaces left behind: {', '.join(left)}")
 
 
-def hosts_scenario(path: Path, duration: float) -> Path:
-    """The bench's chain of :data:`ROBOTS` robots at one tick per :data:`TICK_S`."""
-    chain_scenario(path, ROBOTS, duration)
+def hosts_scenario(path: Path, duration: float, robots: int = ROBOTS) -> Path:
+    """The bench's chain of ``robots`` robots (:data:`ROBOTS` by default) at one tick per
+    :data:`TICK_S`."""
+    chain_scenario(path, robots, duration)
     lines = path.read_text().splitlines()
     dt = [i for i, line in enumerate(lines) if line.startswith("dt = ")]
     if len(dt) != 1:  # chain_scenario's text changed: fail here, not with a wrong rate

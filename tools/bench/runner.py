@@ -46,6 +46,7 @@ from typing import Any
 
 from platoon.tools.bench import BenchError
 from platoon.tools.bench.chain import chain_scenario, platoon_argv
+from platoon.tools.bench.hosts import ROBOTS as HOSTS_ROBOTS
 
 __all__ = ["FIGURES", "FULL", "QUICK", "BenchError", "Plan", "render", "run_bench"]
 
@@ -65,6 +66,8 @@ class Plan:
     recorder_messages: int
     hosts_s: float
     hosts_lockstep_s: float
+    #: Robots of the hosts figure, spread over its agent hosts.
+    hosts_robots: int
     view_ns: tuple[int, ...] = ()
     startup_ns: tuple[int, ...] = ()
 
@@ -83,6 +86,7 @@ FULL = Plan(
     startup_ns=(3, 10, 32),
     hosts_s=60.0,
     hosts_lockstep_s=20.0,
+    hosts_robots=HOSTS_ROBOTS,
 )
 QUICK = Plan(
     ns=(1, 3),
@@ -98,6 +102,9 @@ QUICK = Plan(
     startup_ns=(3,),
     hosts_s=3.0,
     hosts_lockstep_s=2.0,
+    # Two per agent host: every code path of the figure, at a quarter of its start-up
+    # (tests/test_hosts32.py runs the 32 robots).
+    hosts_robots=8,
 )
 
 
@@ -316,7 +323,7 @@ def _hosts(plan: Plan, tmp: Path, note: Callable[[str], None]) -> dict[str, Any]
         return {"skipped": reason}
     out: dict[str, Any] = {
         "topology": {
-            "robots": hosts.ROBOTS,
+            "robots": plan.hosts_robots,
             "agent_hosts": hosts.AGENT_HOSTS,
             "tick_s": hosts.TICK_S,
             "rate_mbit": hosts.RATE_MBIT,
@@ -324,8 +331,8 @@ def _hosts(plan: Plan, tmp: Path, note: Callable[[str], None]) -> dict[str, Any]
             "latency_ms": hosts.LATENCY_MS,
         }
     }
-    rt_path = hosts.hosts_scenario(tmp / "hosts-rt.toml", plan.hosts_s)
-    ls_path = hosts.hosts_scenario(tmp / "hosts-ls.toml", plan.hosts_lockstep_s)
+    rt_path = hosts.hosts_scenario(tmp / "hosts-rt.toml", plan.hosts_s, plan.hosts_robots)
+    ls_path = hosts.hosts_scenario(tmp / "hosts-ls.toml", plan.hosts_lockstep_s, plan.hosts_robots)
     note(f"hosts: in-process reference, {plan.hosts_lockstep_s:g} s")
     ref = run_in_process(load_scenario(ls_path)).trajectory
     rows: dict[str, dict[str, list[float]]] = {"realtime": {}, "lockstep": {}}
@@ -354,7 +361,7 @@ def _hosts(plan: Plan, tmp: Path, note: Callable[[str], None]) -> dict[str, Any]
     with hosts.Star() as star:
         for rep in range(plan.reps):
             note(
-                f"hosts: realtime {1 / hosts.TICK_S:g} Hz, {hosts.ROBOTS} robots on "
+                f"hosts: realtime {1 / hosts.TICK_S:g} Hz, {plan.hosts_robots} robots on "
                 f"{hosts.AGENT_HOSTS} hosts, {plan.hosts_s:g} s"
             )
             run = hosts.run_star(star, rt_path, tmp / f"hosts-rt-{rep}", "realtime")

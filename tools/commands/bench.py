@@ -22,7 +22,7 @@ __all__ = ["command"]
 
 
 @click.command("bench")
-@click.option("--quick", is_flag=True, help="A smoke run (N = 1, 3; one repetition; about 2 min).")
+@click.option("--quick", is_flag=True, help="A smoke run (N = 1, 3; one repetition; about 1 min).")
 @click.option(
     "-o",
     "--out",
