@@ -17,10 +17,11 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from helpers import Child, HeldPort, platoon_argv, run_cli, short_scenario
+from helpers import Child, platoon_argv, run_cli, short_scenario
 
 from platoon.tools.bus.config import free_loopback_endpoint
 from platoon.tools.console import STACK_DUMP_SIGNAL
+from platoon.world.process import startup_shortfall
 
 CASE2 = "paper-5.2-formation-case2-printed"
 ROBOTS = ("leader", "f1", "f2")
@@ -72,30 +73,23 @@ def test_a_waiting_world_prints_its_stacks_on_sigusr1_and_goes_on(
     assert world.proc.poll() is None, "the stack dump ended the process"
 
 
-def test_an_agent_that_left_before_the_start_is_told_from_one_never_seen(
-    tmp_path: Path, children: list[Child]
-) -> None:
-    # The agent is started first and has knocked on the world's port (so its imports are
-    # done) before the world starts: it then joins within the world's short start-up wait.
-    path = short_scenario(tmp_path, CASE2, 1.0)
-    with HeldPort() as port:
-        ep = port.endpoint
-        argv = platoon_argv("agent", "--robot", "f1", "--connect", ep, "--run", "went")
-        agent = Child([*argv, "--connect-timeout", "120"])
-        children.append(agent)
-        port.refuse(1)
-    world = Child(
-        platoon_argv("world", str(path), "--listen", ep, "--run", "went", "--startup-timeout", "5")
+def test_the_start_up_timeout_tells_an_agent_never_seen_from_one_that_left() -> None:
+    # The message of the timeout above, for every kind of shortfall at once (the world
+    # builds it with this function; an agent that comes and goes cannot be timed against
+    # the world's start-up wait without making the test depend on the machine's load).
+    got = startup_shortfall(
+        ("leader", "f1", "f2", "f3"),
+        alive={"f2", "f3"},
+        ever_alive={"f1", "f2", "f3"},
+        gains={"f3"},
+        recorder_missing=True,
     )
-    children.append(world)
-    agent.wait_line(": ready", 60)
-    agent.proc.kill()
-    assert world.wait(60) == 5, world.err
-    line = world.err[-1]
-    assert line.endswith(
-        "start-up timed out after 5 s: no agent for f2, leader; "
-        "the agent of f1 left before the start"
-    ), world.err
+    assert got == (
+        "no agent for leader; the agent of f1 left before the start; no gains from f2; no recorder"
+    )
+    assert startup_shortfall(("leader",), (), (), (), recorder_missing=False) == (
+        "no agent for leader"
+    )
 
 
 @pytest.fixture

@@ -50,7 +50,7 @@ import logging
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -287,23 +287,15 @@ class _WorldServer(BusHandlers, ProcessFaults, Clocks):
         while not ready():
             left = deadline - time.monotonic()
             if left <= 0.0:
-                missing = expected - self.alive
-                never = sorted(missing - self.ever_alive)
-                left = sorted(missing & self.ever_alive)
-                no_gains = sorted((expected & self.alive) - set(self.gains))
-                parts = []
-                if never:
-                    parts.append("no agent for " + ", ".join(never))
-                if left:
-                    parts.append("the agent of " + ", ".join(left) + " left before the start")
-                if no_gains:
-                    parts.append("no gains from " + ", ".join(no_gains))
-                if self.opts.expect_recorder and not self.recorder_present:
-                    parts.append("no recorder")
-
+                lacking = startup_shortfall(
+                    expected,
+                    self.alive,
+                    self.ever_alive,
+                    self.gains,
+                    recorder_missing=self.opts.expect_recorder and not self.recorder_present,
+                )
                 raise StartupTimeout(
-                    f"start-up timed out after {self.opts.startup_timeout_s:g} s: "
-                    + "; ".join(parts)
+                    f"start-up timed out after {self.opts.startup_timeout_s:g} s: {lacking}"
                 )
             self.drain(left)
         return time.monotonic() - t0
@@ -336,6 +328,36 @@ class _WorldServer(BusHandlers, ProcessFaults, Clocks):
             events=self.events,
             failed=self.failed,
         )
+
+
+def startup_shortfall(
+    expected: Collection[str],
+    alive: Collection[str],
+    ever_alive: Collection[str],
+    gains: Collection[str],
+    *,
+    recorder_missing: bool,
+) -> str:
+    """What the world still lacks when its start-up wait ends, for the error message.
+
+    Agents whose token it never saw (``no agent for …``), those whose token appeared and
+    went again (``the agent of … left before the start``: it reached the bus, then ended
+    or lost its session), those present without gains, and the recorder.
+    """
+    missing = set(expected) - set(alive)
+    never = sorted(missing - set(ever_alive))
+    gone = sorted(missing & set(ever_alive))
+    no_gains = sorted((set(expected) & set(alive)) - set(gains))
+    parts = []
+    if never:
+        parts.append("no agent for " + ", ".join(never))
+    if gone:
+        parts.append("the agent of " + ", ".join(gone) + " left before the start")
+    if no_gains:
+        parts.append("no gains from " + ", ".join(no_gains))
+    if recorder_missing:
+        parts.append("no recorder")
+    return "; ".join(parts)
 
 
 def serve(
