@@ -491,16 +491,18 @@ class _View:
 
     def complete(self) -> bool:
         """The view received the whole run: the world ended it, nothing was dropped, every
-        robot's state of every tick arrived, and so did its command of tick 0 (the view
-        asked for the commands in time)."""
+        robot's state of every tick arrived, and so did its first command (``seq`` 0: the
+        view asked for the commands in time; no gap after it, or ``dropped`` counts it)."""
         if not self.world_gone or self.stats.dropped:
             return False
         want = set(range(self.scenario.ticks + 1))
         states = all(
             {s.k for s in self.msgs.states.get(r, [])} >= want for r in self.platoon.robots
         )
-        # Each robot's first command answers tick 0: a later subscription would miss it.
-        cmds = all(any(c.k == 0 for c in self.msgs.cmds.get(r, [])) for r in self.platoon.robots)
+        # A later subscription would miss the agent's first command, seq 0. Not "the command
+        # of tick 0": in realtime an agent that finds tick 1's measurement already queued
+        # answers only that one, and never sends a command for tick 0.
+        cmds = all(any(c.seq == 0 for c in self.msgs.cmds.get(r, [])) for r in self.platoon.robots)
         return states and cmds
 
     def checks(self, *, final: bool) -> None:
