@@ -20,9 +20,12 @@ import pytest
 from foxglove_client import FoxgloveClient
 from helpers import Child, platoon_argv, run_cli, scenario, short_scenario
 
+from platoon.protocol.keys import RunKeys
+from platoon.protocol.messages import Command
 from platoon.protocol.trajectory import Trajectory
-from platoon.protocol.wire import StateMsg
+from platoon.protocol.wire import CmdMsg, StateMsg
 from platoon.tools.view.channels import ViewChannels
+from platoon.tools.view.live import _View
 from platoon.tools.view.scene import Platoon
 
 SCENARIO = "paper-5.2-formation-case2-printed"
@@ -237,3 +240,31 @@ def test_a_replay_waits_for_its_watcher_and_shows_every_tick(recorded_case2: Pat
         col = traj.column(robot)
         for m in msgs:
             assert np.allclose([m.data["ex"], m.data["ey"]], traj.error[m.data["k"], col, :2])
+
+
+def _cmd(robot: str, seq: int, k: int) -> CmdMsg:
+    return CmdMsg(
+        run="r",
+        seq=seq,
+        cmd=Command(k=k, robot=robot, a=0.0, omega=0.0, u=(0.0, 0.0), u_fb=(0.0, 0.0)),
+    )
+
+
+def test_a_run_is_complete_with_each_agents_first_command_whatever_tick_it_answers() -> None:
+    # In realtime an agent that finds tick 1's measurement already queued answers only
+    # that one: its first command (seq 0) answers k = 1, and there is none for tick 0.
+    scn = scenario(SCENARIO)
+    robots = [r.id for r in scn.robots]
+    view = _View(RunKeys("r"), scn, foxglove.Context())
+    for k in range(scn.ticks + 1):
+        for r in robots:
+            view.msgs.add(_state(r, k, 0.0, 0.0), r)
+    view.world_gone = True
+    for r in robots:
+        view.msgs.add(_cmd(r, 1, 2), r)
+    assert not view.complete(), "without any agent's first command, the view came late"
+    for r in robots:
+        view.msgs.add(_cmd(r, 0, 1), r)
+    assert view.complete()
+    view.world_gone = False
+    assert not view.complete(), "a run the world has not ended is not complete"
