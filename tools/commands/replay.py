@@ -46,6 +46,15 @@ log = logging.getLogger("platoon.replay")
 __all__ = ["command"]
 
 
+def _no_start(ok: bool, missing: str, timeout_s: float, ctl: Any) -> ReplayResult | None:
+    """None to go on; the stopped result after Ctrl-C; else fail: the wait timed out."""
+    if ok:
+        return None
+    if ctl.stop:
+        return ReplayResult(stopped=True)
+    fail(f"replay: no start after {timeout_s:g} s: {missing}", EXIT_TIMEOUT)
+
+
 @click.command("replay")
 @click.argument("file", type=click.Path(path_type=Path))
 @click.option(
@@ -394,17 +403,28 @@ def _command(
                     f"{wait_subscribers} subscriber{s}",
                     err=as_json,
                 )
-                ok, missing = wait_for_subscribers(
-                    session, publishers, wait_subscribers, wait_timeout_s, ctl
+                result = _no_start(
+                    *wait_for_subscribers(
+                        session, publishers, wait_subscribers, wait_timeout_s, ctl
+                    ),
+                    wait_timeout_s,
+                    ctl,
                 )
-                if not ok:
-                    if ctl.stop:
-                        result = ReplayResult(stopped=True)
-                    else:
-                        fail(
-                            f"replay: no start after {wait_timeout_s:g} s: {missing}",
-                            EXIT_TIMEOUT,
-                        )
+            if viewer is not None and result is None:
+                # Some subscriber of the view's (its events, say) matching is not enough:
+                # its subscription to the states is declared just after, and a state put
+                # before the hub knows it is not routed to the view (it missed tick 0).
+                # So: the view has subscribed (ready), and every state key is matched.
+                try:
+                    viewer.wait_for("ready", wait_timeout_s, stop=lambda: ctl.stop)
+                except ViewFailed as exc:
+                    fail(f"replay: {exc}", EXIT_INTERRUPTED if ctl.stop else EXIT_TIMEOUT)
+                states = {k: p for k, p in publishers.items() if k.split("/", 3)[2] == "state"}
+                result = _no_start(
+                    *wait_for_subscribers(session, states, 1, wait_timeout_s, ctl, every=True),
+                    wait_timeout_s,
+                    ctl,
+                )
             if result is None:
                 progress = Progress(sys.stderr.isatty(), len(plan.items))
                 try:

@@ -375,8 +375,11 @@ def wait_for_subscribers(
     n: int,
     timeout_s: float,
     ctl: Control,
+    *,
+    every: bool = False,
 ) -> tuple[bool, str]:
-    """Wait until a subscriber matches some publisher and ``n`` remote sessions are present.
+    """Wait until a subscriber matches some publisher (with ``every``: each of them) and
+    ``n`` remote sessions are present.
 
     Returns ``(ok, what)``: ok False on timeout or stop, with what was still missing.
     """
@@ -408,13 +411,16 @@ def wait_for_subscribers(
                         sessions.add(zid)
                     else:
                         sessions.discard(zid)
-            have_match = any(matching.values())
+            have_match = all(matching.values()) if every else any(matching.values())
             if have_match and (n <= 1 or len(sessions) >= n):
                 return True, ""
             if ctl.stop:
                 return False, "stopped"
             left = deadline - time.monotonic()
             if left <= 0:
+                if not have_match and every:
+                    unmatched = sorted(k for k, m in matching.items() if not m)
+                    return False, f"no subscriber matches {', '.join(unmatched)}"
                 if not have_match:
                     return False, "no subscriber matches the replayed keys"
                 return False, f"{len(sessions)} of {n} sessions connected"
