@@ -61,37 +61,6 @@ def short_scenario(tmp_path: Path, name: str, duration: float, **replacements: s
     return path
 
 
-class HeldPort:
-    """A loopback port the test holds (a context manager) until clients have knocked on it.
-
-    While held, a client's attempt to connect is accepted and closed at once: the client
-    has then started (its imports are done) and failed to connect at least once, and it
-    keeps retrying until a world listens on :attr:`endpoint` after the port is released.
-    """
-
-    def __init__(self) -> None:
-        import socket
-
-        self.sock = socket.socket()
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.listen()
-        self.sock.settimeout(60.0)
-        self.endpoint = f"tcp/127.0.0.1:{self.sock.getsockname()[1]}"
-
-    def refuse(self, knocks: int) -> None:
-        """Wait for ``knocks`` connection attempts, refusing each by closing it."""
-        for _ in range(knocks):
-            conn, _ = self.sock.accept()
-            conn.close()
-
-    def __enter__(self) -> HeldPort:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.sock.close()
-
-
 class Child:
     """A child process whose stdout and stderr lines are collected by threads.
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import signal
+import socket
 import subprocess
 from pathlib import Path
 from typing import Any
@@ -11,7 +12,7 @@ from typing import Any
 import numpy as np
 import psutil
 import pytest
-from helpers import BusProbe, Child, HeldPort, launcher_argv, platoon_argv, run_cli, short_scenario
+from helpers import BusProbe, Child, launcher_argv, platoon_argv, run_cli, short_scenario
 
 from platoon.protocol.scenario import load_scenario
 from platoon.protocol.trajectory import Trajectory
@@ -393,12 +394,20 @@ def test_agents_started_before_their_world_connect_once_it_listens(tmp_path: Pat
     robots = ("leader", "f1")
     children: list[Child] = []
     try:
-        with HeldPort() as port:
-            ep = port.endpoint
+        with socket.socket() as port:
+            port.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            port.bind(("127.0.0.1", 0))
+            port.listen()
+            port.settimeout(60.0)
+            ep = f"tcp/127.0.0.1:{port.getsockname()[1]}"
             for robot in robots:
                 argv = platoon_argv("agent", "--robot", robot, "--connect", ep)
                 children.append(Child([*argv, "--connect-timeout", "120", "--run", "early"]))
-            port.refuse(len(robots))
+            knocked = 0
+            while knocked < len(robots):
+                conn, _ = port.accept()  # an agent's attempt: refuse it by closing
+                conn.close()
+                knocked += 1
         world = Child(
             platoon_argv(
                 "world", str(path), "--listen", ep, "--run", "early", "--out", str(tmp_path)

@@ -391,10 +391,13 @@ def _command(
     result: ReplayResult | None = None
     with stack, exit_on_error("replay: "), zenoh.open(conf) as session:
         publishers: dict[str, Any] = {}
+        states: dict[str, Any] = {}  # the publishers a view must be subscribed to
         try:
             for key in plan.keys:
                 key_class = key.split("/", 3)[2]
                 publishers[key] = session.declare_publisher(key, **qos_for(key_class))
+                if key_class == "state":
+                    states[key] = publishers[key]
             if wait_subscribers > 0:
                 s = "" if wait_subscribers == 1 else "s"
                 # With --json, stdout holds only the result; the status line goes to stderr.
@@ -419,7 +422,6 @@ def _command(
                     viewer.wait_for("ready", wait_timeout_s, stop=lambda: ctl.stop)
                 except ViewFailed as exc:
                     fail(f"replay: {exc}", EXIT_INTERRUPTED if ctl.stop else EXIT_TIMEOUT)
-                states = {k: p for k, p in publishers.items() if k.split("/", 3)[2] == "state"}
                 result = _no_start(
                     *wait_for_subscribers(session, states, 1, wait_timeout_s, ctl, every=True),
                     wait_timeout_s,

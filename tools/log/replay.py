@@ -418,11 +418,10 @@ def wait_for_subscribers(
                 return False, "stopped"
             left = deadline - time.monotonic()
             if left <= 0:
-                if not have_match and every:
-                    unmatched = sorted(k for k, m in matching.items() if not m)
-                    return False, f"no subscriber matches {', '.join(unmatched)}"
                 if not have_match:
-                    return False, "no subscriber matches the replayed keys"
+                    unmatched = sorted(k for k, m in matching.items() if not m)
+                    what = ", ".join(unmatched) if every else "the replayed keys"
+                    return False, f"no subscriber matches {what}"
                 return False, f"{len(sessions)} of {n} sessions connected"
             ctl.wait(left)
     finally:
