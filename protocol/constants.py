@@ -45,6 +45,8 @@ SCENARIO_SCHEMA_VERSION: Final[int] = 1
 DEFAULT_DEADLINE_S: Final[float] = 5.0  # lockstep: wall seconds to wait for a tick's commands
 DEFAULT_STARTUP_TIMEOUT_S: Final[float] = 60.0  # wall seconds to wait for every agent
 DEFAULT_FETCH_TIMEOUT_S: Final[float] = 30.0  # wall seconds an agent waits for its world
+#: Wall seconds between scenario queries that came back empty at once (no world yet).
+FETCH_RETRY_S: Final[float] = 0.05
 DEFAULT_HOLD_S: Final[float] = 0.5  # sim seconds to hold a lost robot's last command
 DEFAULT_POLICY: Final[str] = "hold-brake"
 #: What a robot without a fresh command gets (``hold-brake`` holds, then brakes to a stop;

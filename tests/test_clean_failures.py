@@ -68,8 +68,9 @@ def test_a_waiting_world_prints_its_stacks_on_sigusr1_and_goes_on(
     assert STACK_DUMP_SIGNAL is not None  # POSIX
     world.proc.send_signal(STACK_DUMP_SIGNAL)
     world.wait_line("(most recent call first)", 30)
-    # Its main thread's stack names where it waits: for its agents.
-    world.wait_line("wait_for_agents", 30)
+    # Its main thread's stack names the world's serving function. Not the exact wait:
+    # the signal can land while the main thread is still inside the echo of "ready".
+    world.wait_line(" in serve", 30)
     assert world.proc.poll() is None, "the stack dump ended the process"
 
 

@@ -382,7 +382,9 @@ def test_agent_for_a_run_nobody_serves_times_out_with_status_5(tmp_path: Path) -
     finally:
         agent.kill()
         world.kill()
-    assert any("no world answered for run 'other'" in line for line in agent.err), agent.err
+    (line,) = [ln for ln in agent.err if "no world answered for run 'other'" in ln]
+    # The world took none of the queries: the hub knows no world for that run.
+    assert " came back empty, 0 timed out; connected to peer " in line, line
 
 
 def test_agents_started_before_their_world_connect_once_it_listens(tmp_path: Path) -> None:
