@@ -22,6 +22,15 @@ def no_leaked_children() -> Iterator[None]:
     assert not leaked, f"child processes outlived the test: {[(p.pid, p.name()) for p in leaked]}"
 
 
+@pytest.fixture(autouse=True)
+def reserved_ports_released() -> Iterator[None]:
+    """Release the ports the test reserved (helpers.reserve_endpoint) once it ends."""
+    from helpers import RESERVED_PORTS
+
+    yield
+    RESERVED_PORTS.close()
+
+
 def pytest_configure(config: pytest.Config) -> None:
     """Refuse to test an installed copy: the suite must exercise this working tree.
 

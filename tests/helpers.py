@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import subprocess
 import sys
 from pathlib import Path
@@ -13,6 +14,19 @@ SCENARIOS = ROOT / "scenarios"
 
 #: Bound on any one CLI invocation made by a test.
 CLI_TIMEOUT_S = 240
+
+
+#: The ports reserved by the running test; conftest's fixture releases them after it.
+RESERVED_PORTS = contextlib.ExitStack()
+
+
+def reserve_endpoint(scheme: str = "tcp") -> str:
+    """A loopback endpoint whose port stays reserved until the test ends
+    (:func:`platoon.tools.bus.config.reserved_loopback_endpoint`): the other worker's
+    tests and launchers are never given it, while the world started on it can bind it."""
+    from platoon.tools.bus.config import reserved_loopback_endpoint
+
+    return RESERVED_PORTS.enter_context(reserved_loopback_endpoint(scheme))
 
 
 def scenario(name: str) -> Scenario:

@@ -9,9 +9,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from helpers import SCENARIOS, Child, platoon_argv, run_cli, short_scenario
+from helpers import SCENARIOS, Child, platoon_argv, reserve_endpoint, run_cli, short_scenario
 
-from platoon.tools.bus.config import free_loopback_endpoint
 from platoon.tools.inprocess import run_in_process
 from platoon.tools.log.check import summarise_log
 from platoon.tools.log.reader import open_log
@@ -49,7 +48,7 @@ def test_check_agrees_with_the_runs_own_verdict(recorded_case2: Path, tmp_path: 
 
 
 def test_check_of_a_session_recorded_by_hand(tmp_path: Path) -> None:
-    endpoint = free_loopback_endpoint()
+    endpoint = reserve_endpoint()
     mcap = tmp_path / "by-hand.mcap"
     scenario = short_scenario(tmp_path, CASE2.stem, BY_HAND_S)
     world = Child(

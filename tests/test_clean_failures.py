@@ -17,9 +17,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from helpers import Child, platoon_argv, run_cli, short_scenario
+from helpers import Child, platoon_argv, reserve_endpoint, run_cli, short_scenario
 
-from platoon.tools.bus.config import free_loopback_endpoint
 from platoon.tools.console import STACK_DUMP_SIGNAL
 from platoon.world.process import startup_shortfall
 
@@ -49,9 +48,7 @@ def test_a_port_in_use_is_status_6_for_the_world_and_for_run(tmp_path: Path) -> 
 
 def test_a_missing_agent_times_out_naming_it(tmp_path: Path) -> None:
     path = short_scenario(tmp_path, CASE2, 1.0)
-    got = run_cli(
-        "world", str(path), "--listen", free_loopback_endpoint(), "--startup-timeout", "1"
-    )
+    got = run_cli("world", str(path), "--listen", reserve_endpoint(), "--startup-timeout", "1")
     assert got.returncode == 5, got.stderr
     line = _one_error_line(got.stderr)
     assert line.endswith("start-up timed out after 1 s: no agent for f1, f2, leader"), line
@@ -61,7 +58,7 @@ def test_a_waiting_world_prints_its_stacks_on_sigusr1_and_goes_on(
     tmp_path: Path, children: list[Child]
 ) -> None:
     path = short_scenario(tmp_path, CASE2, 1.0)
-    ep = free_loopback_endpoint()
+    ep = reserve_endpoint()
     world = Child(platoon_argv("world", str(path), "--listen", ep, "--startup-timeout", "600"))
     children.append(world)
     world.wait_line(": ready", 60)
@@ -105,7 +102,7 @@ def test_agents_exit_7_when_the_world_disappears_mid_run(
     tmp_path: Path, children: list[Child]
 ) -> None:
     path = short_scenario(tmp_path, CASE2, 600.0)  # far longer than the test
-    ep = free_loopback_endpoint()
+    ep = reserve_endpoint()
     world = Child(platoon_argv("world", str(path), "--listen", ep, "--run", "gone"))
     children.append(world)
     world.wait_line(": ready", 60)

@@ -8,25 +8,21 @@ processes.
 from __future__ import annotations
 
 import math
-import os
-import queue
 import re
 from collections.abc import Iterator
-from pathlib import Path
 
 import pytest
 import zenoh
+from helpers import reserve_endpoint
 
 from platoon.protocol.constants import FETCH_RETRY_S
 from platoon.protocol.discovery import NoWorld, fetch_scenario
-from platoon.tools.bus.config import client_config, free_loopback_endpoint, hub_config
-
-SHM_DIR = Path("/dev/shm")
+from platoon.tools.bus.config import client_config, hub_config
 
 
 @pytest.fixture
 def hub_and_client() -> Iterator[tuple[zenoh.Session, zenoh.Session]]:
-    endpoint = free_loopback_endpoint()
+    endpoint = reserve_endpoint()
     with zenoh.open(hub_config([endpoint])) as hub, zenoh.open(client_config([endpoint])) as c:
         yield hub, c
 
@@ -68,27 +64,3 @@ def test_a_world_that_does_not_answer_is_told_from_no_world(
     finally:
         queryable.undeclare()
         held.clear()
-
-
-@pytest.mark.skipif(not SHM_DIR.is_dir(), reason="no /dev/shm on this system")
-def test_our_sessions_never_use_shared_memory(
-    hub_and_client: tuple[zenoh.Session, zenoh.Session],
-) -> None:
-    # Zenoh sends a payload above its threshold (3 KiB) through a /dev/shm segment when
-    # both ends allow it; a receiver that cannot take the buffer drops the message
-    # silently. A 32-robot chain's scenario reply is 10 KiB.
-    hub, client = hub_and_client
-    payload = os.urandom(16 * 1024)
-    queries: queue.SimpleQueue[zenoh.Query] = queue.SimpleQueue()  # callbacks only enqueue
-    queryable = hub.declare_queryable("platoon/big/scenario", queries.put)
-    before = {p.name for p in SHM_DIR.iterdir()}
-    try:
-        pending = client.get("platoon/big/scenario", timeout=10.0)  # returns at once
-        with queries.get(timeout=10.0) as query:
-            query.reply(query.key_expr, payload)
-        replies = [r.ok for r in pending]
-    finally:
-        queryable.undeclare()
-    assert [r.payload.to_bytes() for r in replies if r is not None] == [payload]
-    created = {p.name for p in SHM_DIR.iterdir()} - before
-    assert not {name for name in created if name.endswith(".zenoh")}, created

@@ -12,11 +12,18 @@ from typing import Any
 import numpy as np
 import psutil
 import pytest
-from helpers import BusProbe, Child, launcher_argv, platoon_argv, run_cli, short_scenario
+from helpers import (
+    BusProbe,
+    Child,
+    launcher_argv,
+    platoon_argv,
+    reserve_endpoint,
+    run_cli,
+    short_scenario,
+)
 
 from platoon.protocol.scenario import load_scenario
 from platoon.protocol.trajectory import Trajectory
-from platoon.tools.bus.config import free_loopback_endpoint
 from platoon.tools.inprocess import run_in_process
 from platoon.tools.runner import summarise_in_process
 
@@ -133,7 +140,7 @@ def test_agent_that_fails_to_start_is_named(tmp_path: Path) -> None:
 
 
 def _start_world(tmp_path: Path, scenario: Path, run: str, *extra: str) -> tuple[Child, str]:
-    endpoint = free_loopback_endpoint()
+    endpoint = reserve_endpoint()
     world = Child(
         platoon_argv(
             "world",
@@ -275,7 +282,7 @@ def test_two_runs_side_by_side(tmp_path: Path) -> None:
 
 def test_sigterm_to_the_launcher_stops_every_child(tmp_path: Path) -> None:
     path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 300.0)
-    endpoint = free_loopback_endpoint()
+    endpoint = reserve_endpoint()
     launcher = Child(launcher_argv(path, tmp_path / "o", endpoint, "term", "--clock", "realtime"))
     try:
         with BusProbe(endpoint_when_up(launcher, endpoint), "term") as probe:

@@ -11,13 +11,13 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from helpers import BusProbe, Child, platoon_argv, run_cli, short_scenario
+from helpers import BusProbe, Child, platoon_argv, reserve_endpoint, run_cli, short_scenario
 from test_distributed import _strip_timing, endpoint_when_up
 from test_faults import ALL_LINK_FAULTS, _binomial_ok
 
 from platoon.protocol.scenario import load_scenario
 from platoon.protocol.trajectory import FALLBACK_BRAKE, Trajectory
-from platoon.tools.bus.config import client_config, free_loopback_endpoint
+from platoon.tools.bus.config import client_config
 from platoon.tools.bus.live_faults import FaultRequestError, list_faults, request_fault
 from platoon.tools.inprocess import run_in_process
 from platoon.tools.log.reader import open_log
@@ -94,7 +94,7 @@ def test_live_fault_applied_and_cleared_on_a_running_world(tmp_path: Path) -> No
     # wall clock in ticks, as in lockstep.
     delay = '\n[[fault]]\nlink = "meas"\nrobot = "f2"\nkind = "delay"\ndelay = 0.05\n'
     path = _scenario(tmp_path, delay, 10.0)
-    endpoint = free_loopback_endpoint()
+    endpoint = reserve_endpoint()
     out = tmp_path / "world"
     world = Child(
         platoon_argv(
@@ -244,7 +244,7 @@ def _tick(detail: str) -> int:
 def test_named_live_faults_are_listed_removed_by_name_and_recorded(tmp_path: Path) -> None:
     # One realtime run, recorded: two named drops, a list, a removal, a list again.
     path = _scenario(tmp_path, "", 6.0)
-    endpoint = free_loopback_endpoint()
+    endpoint = reserve_endpoint()
     run = "named"
     out = tmp_path / "out"
     argv = ("run", "--allow-not-verified", str(path), "--out", str(out), "--no-plots", "-q")

@@ -23,7 +23,7 @@ from fuzz import (
     valid_meas,
     wrong_type_on,
 )
-from helpers import BusProbe, Child, platoon_argv, short_scenario
+from helpers import BusProbe, Child, platoon_argv, reserve_endpoint, short_scenario
 
 from platoon.protocol.bus import DATA_QOS
 from platoon.protocol.scenario import load_scenario
@@ -36,7 +36,6 @@ from platoon.protocol.wire import (
     decode_gains,
     decode_meas,
 )
-from platoon.tools.bus.config import free_loopback_endpoint
 from platoon.tools.inprocess import run_in_process
 
 RUN = "fuzz"
@@ -55,7 +54,7 @@ def test_malformed_messages_on_the_worlds_keys_are_counted_and_change_nothing(
     tmp_path: Path,
 ) -> None:
     path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 60.0)
-    endpoint = free_loopback_endpoint()
+    endpoint = reserve_endpoint()
     out = tmp_path / "out"
     attack = {
         f"platoon/{RUN}/cmd/f2": stale_cmds(RUN, "f2", 100)

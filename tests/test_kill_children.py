@@ -13,10 +13,8 @@ from pathlib import Path
 
 import psutil
 import pytest
-from helpers import BusProbe, Child, launcher_argv, short_scenario
+from helpers import BusProbe, Child, launcher_argv, reserve_endpoint, short_scenario
 from test_distributed import endpoint_when_up
-
-from platoon.tools.bus.config import free_loopback_endpoint
 
 #: What `platoon run` must end with when that child dies mid-run (docs/cli.md).
 CASES = {
@@ -39,7 +37,7 @@ def test_killing_a_child_at_a_random_moment_leaves_nothing_behind(
     marker, statuses = CASES[kind]
     tick = random.Random(f"kill-{kind}").randrange(20, 500)  # seeded: the same moment each run
     path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 8.0)
-    endpoint = free_loopback_endpoint()
+    endpoint = reserve_endpoint()
     run = f"kill-{kind}"
     launcher = Child(launcher_argv(path, tmp_path / "o", endpoint, run))
     try:

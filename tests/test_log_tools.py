@@ -19,14 +19,22 @@ from typing import Any
 
 import msgpack
 import pytest
-from helpers import CLI_TIMEOUT_S, BusProbe, Child, platoon_argv, run_cli, scenario, short_scenario
+from helpers import (
+    CLI_TIMEOUT_S,
+    BusProbe,
+    Child,
+    platoon_argv,
+    reserve_endpoint,
+    run_cli,
+    scenario,
+    short_scenario,
+)
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 from platoon.protocol.bus import Inbox
 from platoon.protocol.messages import Measurement
 from platoon.protocol.wire import MeasMsg, encode
-from platoon.tools.bus.config import free_loopback_endpoint
 from platoon.tools.log.cat import select
 from platoon.tools.log.export import Source
 from platoon.tools.log.info import STATE_BEING_WRITTEN, STATE_SALVAGED, describe
@@ -403,7 +411,7 @@ def test_a_recorder_killed_mid_run(tmp_path: Path) -> None:
     """info says "being written" while a real recorder writes, "salvaged" once it is
     SIGKILLed; recover and cat read the salvaged file."""
     path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 8.0)
-    endpoint = free_loopback_endpoint()
+    endpoint = reserve_endpoint()
     world = Child(
         platoon_argv(
             "world",

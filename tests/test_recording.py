@@ -8,10 +8,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import BusProbe, Child, platoon_argv, run_cli, short_scenario
+from helpers import BusProbe, Child, platoon_argv, reserve_endpoint, run_cli, short_scenario
 
 from platoon.protocol.trajectory import Trajectory
-from platoon.tools.bus.config import free_loopback_endpoint
 from platoon.tools.log.reader import open_log
 from platoon.tools.log.regression import regress
 from platoon.tools.log.session import load_run
@@ -116,7 +115,7 @@ def test_rerun_reproduces_the_log(case2_log: Path, tmp_path: Path) -> None:
 
 def test_sigkill_of_the_recorder_leaves_a_salvageable_file(tmp_path: Path) -> None:
     path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 8.0)
-    endpoint = free_loopback_endpoint()
+    endpoint = reserve_endpoint()
     out = tmp_path / "w"
     world = Child(
         platoon_argv(

@@ -21,11 +21,11 @@ from typing import Any
 import msgpack
 import pytest
 import zenoh
-from helpers import Child, platoon_argv
+from helpers import Child, platoon_argv, reserve_endpoint
 
 from platoon.protocol.bus import Inbox
 from platoon.protocol.wire import decode_event, decode_state
-from platoon.tools.bus.config import client_config, free_loopback_endpoint, hub_config
+from platoon.tools.bus.config import client_config, hub_config
 from platoon.tools.log.reader import open_log
 
 #: Bound on any one wait of a test (a line, the samples of a replay, an exit).
@@ -184,7 +184,7 @@ def _one_line_error(stderr: str) -> str:
 
 
 def test_state_window_at_rate_10_under_a_fresh_run_id(recording: dict[str, Any]) -> None:
-    endpoint = free_loopback_endpoint()
+    endpoint = reserve_endpoint()
     child = _replay(
         recording, endpoint, "--keys", "state/*", "--start", "1", "--end", "2", "--rate", "10"
     )
@@ -225,7 +225,7 @@ def test_state_window_at_rate_10_under_a_fresh_run_id(recording: dict[str, Any])
 
 
 def test_same_run_is_byte_identical_and_exclude_drops_keys(recording: dict[str, Any]) -> None:
-    endpoint = free_loopback_endpoint()
+    endpoint = reserve_endpoint()
     run = recording["run"]
     child = _replay(
         recording,
@@ -272,7 +272,7 @@ def test_same_run_is_byte_identical_and_exclude_drops_keys(recording: dict[str, 
 
 
 def test_connect_to_a_hub_and_replay_the_events(recording: dict[str, Any]) -> None:
-    endpoint = free_loopback_endpoint()
+    endpoint = reserve_endpoint()
     # The test's session is the hub; the replay joins it as a client.
     sub = Subscriber(hub_config([endpoint]), "platoon/hubtest/events")
     try:
@@ -309,7 +309,7 @@ def test_connect_to_a_hub_and_replay_the_events(recording: dict[str, Any]) -> No
 
 
 def test_loop_repeats_until_sigint(recording: dict[str, Any]) -> None:
-    endpoint = free_loopback_endpoint()
+    endpoint = reserve_endpoint()
     child = _replay(
         recording,
         endpoint,
@@ -346,7 +346,7 @@ def test_loop_repeats_until_sigint(recording: dict[str, Any]) -> None:
 def test_ctrl_c_pauses_with_a_terminal_enter_resumes_second_stops(
     recording: dict[str, Any],
 ) -> None:
-    endpoint = free_loopback_endpoint()
+    endpoint = reserve_endpoint()
     master, slave = pty.openpty()
     try:
         child = TtyChild(
@@ -413,7 +413,7 @@ def test_bad_input_is_one_line_exit_2(
     paths = {"missing": tmp_path / "nope.mcap", "text": text, "log": recording["path"]}
     argv = [a.format(**paths) for a in args]
     res = subprocess.run(
-        platoon_argv("replay", *argv, "--listen", free_loopback_endpoint())
+        platoon_argv("replay", *argv, "--listen", reserve_endpoint())
         if "--connect" not in argv
         else platoon_argv("replay", *argv),
         capture_output=True,

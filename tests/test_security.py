@@ -20,7 +20,7 @@ import zenoh
 from cryptography import x509
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 from fuzz import malformed, rejected_by, valid_cmd, valid_gains
-from helpers import Child, platoon_argv, run_cli, short_scenario
+from helpers import Child, platoon_argv, reserve_endpoint, run_cli, short_scenario
 
 from platoon.protocol.bus import CMD_QOS, DATA_QOS, MEAS_QOS
 from platoon.protocol.keys import RunKeys
@@ -29,7 +29,7 @@ from platoon.protocol.scenario import load_scenario
 from platoon.protocol.trajectory import Trajectory
 from platoon.protocol.wire import CmdMsg, EventMsg, MeasMsg, decode_cmd, decode_event, encode
 from platoon.tools.bus.certs import generate
-from platoon.tools.bus.config import ConfigError, client_config, free_loopback_endpoint, hub_config
+from platoon.tools.bus.config import ConfigError, client_config, hub_config
 from platoon.tools.bus.live_faults import request_fault
 from platoon.tools.bus.security import (
     CA_CERT,
@@ -179,7 +179,7 @@ def test_a_missing_or_misissued_credential_is_named(creds: Path, tmp_path: Path)
         load_identity(d, "f1")
     with pytest.raises(SecurityError, match="no such directory"):
         load_identity(tmp_path / "nowhere", "f1")
-    ep = free_loopback_endpoint()  # tcp
+    ep = reserve_endpoint()  # tcp
     tls = ep.replace("tcp", "tls")
     with pytest.raises(ConfigError, match="--secure needs TLS endpoints"):
         client_config([ep], secure=creds, identity="f1")
@@ -304,7 +304,7 @@ def _matched(pub: zenoh.Publisher) -> None:
 
 def test_the_router_refuses_rogues_and_confines_each_identity(creds: Path, tmp_path: Path) -> None:
     keys = RunKeys(RUN)
-    endpoint = free_loopback_endpoint("tls")
+    endpoint = reserve_endpoint("tls")
     hub = hub_config([endpoint], mode="router", secure=creds, run=RUN, robots=ROBOTS)
     f1_pw = (creds / "f1" / PASSWORD).read_text().strip()
     f2_pw = (creds / "f2" / PASSWORD).read_text().strip()
@@ -400,7 +400,7 @@ def test_a_secure_run_is_bit_identical_and_a_forger_with_f1s_credentials_changes
     path = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 20.0)
     scen = load_scenario(path)
     keys = RunKeys(RUN)
-    endpoint = free_loopback_endpoint("tls")
+    endpoint = reserve_endpoint("tls")
     out = tmp_path / "out"
     run = Child(
         platoon_argv(

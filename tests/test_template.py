@@ -13,10 +13,17 @@ import signal
 from pathlib import Path
 
 import psutil
-from helpers import BusProbe, Child, launcher_argv, platoon_argv, run_cli, short_scenario
+from helpers import (
+    BusProbe,
+    Child,
+    launcher_argv,
+    platoon_argv,
+    reserve_endpoint,
+    run_cli,
+    short_scenario,
+)
 from test_distributed import endpoint_when_up
 
-from platoon.tools.bus.config import free_loopback_endpoint
 from platoon.tools.launch.template import TEMPLATE_TITLE
 
 
@@ -31,7 +38,7 @@ def _launch(tmp_path: Path, run: str, endpoint: str, duration: float, **env: str
 def test_agents_are_forked_by_the_template_and_die_with_a_killed_launcher(
     tmp_path: Path,
 ) -> None:
-    endpoint = free_loopback_endpoint()
+    endpoint = reserve_endpoint()
     launcher = _launch(tmp_path, "tpl", endpoint, 300.0)
     try:
         with BusProbe(endpoint_when_up(launcher, endpoint), "tpl") as probe:
@@ -61,7 +68,7 @@ def test_a_template_that_cannot_import_its_stack_is_one_line(tmp_path: Path) -> 
     shadow = tmp_path / "shadow" / "clarabel"
     shadow.mkdir(parents=True)
     (shadow / "__init__.py").write_text('raise ImportError("clarabel broken for this test")\n')
-    endpoint = free_loopback_endpoint()
+    endpoint = reserve_endpoint()
     launcher = _launch(tmp_path, "broken", endpoint, 2.0, PYTHONPATH=str(shadow.parent))
     try:
         status = launcher.wait(120)
@@ -115,7 +122,7 @@ def test_one_agent_command_for_several_robots_forks_one_process_each(tmp_path: P
     from platoon.tools.inprocess import run_in_process
 
     path = short_scenario(tmp_path, "paper-5.2-formation-case2-designed", 3.0)
-    endpoint = free_loopback_endpoint()
+    endpoint = reserve_endpoint()
     world = Child(
         platoon_argv(
             "world", str(path), "--listen", endpoint, "--run", "hand", "--out", str(tmp_path / "w")
@@ -150,7 +157,7 @@ def test_one_agent_command_for_several_robots_forks_one_process_each(tmp_path: P
 def test_several_robots_fail_like_their_first_failure_and_stop_on_sigterm(
     tmp_path: Path,
 ) -> None:
-    endpoint = free_loopback_endpoint()
+    endpoint = reserve_endpoint()
     # Nobody listens: each agent gives up after its connect timeout, with status 6.
     res = run_cli(
         "agent", "--robot", "a", "--robot", "b", "--connect", endpoint, "--connect-timeout", "0.5"

@@ -18,7 +18,7 @@ import foxglove
 import numpy as np
 import pytest
 from foxglove_client import FoxgloveClient
-from helpers import Child, platoon_argv, run_cli, scenario, short_scenario
+from helpers import Child, platoon_argv, reserve_endpoint, run_cli, scenario, short_scenario
 
 from platoon.protocol.keys import RunKeys
 from platoon.protocol.messages import Command
@@ -201,7 +201,6 @@ def test_bad_view_options_are_one_line(bad: list[str]) -> None:
 
 
 def test_a_replay_waits_for_its_watcher_and_shows_every_tick(recorded_case2: Path) -> None:
-    from platoon.tools.bus.config import free_loopback_endpoint
     from platoon.tools.log.reader import open_log
     from platoon.tools.log.session import load_run
 
@@ -215,7 +214,7 @@ def test_a_replay_waits_for_its_watcher_and_shows_every_tick(recorded_case2: Pat
             "--view-port",
             "0",
             "--listen",
-            free_loopback_endpoint(),
+            reserve_endpoint(),
             "--end",
             str(end_s),
         )

@@ -38,7 +38,7 @@ from platoon.protocol.bus import CMD_QOS, MEAS_QOS, Inbox
 from platoon.protocol.keys import RunKeys
 from platoon.protocol.messages import Command, Measurement
 from platoon.protocol.wire import CmdMsg, MeasMsg, decode_cmd, decode_meas, encode
-from platoon.tools.bus.config import client_config, free_loopback_endpoint, hub_config
+from platoon.tools.bus.config import client_config, hub_config, reserved_loopback_endpoint
 from platoon.tools.launch.children import DIE_WITH_PARENT_ENV, die_with_parent
 
 __all__ = ["EchoResult", "echo_floor"]
@@ -187,10 +187,9 @@ def echo_floor(n: int, ticks: int, *, lean: bool = False) -> EchoResult:
     run = f"echo{n}"
     keys = RunKeys(run)
     robots = [f"r{i}" for i in range(n)]
-    endpoint = free_loopback_endpoint()
     inbox = Inbox()
     procs: list[subprocess.Popen[bytes]] = []
-    with zenoh.open(hub_config([endpoint])) as session:
+    with reserved_loopback_endpoint() as endpoint, zenoh.open(hub_config([endpoint])) as session:
         pubs = {r: session.declare_publisher(keys.meas(r), **MEAS_QOS) for r in robots}
         fifo = None
         if lean:

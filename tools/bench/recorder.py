@@ -27,7 +27,7 @@ from platoon.protocol.bus import DATA_QOS, Inbox
 from platoon.protocol.keys import RunKeys
 from platoon.protocol.wire import ScenarioMsg, StateMsg, encode
 from platoon.tools.bench.chain import chain_scenario, platoon_argv
-from platoon.tools.bus.config import free_loopback_endpoint, hub_config
+from platoon.tools.bus.config import hub_config, reserved_loopback_endpoint
 from platoon.tools.launch.children import DIE_WITH_PARENT_ENV
 from platoon.tools.log.recorder import TAIL_S
 
@@ -76,10 +76,9 @@ def sustained_rate(messages: int, out: Path) -> dict[str, Any]:
             noise_free=False,
         )
     )
-    endpoint = free_loopback_endpoint()
     inbox = Inbox()
     stats_path = out / "recorder.json"
-    with zenoh.open(hub_config([endpoint])) as session:
+    with reserved_loopback_endpoint() as endpoint, zenoh.open(hub_config([endpoint])) as session:
         session.declare_queryable(keys.scenario, inbox.sink("query"))
         token = session.liveliness().declare_token(keys.alive_world)
         pub = session.declare_publisher(keys.state("leader"), **DATA_QOS)

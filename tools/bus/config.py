@@ -9,9 +9,11 @@ through the hub, a single reachable endpoint is enough, on one machine or severa
 
 from __future__ import annotations
 
+import contextlib
 import json
 import socket
-from collections.abc import Sequence
+import sys
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import zenoh
@@ -23,8 +25,8 @@ from platoon.tools.bus.endpoints import DEFAULT_CONNECT_TIMEOUT_S
 __all__ = [
     "ConfigError",
     "client_config",
-    "free_loopback_endpoint",
     "hub_config",
+    "reserved_loopback_endpoint",
 ]
 
 
@@ -149,14 +151,26 @@ def client_config(
     return conf
 
 
-def free_loopback_endpoint(scheme: str = "tcp") -> str:
-    """A ``tcp`` (or, with ``scheme="tls"``, TLS) endpoint on 127.0.0.1 whose port was free.
+@contextlib.contextmanager
+def reserved_loopback_endpoint(scheme: str = "tcp") -> Iterator[str]:
+    """A ``tcp`` (or, with ``scheme="tls"``, TLS) endpoint on 127.0.0.1, its port held free
+    for the ``with`` block.
 
-    The port is chosen by the kernel; another process could take it before the world
-    binds it, in which case the world fails to start with "port in use" and the launcher
-    says so.
+    The kernel chooses the port. On Linux a socket bound to it with ``SO_REUSEADDR``, and
+    never listening, holds it until the block ends: a process that asks the kernel for a
+    free port meanwhile (another run's launcher, a test on the other worker) is never
+    given it, while a listener that sets ``SO_REUSEADDR`` too, as Zenoh's does, can bind
+    it. So hold it at least until the world listens. Elsewhere the BSD rules would refuse
+    the world's bind, so the port is only chosen, and another process could take it
+    before the world binds it: the world then fails to start with "port in use", and the
+    launcher says so.
     """
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        if sys.platform.startswith("linux"):
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            s.bind(("127.0.0.1", 0))
+            yield f"{scheme}/127.0.0.1:{s.getsockname()[1]}"
+            return
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    return f"{scheme}/127.0.0.1:{port}"
+    yield f"{scheme}/127.0.0.1:{port}"

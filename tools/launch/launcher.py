@@ -13,6 +13,7 @@ ones that do not stop. Children also ask the kernel to signal them if the launch
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import queue
@@ -45,7 +46,7 @@ from platoon.protocol.faults import PROCESS_KINDS
 from platoon.protocol.progress import WorldProgress
 from platoon.protocol.scenario import Scenario
 from platoon.protocol.trajectory import Trajectory
-from platoon.tools.bus.config import free_loopback_endpoint
+from platoon.tools.bus.config import reserved_loopback_endpoint
 from platoon.tools.exits import EXIT_RUNTIME
 from platoon.tools.launch import AGENT_STARTS, DEFAULT_AGENT_START, LaunchError
 from platoon.tools.launch.agent import AgentCommand
@@ -178,7 +179,11 @@ class _Launcher:
         self.scenario = scenario
         self.opts = opts
         self.run_id = opts.run_id or _run_id(scenario)
-        self.endpoint = opts.listen or free_loopback_endpoint("tls" if opts.secure else "tcp")
+        # A chosen port stays reserved (bound, never listening) until the run ends, so
+        # that no run or test started meanwhile is given it before our world listens.
+        self.ports = contextlib.ExitStack()
+        scheme = "tls" if opts.secure else "tcp"
+        self.endpoint = opts.listen or self.ports.enter_context(reserved_loopback_endpoint(scheme))
         self.events: queue.SimpleQueue[tuple[str, _Child, str]] = queue.SimpleQueue()
         self.children: dict[str, _Child] = {}
         self.logs = opts.out_dir / "logs"
@@ -648,6 +653,7 @@ def launch(scenario_path: Path, scenario: Scenario, opts: LaunchOptions) -> dict
             launcher.stop_all()
         else:
             launcher.terminate_all()
+        launcher.ports.close()
         signal.signal(signal.SIGTERM, previous)
     return _summary(launcher)
 

@@ -28,7 +28,7 @@ from platoon.protocol.keys import RunKeys
 from platoon.protocol.messages import Command
 from platoon.protocol.scenario import Scenario
 from platoon.protocol.wire import EventMsg, MeasMsg, ProtocolError, ScenarioMsg, decode_cmd, encode
-from platoon.tools.bus.config import free_loopback_endpoint, hub_config
+from platoon.tools.bus.config import hub_config, reserved_loopback_endpoint
 from platoon.tools.launch.children import platoon_exe
 from platoon.tools.log.reader import open_log
 from platoon.tools.log.session import RecordedRun, load_run
@@ -143,21 +143,11 @@ def _regress_on_bus(
 ) -> RegressionResult:
     run = f"regress-{secrets.token_hex(3)}"
     keys = RunKeys(run)
-    endpoint = free_loopback_endpoint()
     inbox = Inbox()
-    argv = [
-        platoon_exe(),
-        "agent",
-        "--robot",
-        robot,
-        "--connect",
-        endpoint,
-        "--run",
-        run,
-    ]
-    if scenario_file is not None:
-        argv.append(str(scenario_file))
-    with zenoh.open(hub_config([endpoint])) as session:
+    with reserved_loopback_endpoint() as endpoint, zenoh.open(hub_config([endpoint])) as session:
+        argv = [platoon_exe(), "agent", "--robot", robot, "--connect", endpoint, "--run", run]
+        if scenario_file is not None:
+            argv.append(str(scenario_file))
         served = ScenarioMsg(
             run=run,
             seq=0,
