@@ -43,8 +43,9 @@ def fetch_scenario(
     ------
     NoWorld
         No world answered in time. The message counts the queries that came back empty
-        and those that timed out, and names what the session is connected to, so that
-        "no world for this run" (empty) is told from "a world that did not answer".
+        (the query was closed with no reply: no world serves the key, or a world's reply
+        was lost on the way) and those that timed out (nothing closed the query), and
+        names what the session is connected to.
     DiscoveryError
         A world sent a bad scenario, or several runs answered a query without ``run``.
     """

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -34,8 +35,11 @@ def scenario(name: str) -> Scenario:
     return load_scenario(SCENARIOS / f"{name}.toml")
 
 
-def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
-    """Run ``platoon ARGS`` as a real process, the way a user would, with a time bound."""
+def run_cli(
+    *args: str, cwd: Path | None = None, env: dict[str, str] | None = None
+) -> subprocess.CompletedProcess[str]:
+    """Run ``platoon ARGS`` as a real process, the way a user would, with a time bound
+    (``env``: variables set on top of this process's environment)."""
     exe = Path(sys.executable).with_name("platoon")
     return subprocess.run(
         [str(exe), *args],
@@ -43,6 +47,7 @@ def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[
         text=True,
         timeout=CLI_TIMEOUT_S,
         cwd=cwd,
+        env=None if env is None else {**os.environ, **env},
         check=False,
     )
 

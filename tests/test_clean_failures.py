@@ -71,6 +71,20 @@ def test_a_waiting_world_prints_its_stacks_on_sigusr1_and_goes_on(
     assert world.proc.poll() is None, "the stack dump ended the process"
 
 
+def test_rust_log_turns_on_zenohs_own_log_and_only_then() -> None:
+    # An agent that finds nothing listening: Zenoh's runtime says which ZID it took (an
+    # INFO line of its own log, which zenoh-python writes to stdout) only when RUST_LOG
+    # asks for it; the one error line and the exit status are the same either way.
+    endpoint = reserve_endpoint()
+    argv = ("agent", "--robot", "leader", "--connect", endpoint, "--connect-timeout", "0.2")
+    quiet = run_cli(*argv, "--run", "x")
+    logged = run_cli(*argv, "--run", "x", env={"RUST_LOG": "zenoh::net::runtime=info"})
+    assert quiet.returncode == logged.returncode == 6, (quiet.stderr, logged.stderr)
+    assert "Using ZID" not in quiet.stdout + quiet.stderr, quiet
+    assert "Using ZID" in logged.stdout, logged
+    assert _one_error_line(quiet.stderr) == _one_error_line(logged.stderr)
+
+
 def test_the_start_up_timeout_tells_an_agent_never_seen_from_one_that_left() -> None:
     # The message of the timeout above, for every kind of shortfall at once (the world
     # builds it with this function; an agent that comes and goes cannot be timed against

@@ -6,6 +6,7 @@ from __future__ import annotations
 import faulthandler
 import logging
 import math
+import os
 import signal
 import sys
 from typing import TYPE_CHECKING, Any
@@ -70,6 +71,21 @@ def enable_stack_dumps() -> None:
     """
     if STACK_DUMP_SIGNAL is not None:
         faulthandler.register(STACK_DUMP_SIGNAL, file=sys.stderr, all_threads=True)
+
+
+def enable_zenoh_log() -> None:
+    """Let ``RUST_LOG`` turn on Zenoh's own log (the bus processes: world, agent, record,
+    and the agent template, whose forked agents inherit it).
+
+    Zenoh logs nothing unless a process asks it to, and its debug log is the only place
+    where it says that it dropped a message (docs/protocol.md, "Topology"). zenoh-python
+    writes that log to stdout, so a verb whose stdout is its result (``--json``) must not
+    call this. Without ``RUST_LOG`` it does nothing and does not import Zenoh.
+    """
+    if os.environ.get("RUST_LOG"):
+        import zenoh
+
+        zenoh.init_log_from_env_or("error")
 
 
 def setup_logging(verbose: bool) -> None:

@@ -57,11 +57,13 @@ def _base(mode: str) -> zenoh.Config:
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("scouting/gossip/enabled", "false")
     # No shared memory. Zenoh sends a payload above 3 KiB between processes of one host
-    # through /dev/shm, and a receiver that cannot take such a buffer drops the message
-    # with only a debug log. Of our messages only the scenario reply gets that large (3.2
-    # KiB for printed case 2, 10 KiB for a 32-robot chain), and it is sent once per
-    # client: SHM buys nothing here, and it adds a watchdog thread to every process and
-    # segments that outlive a killed one.
+    # through /dev/shm, and in 1.10 a process that starts SHM deletes every *.zenoh file
+    # no one holds locked, a segment just created by another process included: its
+    # receivers then fail to open it and drop each message with only a debug log. That
+    # lost every scenario reply to two agents that started while the world made its pool
+    # (docs/protocol.md, "Topology"). Of our messages only the scenario reply gets that
+    # large (3.2 KiB for printed case 2, 10 KiB for a 32-robot chain), and it is sent
+    # once per client: SHM buys nothing here.
     conf.insert_json5("transport/shared_memory/enabled", "false")
     # Every express message is a batch of its own, and Zenoh queues two batches per
     # priority and link by default: the world's third measurement of a tick to the

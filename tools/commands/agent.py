@@ -9,6 +9,7 @@ import click
 from platoon.tools.commands.options import (
     connect_option,
     connect_timeout_option,
+    enable_zenoh_log,
     fetch_timeout_option,
     override_options,
     secure_option,
@@ -68,6 +69,7 @@ def command(
 
     die_with_parent()
     setup_logging(verbose)
+    enable_zenoh_log()
     cmds = [
         AgentCommand(
             robot=robot,

@@ -27,12 +27,13 @@ from platoon.tools.bus.endpoints import (
     DEFAULT_ENDPOINT,
     DEFAULT_SECURE_ENDPOINT,
 )
-from platoon.tools.console import json_safe, setup_logging
+from platoon.tools.console import enable_zenoh_log, json_safe, setup_logging
 
 __all__ = [
     "connect_option",
     "connect_timeout_option",
     "emit",
+    "enable_zenoh_log",
     "fetch_timeout_option",
     "json_option",
     "out_option",

@@ -10,6 +10,7 @@ from platoon.tools.commands.options import (
     connect_option,
     connect_timeout_option,
     emit,
+    enable_zenoh_log,
     fetch_timeout_option,
     json_option,
     out_option,
@@ -59,6 +60,8 @@ def command(
 
     die_with_parent()
     setup_logging(verbose)
+    if not as_json:  # Zenoh's log goes to stdout, where --json prints its one object
+        enable_zenoh_log()
     with exit_on_error("record: "):
         check_run_id(run_id)
         conf = client_config(

@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from platoon.tools.commands.options import (
+    enable_zenoh_log,
     out_option,
     override_options,
     runtime_options,
@@ -79,6 +80,7 @@ def command(
 
     die_with_parent()
     setup_logging(verbose)
+    enable_zenoh_log()
     with exit_on_error():
         check_run_id(run_id)
         scen = scenario_with_overrides(scenario, seed, noise_free)

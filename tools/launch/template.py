@@ -61,7 +61,7 @@ from collections.abc import Callable, Iterator
 from typing import Any, Final, NoReturn
 
 from platoon.protocol.heap import freeze_startup_heap
-from platoon.tools.console import enable_stack_dumps, setup_logging
+from platoon.tools.console import enable_stack_dumps, enable_zenoh_log, setup_logging
 from platoon.tools.exits import EXIT_RUNTIME
 from platoon.tools.launch.agent import AgentCommand, agent_main
 from platoon.tools.launch.children import DIE_WITH_PARENT_ENV, die_with_parent
@@ -617,6 +617,7 @@ def main(args: list[str] | None = None) -> int:
     parser.add_argument("--fd", type=int, required=True, help="the launcher's socket")
     ns = parser.parse_args(args)
     enable_stack_dumps()  # inherited by every agent it forks
+    enable_zenoh_log()  # so is Zenoh's log, written to each agent's stdout
     with _no_traceback():
         return serve_template(ns.fd)
 
