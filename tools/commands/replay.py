@@ -6,8 +6,9 @@ from __future__ import annotations
 
 import logging
 import sys
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, NoReturn
 
 import click
 
@@ -30,6 +31,7 @@ from platoon.tools.exits import (
 from platoon.tools.launch.children import die_with_parent
 from platoon.tools.log.replay import (
     Control,
+    Plan,
     Progress,
     ReplayResult,
     fresh_run_id,
@@ -41,9 +43,36 @@ from platoon.tools.log.replay import (
 )
 from platoon.tools.log.selection import SelectionError, window_ns
 
+if TYPE_CHECKING:
+    import contextlib
+
+    import zenoh
+
+    from platoon.tools.view.process import ViewProcess
+
 log = logging.getLogger("platoon.replay")
 
 __all__ = ["command"]
+
+
+@dataclass(frozen=True)
+class _Replay:
+    """What ``platoon replay FILE`` (without ``--agent``) was asked to do, once checked."""
+
+    file: Path
+    rate: float
+    loop: bool
+    start_s: float | None
+    end_s: float | None
+    include: tuple[str, ...]
+    exclude: tuple[str, ...]
+    run_id: str | None
+    connect: tuple[str, ...]
+    listen: tuple[str, ...]
+    wait_subscribers: int
+    wait_timeout_s: float
+    as_json: bool
+    view_at: tuple[str, int] | None
 
 
 def _no_start(ok: bool, missing: str, timeout_s: float, ctl: Any) -> ReplayResult | None:
@@ -226,20 +255,22 @@ def command(
     try:
         _command(
             ctl,
-            file,
-            rate,
-            loop,
-            start_s,
-            end_s,
-            include,
-            exclude,
-            run_id,
-            connect,
-            listen,
-            wait_subscribers,
-            wait_timeout_s,
-            as_json,
-            view_at,
+            _Replay(
+                file=file,
+                rate=rate,
+                loop=loop,
+                start_s=start_s,
+                end_s=end_s,
+                include=include,
+                exclude=exclude,
+                run_id=run_id,
+                connect=connect,
+                listen=listen,
+                wait_subscribers=wait_subscribers,
+                wait_timeout_s=wait_timeout_s,
+                as_json=as_json,
+                view_at=view_at,
+            ),
         )
     finally:
         ctl.restore()
@@ -286,161 +317,20 @@ def _regression(
     sys.exit(EXIT_CHECKS_FAILED)
 
 
-def _command(
-    ctl: Control,
-    file: Path,
-    rate: float,
-    loop: bool,
-    start_s: float | None,
-    end_s: float | None,
-    include: tuple[str, ...],
-    exclude: tuple[str, ...],
-    run_id: str | None,
-    connect: tuple[str, ...],
-    listen: tuple[str, ...],
-    wait_subscribers: int,
-    wait_timeout_s: float,
-    as_json: bool,
-    view_at: tuple[str, int] | None,
-) -> None:
+def _command(ctl: Control, args: _Replay) -> None:
+    """Plan, start the view (``--view``), open the session, publish, report."""
     import contextlib
 
     import zenoh
 
-    from platoon.protocol.errors import PlatoonError
-    from platoon.protocol.keys import check_run_id
-    from platoon.tools.bus.config import client_config, hub_config
-    from platoon.tools.bus.endpoints import DEFAULT_ENDPOINT
-    from platoon.tools.log.reader import open_log
-    from platoon.tools.view.process import ViewFailed, ViewProcess, local_endpoint, view_argv
-
-    def bad(message: str) -> None:
-        fail(f"replay: {message}", EXIT_BAD_INPUT)
-
-    def check_stop() -> None:
-        if ctl.stop:
-            fail("replay: interrupted before the first message", EXIT_INTERRUPTED)
-
-    try:
-        if run_id is None:
-            run: str | None = fresh_run_id()
-        elif run_id == "same":
-            run = None
-        else:
-            run = check_run_id(run_id)
-        if connect:
-            conf = client_config(list(connect))
-            where = f"connected to {', '.join(connect)}"
-        else:
-            endpoints = list(listen) or [DEFAULT_ENDPOINT]
-            conf = hub_config(endpoints)
-            where = f"listening on {', '.join(endpoints)}"
-        recording = open_log(file)
-        check_stop()
-        plan = plan_replay(
-            recording.messages,
-            run=run,
-            start_ns=None if start_s is None else round(start_s * 1e9),
-            end_ns=None if end_s is None else round(end_s * 1e9),
-            include=include,
-            exclude=exclude,
-        )
-    except PlatoonError as exc:
-        bad(str(exc))
-    if not plan.items:
-        bad(
-            f"{file}: nothing to replay: no recorded message matches the selection "
-            f"({len(recording.messages)} messages, {plan.skipped_alive} liveliness records)"
-        )
-    check_stop()
-    log.info(
-        "%d messages on %d keys from run(s) %s; skipped %d liveliness records, %d others",
-        len(plan.items),
-        len(plan.keys),
-        ", ".join(plan.recorded_runs),
-        plan.skipped_alive,
-        plan.skipped_other,
-    )
-
+    conf, where, plan = _plan(ctl, args)
     stack = contextlib.ExitStack()
     viewer = None
-    if view_at is not None:
-        # Started before this process opens its session (no fork after one is open). The
-        # replay begins once the view's subscriptions match its publishers.
-        bus = connect[0] if connect else local_endpoint((list(listen) or [DEFAULT_ENDPOINT])[0])
-        argv = view_argv(plan.run, bus, *view_at, ["--log", str(file), "--wait-client"])
-        viewer = stack.enter_context(
-            ViewProcess(
-                argv, lambda url: click.echo(f"platoon-replay {plan.run}: view: {url}", err=True)
-            )
-        )
-        try:
-            viewer.wait_for("serving", wait_timeout_s)
-            click.echo(
-                f"platoon-replay {plan.run}: waiting for a Foxglove client "
-                f"(up to --wait-timeout {wait_timeout_s:g} s)",
-                err=True,
-            )
-            # The view connects to the bus only once a client watches: then it sees the
-            # replay from its first message.
-            viewer.wait_for("watched", wait_timeout_s, stop=lambda: ctl.stop)
-        except ViewFailed as exc:
-            stack.close()
-            fail(f"replay: {exc}", EXIT_INTERRUPTED if ctl.stop else EXIT_TIMEOUT)
-        wait_subscribers = max(wait_subscribers, 1)
-    result: ReplayResult | None = None
+    if args.view_at is not None:
+        viewer = _start_view(stack, ctl, plan.run, args, args.view_at)
+        args = replace(args, wait_subscribers=max(args.wait_subscribers, 1))
     with stack, exit_on_error("replay: "), zenoh.open(conf) as session:
-        publishers: dict[str, Any] = {}
-        states: dict[str, Any] = {}  # the publishers a view must be subscribed to
-        try:
-            for key in plan.keys:
-                key_class = key.split("/", 3)[2]
-                publishers[key] = session.declare_publisher(key, **qos_for(key_class))
-                if key_class == "state":
-                    states[key] = publishers[key]
-            if wait_subscribers > 0:
-                s = "" if wait_subscribers == 1 else "s"
-                # With --json, stdout holds only the result; the status line goes to stderr.
-                click.echo(
-                    f"platoon-replay {plan.run}: {where}, waiting for "
-                    f"{wait_subscribers} subscriber{s}",
-                    err=as_json,
-                )
-                result = _no_start(
-                    *wait_for_subscribers(
-                        session, publishers, wait_subscribers, wait_timeout_s, ctl
-                    ),
-                    wait_timeout_s,
-                    ctl,
-                )
-            if viewer is not None and result is None:
-                # Some subscriber of the view's (its events, say) matching is not enough:
-                # its subscription to the states is declared just after, and a state put
-                # before the hub knows it is not routed to the view (it missed tick 0).
-                # So: the view has subscribed (ready), and every state key is matched.
-                try:
-                    viewer.wait_for("ready", wait_timeout_s, stop=lambda: ctl.stop)
-                except ViewFailed as exc:
-                    fail(f"replay: {exc}", EXIT_INTERRUPTED if ctl.stop else EXIT_TIMEOUT)
-                result = _no_start(
-                    *wait_for_subscribers(session, states, 1, wait_timeout_s, ctl, every=True),
-                    wait_timeout_s,
-                    ctl,
-                )
-            if result is None:
-                progress = Progress(sys.stderr.isatty(), len(plan.items))
-                try:
-                    result = play(
-                        publishers, plan, rate=rate, loop=loop, ctl=ctl, progress=progress
-                    )
-                finally:
-                    progress.close()
-            if viewer is not None:
-                viewer.stop()  # while the bus is up: it takes what is still on its way
-        finally:
-            for pub in publishers.values():
-                pub.undeclare()
-    assert result is not None  # every other way out of the block above exits
+        result = _publish(session, ctl, plan, where, args, viewer)
     data = {
         "run": plan.run,
         "published": result.published,
@@ -449,6 +339,163 @@ def _command(
         "wall_s": result.wall_s,
         "keys": sorted(result.keys),
     }
-    emit(data, summary_line(plan.run, plan, result, rate), as_json=as_json)
+    emit(data, summary_line(plan.run, plan, result, args.rate), as_json=args.as_json)
     if result.stopped:
         sys.exit(EXIT_INTERRUPTED)
+
+
+def _check_stop(ctl: Control) -> None:
+    if ctl.stop:
+        fail("replay: interrupted before the first message", EXIT_INTERRUPTED)
+
+
+def _plan(ctl: Control, args: _Replay) -> tuple[zenoh.Config, str, Plan]:
+    """The session's config, where it is (for the status line) and the replay plan."""
+    from platoon.protocol.errors import PlatoonError
+    from platoon.protocol.keys import check_run_id
+    from platoon.tools.bus.config import client_config, hub_config
+    from platoon.tools.bus.endpoints import DEFAULT_ENDPOINT
+    from platoon.tools.log.reader import open_log
+
+    def bad(message: str) -> NoReturn:
+        fail(f"replay: {message}", EXIT_BAD_INPUT)
+
+    try:
+        if args.run_id is None:
+            run: str | None = fresh_run_id()
+        elif args.run_id == "same":
+            run = None
+        else:
+            run = check_run_id(args.run_id)
+        if args.connect:
+            conf = client_config(list(args.connect))
+            where = f"connected to {', '.join(args.connect)}"
+        else:
+            endpoints = list(args.listen) or [DEFAULT_ENDPOINT]
+            conf = hub_config(endpoints)
+            where = f"listening on {', '.join(endpoints)}"
+        recording = open_log(args.file)
+        _check_stop(ctl)
+        plan = plan_replay(
+            recording.messages,
+            run=run,
+            start_ns=None if args.start_s is None else round(args.start_s * 1e9),
+            end_ns=None if args.end_s is None else round(args.end_s * 1e9),
+            include=args.include,
+            exclude=args.exclude,
+        )
+    except PlatoonError as exc:
+        bad(str(exc))
+    if not plan.items:
+        bad(
+            f"{args.file}: nothing to replay: no recorded message matches the selection "
+            f"({len(recording.messages)} messages, {plan.skipped_alive} liveliness records)"
+        )
+    _check_stop(ctl)
+    log.info(
+        "%d messages on %d keys from run(s) %s; skipped %d liveliness records, %d others",
+        len(plan.items),
+        len(plan.keys),
+        ", ".join(plan.recorded_runs),
+        plan.skipped_alive,
+        plan.skipped_other,
+    )
+    return conf, where, plan
+
+
+def _start_view(
+    stack: contextlib.ExitStack, ctl: Control, run: str, args: _Replay, view_at: tuple[str, int]
+) -> ViewProcess:
+    """Start ``platoon view`` on the replay's bus and wait until a client watches.
+
+    Started before this process opens its session (no fork after one is open). The
+    replay begins once the view's subscriptions match its publishers (:func:`_publish`).
+    """
+    from platoon.tools.bus.endpoints import DEFAULT_ENDPOINT
+    from platoon.tools.view.process import ViewFailed, ViewProcess, local_endpoint, view_argv
+
+    listen = list(args.listen) or [DEFAULT_ENDPOINT]
+    bus = args.connect[0] if args.connect else local_endpoint(listen[0])
+    argv = view_argv(run, bus, *view_at, ["--log", str(args.file), "--wait-client"])
+    viewer = stack.enter_context(
+        ViewProcess(argv, lambda url: click.echo(f"platoon-replay {run}: view: {url}", err=True))
+    )
+    try:
+        viewer.wait_for("serving", args.wait_timeout_s)
+        click.echo(
+            f"platoon-replay {run}: waiting for a Foxglove client "
+            f"(up to --wait-timeout {args.wait_timeout_s:g} s)",
+            err=True,
+        )
+        # The view connects to the bus only once a client watches: then it sees the
+        # replay from its first message.
+        viewer.wait_for("watched", args.wait_timeout_s, stop=lambda: ctl.stop)
+    except ViewFailed as exc:
+        stack.close()
+        fail(f"replay: {exc}", EXIT_INTERRUPTED if ctl.stop else EXIT_TIMEOUT)
+    return viewer
+
+
+def _publish(
+    session: zenoh.Session,
+    ctl: Control,
+    plan: Plan,
+    where: str,
+    args: _Replay,
+    viewer: ViewProcess | None,
+) -> ReplayResult:
+    """Declare a publisher per key, wait for the subscribers (and the view), play."""
+    from platoon.tools.view.process import ViewFailed
+
+    publishers: dict[str, Any] = {}
+    states: dict[str, Any] = {}  # the publishers a view must be subscribed to
+    try:
+        for key in plan.keys:
+            key_class = key.split("/", 3)[2]
+            publishers[key] = session.declare_publisher(key, **qos_for(key_class))
+            if key_class == "state":
+                states[key] = publishers[key]
+        result: ReplayResult | None = None
+        if args.wait_subscribers > 0:
+            n = args.wait_subscribers
+            s = "" if n == 1 else "s"
+            # With --json, stdout holds only the result; the status line goes to stderr.
+            click.echo(
+                f"platoon-replay {plan.run}: {where}, waiting for {n} subscriber{s}",
+                err=args.as_json,
+            )
+            result = _no_start(
+                *wait_for_subscribers(
+                    session, publishers, args.wait_subscribers, args.wait_timeout_s, ctl
+                ),
+                args.wait_timeout_s,
+                ctl,
+            )
+        if viewer is not None and result is None:
+            # Some subscriber of the view's (its events, say) matching is not enough: its
+            # subscription to the states is declared just after, and a state put before
+            # the hub knows it is not routed to the view (it missed tick 0). So: the view
+            # has subscribed (ready), and every state key is matched.
+            try:
+                viewer.wait_for("ready", args.wait_timeout_s, stop=lambda: ctl.stop)
+            except ViewFailed as exc:
+                fail(f"replay: {exc}", EXIT_INTERRUPTED if ctl.stop else EXIT_TIMEOUT)
+            result = _no_start(
+                *wait_for_subscribers(session, states, 1, args.wait_timeout_s, ctl, every=True),
+                args.wait_timeout_s,
+                ctl,
+            )
+        if result is None:
+            progress = Progress(sys.stderr.isatty(), len(plan.items))
+            try:
+                result = play(
+                    publishers, plan, rate=args.rate, loop=args.loop, ctl=ctl, progress=progress
+                )
+            finally:
+                progress.close()
+        if viewer is not None:
+            viewer.stop()  # while the bus is up: it takes what is still on its way
+        return result
+    finally:
+        for pub in publishers.values():
+            pub.undeclare()
