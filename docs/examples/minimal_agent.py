@@ -68,6 +68,9 @@ def main(robot: str, run: str, connect: str, scenario_path: str) -> int:
     conf.insert_json5("connect/endpoints", json.dumps([connect]))
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("scouting/gossip/enabled", "false")
+    # The world has it off too (docs/protocol.md, "Topology"): with it on, this process
+    # would only make a /dev/shm segment that it leaves behind when it is stopped.
+    conf.insert_json5("transport/shared_memory/enabled", "false")
     root = f"platoon/{run}"
     inbox: queue.SimpleQueue = queue.SimpleQueue()  # callbacks only enqueue
     gains = msgpack.packb(
