@@ -11,6 +11,7 @@ from __future__ import annotations
 import shutil
 import subprocess
 import sys
+import tomllib
 import venv
 import zipfile
 from pathlib import Path
@@ -71,12 +72,25 @@ def test_wheel_holds_one_top_level_name(wheel: Path) -> None:
     dist_info = {t for t in tops if t.endswith(".dist-info")}
     assert tops - dist_info == {"platoon"}
     assert "platoon = platoon.tools.cli:main" in scripts
-    # Every subpackage and its data came along.
+
+
+def test_wheel_holds_every_module_of_the_tree(wheel: Path) -> None:
+    # pyproject lists the subpackages by hand (package-dir maps four folders into one
+    # package; setuptools' automatic discovery does not do that). A subpackage left off
+    # the list is missing from `pip install .` only, since an editable install reads the
+    # tree: tools/verdict was, and the README's first command failed on an import.
+    with (ROOT / "pyproject.toml").open("rb") as f:
+        package_dir = tomllib.load(f)["tool"]["setuptools"]["package-dir"]
+    expected = set()
+    for package, folder in package_dir.items():
+        for path in (ROOT / folder).rglob("*"):
+            if path.suffix in {".py", ".typed"} and "__pycache__" not in path.parts:
+                rel = path.relative_to(ROOT / folder).as_posix()
+                expected.add(f"{package.replace('.', '/')}/{rel}")
+    assert len(expected) > 100  # the mapping was read
     with zipfile.ZipFile(wheel) as z:
         names = set(z.namelist())
-    for pkg in ("protocol", "world", "agents", "tools", "tools/commands", "tools/log"):
-        assert f"platoon/{pkg}/__init__.py" in names, pkg
-    assert "platoon/py.typed" in names
+    assert sorted(expected - names) == []
 
 
 def test_installed_wheel_imports_only_platoon(wheel: Path, tmp_path: Path) -> None:
