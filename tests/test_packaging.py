@@ -17,6 +17,7 @@ import zipfile
 from pathlib import Path
 
 import pytest
+from helpers import reserve_endpoint, short_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 #: Wall seconds for the wheel build (pip fetches the build backend) and the install.
@@ -122,3 +123,43 @@ def test_installed_wheel_imports_only_platoon(wheel: Path, tmp_path: Path) -> No
     )
     assert failed.returncode != 0
     assert "No module named 'agents'" in failed.stderr
+
+
+def test_a_non_editable_install_runs_from_the_repository_root(wheel: Path, tmp_path: Path) -> None:
+    # The README's first command: `pip install .`, then `platoon run` in the clone. There
+    # the folder platoon/ (only __init__.py) sits in the working directory, and a child
+    # started with `python -m` found it first: "template failed to start: No module named
+    # 'platoon.protocol'". The wheel goes into a fresh venv; its dependencies come from
+    # this one's site-packages, added as plain paths (a path line of a .pth file adds
+    # no .pth of its own, so the work tree's editable finder stays out).
+    env_dir = tmp_path / "venv"
+    venv.create(env_dir, with_pip=True)
+    python = env_dir / "bin" / "python"
+    subprocess.run(
+        [str(python), "-m", "pip", "install", "--no-deps", "-q", str(wheel)],
+        check=True,
+        timeout=BUILD_TIMEOUT_S,
+    )
+    purelib = subprocess.run(
+        [str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=60,
+    ).stdout.strip()
+    deps = [p for p in sys.path if p.endswith("site-packages")]
+    (Path(purelib) / "test-dependencies.pth").write_text("\n".join(deps) + "\n")
+    scenario = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 1.0)
+    argv = [str(env_dir / "bin" / "platoon"), "run", str(scenario), "--no-plots", "-q"]
+    argv += ["--listen", reserve_endpoint(), "-o", str(tmp_path / "out")]
+    done = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert done.returncode in (0, 8), done.stdout + done.stderr  # PASSED or NOT VERIFIED
+    assert (tmp_path / "out" / "trajectory.npz").is_file()
+    where = subprocess.run(
+        [str(python), "-P", "-c", "import platoon.tools.launch.template as t; print(t.__file__)"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert str(env_dir) in where.stdout, where.stdout + where.stderr  # the installed copy

@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import os
 import subprocess
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -39,7 +38,11 @@ from platoon.protocol.keys import RunKeys
 from platoon.protocol.messages import Command, Measurement
 from platoon.protocol.wire import CmdMsg, MeasMsg, decode_cmd, decode_meas, encode
 from platoon.tools.bus.config import client_config, hub_config, reserved_loopback_endpoint
-from platoon.tools.launch.children import DIE_WITH_PARENT_ENV, die_with_parent
+from platoon.tools.launch.children import (
+    DIE_WITH_PARENT_ENV,
+    die_with_parent,
+    python_module_argv,
+)
 
 __all__ = ["EchoResult", "echo_floor"]
 
@@ -200,7 +203,7 @@ def echo_floor(n: int, ticks: int, *, lean: bool = False) -> EchoResult:
         watchdog = None
         try:
             for r in robots:
-                argv = [sys.executable, "-m", "platoon.tools.bench.echo", "--robot", r]
+                argv = python_module_argv("platoon.tools.bench.echo", "--robot", r)
                 argv += ["--connect", endpoint, "--run", run, *(["--lean"] if lean else [])]
                 env = {**os.environ, DIE_WITH_PARENT_ENV: str(os.getpid())}
                 procs.append(subprocess.Popen(argv, stdin=subprocess.DEVNULL, env=env))

@@ -35,7 +35,6 @@ import os
 import platform
 import statistics
 import subprocess
-import sys
 import tempfile
 import time
 from collections.abc import Callable, Sequence
@@ -47,6 +46,7 @@ from typing import Any
 from platoon.tools.bench import BenchError
 from platoon.tools.bench.chain import chain_scenario, platoon_argv
 from platoon.tools.bench.hosts import ROBOTS as HOSTS_ROBOTS
+from platoon.tools.launch.children import python_module_argv
 
 __all__ = ["FIGURES", "FULL", "QUICK", "BenchError", "Plan", "render", "run_bench"]
 
@@ -208,7 +208,7 @@ def _lmi(plan: Plan, tmp: Path, note: Callable[[str], None]) -> dict[str, Any]:
         note(f"LMI solve, {method}")
         samples = []
         for _ in range(plan.reps):
-            argv = [sys.executable, "-m", "platoon.tools.bench.lmi", method, str(plan.lmi_reps)]
+            argv = python_module_argv("platoon.tools.bench.lmi", method, str(plan.lmi_reps))
             done = subprocess.run(argv, capture_output=True, text=True, check=False)
             if done.returncode != 0:
                 raise BenchError(f"LMI solve {method}: {done.stderr.strip()[-300:]}")

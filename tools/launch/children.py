@@ -18,6 +18,7 @@ __all__ = [
     "STOP_GRACE_S",
     "die_with_parent",
     "platoon_exe",
+    "python_module_argv",
 ]
 
 #: Wall seconds a child gets to stop after SIGTERM before it is killed.
@@ -32,6 +33,18 @@ def platoon_exe() -> str:
     """The ``platoon`` command of this interpreter's environment (else the one on PATH)."""
     exe = Path(sys.executable).with_name("platoon")
     return str(exe) if exe.exists() else "platoon"
+
+
+def python_module_argv(module: str, *args: str) -> list[str]:
+    """``python -P -m MODULE ARGS`` with this interpreter.
+
+    ``-m`` alone puts the working directory first on ``sys.path``: run from the
+    repository's root, its ``platoon/`` folder (which holds only ``__init__.py``; the
+    subpackages are mapped from the other folders at install) then hides the installed
+    package, and the child fails with "No module named 'platoon.protocol'". ``-P`` (Python
+    3.11) leaves the working directory out and keeps ``PYTHONPATH``.
+    """
+    return [sys.executable, "-P", "-m", module, *args]
 
 
 def die_with_parent() -> None:

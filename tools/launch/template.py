@@ -64,7 +64,7 @@ from platoon.protocol.heap import freeze_startup_heap
 from platoon.tools.console import enable_stack_dumps, enable_zenoh_log, setup_logging
 from platoon.tools.exits import EXIT_RUNTIME
 from platoon.tools.launch.agent import AgentCommand, agent_main
-from platoon.tools.launch.children import DIE_WITH_PARENT_ENV, die_with_parent
+from platoon.tools.launch.children import DIE_WITH_PARENT_ENV, die_with_parent, python_module_argv
 
 __all__ = [
     "PRELOAD",
@@ -123,7 +123,7 @@ def preload() -> None:
 
 def template_argv(fd: int) -> list[str]:
     """The command that starts a template serving requests on socket ``fd``."""
-    return [sys.executable, "-m", "platoon.tools.launch.template", "--fd", str(fd)]
+    return python_module_argv("platoon.tools.launch.template", "--fd", str(fd))
 
 
 # --- the template's side ---------------------------------------------------------------------
