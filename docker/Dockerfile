@@ -13,7 +13,7 @@ COPY protocol/ protocol/
 COPY world/ world/
 COPY agents/ agents/
 COPY tools/ tools/
-COPY platoon/ platoon/
+COPY src/platoon/ src/platoon/
 RUN pip install . && useradd --create-home --uid 1000 platoon
 COPY scenarios/ scenarios/
 

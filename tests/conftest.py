@@ -42,7 +42,8 @@ def pytest_configure(config: pytest.Config) -> None:
     import platoon.protocol
 
     root = Path(__file__).resolve().parent.parent
-    for module, folder in ((platoon, root / "platoon"), (platoon.protocol, root / "protocol")):
+    folders = ((platoon, root / "src" / "platoon"), (platoon.protocol, root / "protocol"))
+    for module, folder in folders:
         where = Path(module.__file__ or "").resolve().parent
         if where != folder:
             raise pytest.UsageError(

@@ -16,16 +16,15 @@ FOLDERS = {
     "platoon.world": "world",
     "platoon.agents": "agents",
     "platoon.tools": "tools",
-    "platoon": "platoon",
+    "platoon": "src/platoon",
 }
 
 
 def _module_name(path: Path) -> str:
-    rel = path.relative_to(ROOT)
-    top = rel.parts[0]
-    prefix = next(p for p, folder in FOLDERS.items() if folder == top)
-    rest = [*rel.parts[1:-1], rel.stem] if rel.stem != "__init__" else list(rel.parts[1:-1])
-    return ".".join([prefix, *rest]) if prefix != "platoon" or rest else "platoon"
+    prefix, folder = next((p, f) for p, f in FOLDERS.items() if path.is_relative_to(ROOT / f))
+    rel = path.relative_to(ROOT / folder)
+    rest = [*rel.parts[:-1], rel.stem] if rel.stem != "__init__" else list(rel.parts[:-1])
+    return ".".join([prefix, *rest])
 
 
 def _modules() -> dict[str, Path]:

@@ -126,12 +126,13 @@ def test_installed_wheel_imports_only_platoon(wheel: Path, tmp_path: Path) -> No
 
 
 def test_a_non_editable_install_runs_from_the_repository_root(wheel: Path, tmp_path: Path) -> None:
-    # The README's first command: `pip install .`, then `platoon run` in the clone. There
-    # the folder platoon/ (only __init__.py) sits in the working directory, and a child
-    # started with `python -m` found it first: "template failed to start: No module named
-    # 'platoon.protocol'". The wheel goes into a fresh venv; its dependencies come from
-    # this one's site-packages, added as plain paths (a path line of a .pth file adds
-    # no .pth of its own, so the work tree's editable finder stays out).
+    # The README's first command: `pip install .`, then `platoon run` in the clone. A
+    # platoon/ folder there (only __init__.py) once came first on sys.path: the agent
+    # template failed with "No module named 'platoon.protocol'", and so did `import
+    # platoon` in Python started at the root (the README's API example). The wheel goes
+    # into a fresh venv; its dependencies come from this one's site-packages, added as
+    # plain paths (a path line of a .pth file adds no .pth of its own, so the work tree's
+    # editable finder stays out).
     env_dir = tmp_path / "venv"
     venv.create(env_dir, with_pip=True)
     python = env_dir / "bin" / "python"
@@ -156,7 +157,7 @@ def test_a_non_editable_install_runs_from_the_repository_root(wheel: Path, tmp_p
     assert done.returncode in (0, 8), done.stdout + done.stderr  # PASSED or NOT VERIFIED
     assert (tmp_path / "out" / "trajectory.npz").is_file()
     where = subprocess.run(
-        [str(python), "-P", "-c", "import platoon.tools.launch.template as t; print(t.__file__)"],
+        [str(python), "-c", "import platoon.tools.api as api; print(api.__file__)"],
         cwd=ROOT,
         capture_output=True,
         text=True,

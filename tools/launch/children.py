@@ -38,11 +38,10 @@ def platoon_exe() -> str:
 def python_module_argv(module: str, *args: str) -> list[str]:
     """``python -P -m MODULE ARGS`` with this interpreter.
 
-    ``-m`` alone puts the working directory first on ``sys.path``: run from the
-    repository's root, its ``platoon/`` folder (which holds only ``__init__.py``; the
-    subpackages are mapped from the other folders at install) then hides the installed
-    package, and the child fails with "No module named 'platoon.protocol'". ``-P`` (Python
-    3.11) leaves the working directory out and keeps ``PYTHONPATH``.
+    ``-m`` alone puts the working directory first on ``sys.path``, so a child could import
+    another ``platoon`` than its parent's (run from the repository's root, a ``platoon/``
+    folder there once hid the installed package: "No module named 'platoon.protocol'").
+    ``-P`` (Python 3.11) leaves the working directory out and keeps ``PYTHONPATH``.
     """
     return [sys.executable, "-P", "-m", module, *args]
 
