@@ -94,8 +94,9 @@ def test_wheel_holds_every_module_of_the_tree(wheel: Path) -> None:
     assert sorted(expected - names) == []
 
 
-def test_installed_wheel_imports_only_platoon(wheel: Path, tmp_path: Path) -> None:
-    env_dir = tmp_path / "venv"
+def _venv_with(wheel: Path, env_dir: Path) -> Path:
+    """A fresh virtual environment at ``env_dir`` with ``wheel`` installed (no
+    dependencies); its ``python``."""
     venv.create(env_dir, with_pip=True)
     python = env_dir / "bin" / "python"
     subprocess.run(
@@ -103,24 +104,29 @@ def test_installed_wheel_imports_only_platoon(wheel: Path, tmp_path: Path) -> No
         check=True,
         timeout=BUILD_TIMEOUT_S,
     )
+    return python
+
+
+def _python(python: Path, code: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+    """``python -c CODE`` in ``cwd``, its output captured, with a time bound."""
+    return subprocess.run(
+        [str(python), "-c", code], cwd=cwd, capture_output=True, text=True, timeout=60
+    )
+
+
+def test_installed_wheel_imports_only_platoon(wheel: Path, tmp_path: Path) -> None:
+    env_dir = tmp_path / "venv"
+    python = _venv_with(wheel, env_dir)
     probe = (
         "import importlib.util as u, platoon\n"
         "print(platoon.__file__)\n"
         "for name in ('agents', 'tools', 'protocol', 'world'):\n"
         "    assert u.find_spec(name) is None, name\n"
     )
-    done = subprocess.run(
-        [str(python), "-c", probe], cwd=tmp_path, capture_output=True, text=True, timeout=60
-    )
+    done = _python(python, probe, tmp_path)
     assert done.returncode == 0, done.stderr
     assert str(env_dir) in done.stdout  # the installed copy, not the work tree
-    failed = subprocess.run(
-        [str(python), "-c", "import agents"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    failed = _python(python, "import agents", tmp_path)
     assert failed.returncode != 0
     assert "No module named 'agents'" in failed.stderr
 
@@ -134,20 +140,10 @@ def test_a_non_editable_install_runs_from_the_repository_root(wheel: Path, tmp_p
     # plain paths (a path line of a .pth file adds no .pth of its own, so the work tree's
     # editable finder stays out).
     env_dir = tmp_path / "venv"
-    venv.create(env_dir, with_pip=True)
-    python = env_dir / "bin" / "python"
-    subprocess.run(
-        [str(python), "-m", "pip", "install", "--no-deps", "-q", str(wheel)],
-        check=True,
-        timeout=BUILD_TIMEOUT_S,
-    )
-    purelib = subprocess.run(
-        [str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-        capture_output=True,
-        text=True,
-        check=True,
-        timeout=60,
-    ).stdout.strip()
+    python = _venv_with(wheel, env_dir)
+    got = _python(python, "import sysconfig; print(sysconfig.get_paths()['purelib'])", tmp_path)
+    assert got.returncode == 0, got.stderr
+    purelib = got.stdout.strip()
     deps = [p for p in sys.path if p.endswith("site-packages")]
     (Path(purelib) / "test-dependencies.pth").write_text("\n".join(deps) + "\n")
     scenario = short_scenario(tmp_path, "paper-5.2-formation-case2-printed", 1.0)
@@ -156,11 +152,5 @@ def test_a_non_editable_install_runs_from_the_repository_root(wheel: Path, tmp_p
     done = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert done.returncode in (0, 8), done.stdout + done.stderr  # PASSED or NOT VERIFIED
     assert (tmp_path / "out" / "trajectory.npz").is_file()
-    where = subprocess.run(
-        [str(python), "-c", "import platoon.tools.api as api; print(api.__file__)"],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    where = _python(python, "import platoon.tools.api as api; print(api.__file__)", ROOT)
     assert str(env_dir) in where.stdout, where.stdout + where.stderr  # the installed copy
