@@ -74,6 +74,13 @@ class _Replay:
     as_json: bool
     view_at: tuple[str, int] | None
 
+    @property
+    def hub_endpoints(self) -> list[str]:
+        """Where the replay listens as the hub (without ``--connect``)."""
+        from platoon.tools.bus.endpoints import DEFAULT_ENDPOINT
+
+        return list(self.listen) or [DEFAULT_ENDPOINT]
+
 
 def _no_start(ok: bool, missing: str, timeout_s: float, ctl: Any) -> ReplayResult | None:
     """None to go on; the stopped result after Ctrl-C; else fail: the wait timed out."""
@@ -354,7 +361,6 @@ def _plan(ctl: Control, args: _Replay) -> tuple[zenoh.Config, str, Plan]:
     from platoon.protocol.errors import PlatoonError
     from platoon.protocol.keys import check_run_id
     from platoon.tools.bus.config import client_config, hub_config
-    from platoon.tools.bus.endpoints import DEFAULT_ENDPOINT
     from platoon.tools.log.reader import open_log
 
     def bad(message: str) -> NoReturn:
@@ -371,7 +377,7 @@ def _plan(ctl: Control, args: _Replay) -> tuple[zenoh.Config, str, Plan]:
             conf = client_config(list(args.connect))
             where = f"connected to {', '.join(args.connect)}"
         else:
-            endpoints = list(args.listen) or [DEFAULT_ENDPOINT]
+            endpoints = args.hub_endpoints
             conf = hub_config(endpoints)
             where = f"listening on {', '.join(endpoints)}"
         recording = open_log(args.file)
@@ -411,11 +417,9 @@ def _start_view(
     Started before this process opens its session (no fork after one is open). The
     replay begins once the view's subscriptions match its publishers (:func:`_publish`).
     """
-    from platoon.tools.bus.endpoints import DEFAULT_ENDPOINT
     from platoon.tools.view.process import ViewFailed, ViewProcess, local_endpoint, view_argv
 
-    listen = list(args.listen) or [DEFAULT_ENDPOINT]
-    bus = args.connect[0] if args.connect else local_endpoint(listen[0])
+    bus = args.connect[0] if args.connect else local_endpoint(args.hub_endpoints[0])
     argv = view_argv(run, bus, *view_at, ["--log", str(args.file), "--wait-client"])
     viewer = stack.enter_context(
         ViewProcess(argv, lambda url: click.echo(f"platoon-replay {run}: view: {url}", err=True))
