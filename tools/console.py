@@ -85,7 +85,7 @@ def enable_zenoh_log() -> None:
     if os.environ.get("RUST_LOG"):
         import zenoh
 
-        zenoh.init_log_from_env_or("error")
+        zenoh.try_init_log_from_env()
 
 
 def setup_logging(verbose: bool) -> None:
