@@ -19,6 +19,7 @@ from platoon.agents.controller import ControllerBase
 from platoon.agents.lmi import GainResult, design_from_spec, follower_noise_bound
 from platoon.agents.offsets import make_offset
 from platoon.agents.references import make_reference
+from platoon.protocol.constants import LAW_PAPER, LAW_STRING_STABLE
 from platoon.protocol.errors import DesignError
 from platoon.protocol.messages import Command, Measurement
 
@@ -32,6 +33,7 @@ class Paper(ControllerBase):
     #: Feed the predecessor's command forward (:class:`StringStable`).
     lead_feedforward: ClassVar[bool] = False
     stateless = True
+    declared_law = LAW_PAPER
 
     def design(self) -> GainResult:
         """Solve ``[robot.design]`` and build the law with its ``K`` (and ``P``)."""
@@ -87,10 +89,13 @@ class StringStable(Paper):
     lead_feedforward = True
     uses_predecessor_command = True
     stateless = False  # the law holds the predecessor's last command
+    declared_law = LAW_STRING_STABLE
 
     def predecessor_command(self, cmd: Command) -> None:
-        """Feed ``cmd.u`` forward in the next step."""
-        self.law.lead = cmd.u  # type: ignore[union-attr]  # only followers are handed one
+        """Feed ``cmd.u`` forward in the next step (and name ``cmd.k`` in its command)."""
+        law = self.law  # only followers are handed one
+        law.lead = cmd.u  # type: ignore[union-attr]
+        law.lead_k = cmd.k  # type: ignore[union-attr]
 
 
 def _with_disturbance(design: GainResult, disturbance: str) -> GainResult:

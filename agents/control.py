@@ -164,8 +164,9 @@ class FollowerLaw:
     added to ``u``, which removes the offset term ``φ(t)`` of eq. (21) exactly.
 
     With ``lead_feedforward`` on (the string-stable law, theory-notes §14), the
-    predecessor's own command ``u^{i−1}`` of the same tick (:attr:`lead`, set by the
-    controller before each :meth:`step`) is added to ``u``: the error
+    predecessor's own command ``u^{i−1}`` of the same tick (:attr:`lead`, of tick
+    :attr:`lead_k`, set by the controller before each :meth:`step`) is added to ``u``, and
+    the command names that tick (``Command.lead_k``): the error
     dynamics then see ``s^{i−1} − u^{i−1}``, the predecessor's acceleration *not* announced
     in its command, instead of ``s^{i−1}`` itself.
 
@@ -218,9 +219,11 @@ class FollowerLaw:
         self.v_min = float(v_min)
         self.feedforward = bool(feedforward)
         self.lead_feedforward = bool(lead_feedforward)
-        #: The predecessor's Cartesian ``u`` to feed forward (zero until it has sent one);
-        #: its controller sets it before each :meth:`step`.
+        #: The predecessor's Cartesian ``u`` to feed forward (zero until it has sent one)
+        #: and the tick it answered (−1: none yet); its controller sets both before each
+        #: :meth:`step`.
         self.lead: tuple[float, float] = (0.0, 0.0)
+        self.lead_k = -1
 
     def error(self, meas: Measurement) -> tuple[float, float, float, float]:
         """Measured formation error ``ẽ`` at the measurement's tick."""
@@ -238,13 +241,17 @@ class FollowerLaw:
         f1, f2 = _matvec(self.K, e)
         u1 = f1 + dddx
         u2 = f2 + dddy
+        lead_k = -1
         if self.lead_feedforward:
             u1 += self.lead[0]
             u2 += self.lead[1]
+            lead_k = self.lead_k
         if self.sigma > 0.0:
             w1, w2 = _matvec(self.BtP, e)
             scale = self.sigma / max(math.hypot(w1, w2), self.rho)
             u1 -= scale * w1
             u2 -= scale * w2
         a, w = cartesian_to_unicycle(u1, u2, meas.theta, meas.v, self.v_min)
-        return Command(k=meas.k, robot=meas.robot, a=a, omega=w, u=(u1, u2), u_fb=(f1, f2))
+        return Command(
+            k=meas.k, robot=meas.robot, a=a, omega=w, u=(u1, u2), u_fb=(f1, f2), lead_k=lead_k
+        )

@@ -165,6 +165,14 @@ class ControllerBase(ABC):
     #: made afresh, as a new agent process makes it.
     stateless: ClassVar[bool] = False
 
+    #: The built-in law this controller runs (``"paper"``, ``"string-stable"``:
+    #: :data:`platoon.protocol.constants.BUILTIN_LAWS`), or ``None`` for its own. A subclass
+    #: inherits its parent's declaration unless it declares another. The agent publishes it
+    #: in its gains message, and the verdict computes every command of a built-in law again
+    #: from what it answered (docs/verdicts.md, "Law conformance"); a controller that
+    #: declares a law and does not run it is FAILED.
+    declared_law: ClassVar[str | None] = None
+
     def __init__(self, context: RobotContext, params: BaseModel) -> None:
         self.context = context
         self.params = params

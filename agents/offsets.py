@@ -50,6 +50,11 @@ class Offset(Protocol):
         """
         ...
 
+    def jerk_bound(self, t0: float, t1: float) -> float:
+        """An upper bound on ``‖d³d/dt³‖`` over ``[t0, t1]`` (the verdict's sampled-data
+        allowance for a follower that feeds ``d̈`` forward)."""
+        ...
+
 
 @dataclass(frozen=True, slots=True)
 class Constant:
@@ -80,6 +85,10 @@ class Constant:
             ``(value, (0, 0), (0, 0))``.
         """
         return self.value, (0.0, 0.0), (0.0, 0.0)
+
+    def jerk_bound(self, t0: float, t1: float) -> float:
+        """0: a constant offset does not move."""
+        return 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -149,6 +158,12 @@ class Exponential:
         # g·d_from + (1 − g)·d_to equals d_from exactly at t = 0 and d_to once g underflows.
         d = (g * fx + h * tx, g * fy + h * ty)
         return d, (-lam * ex, -lam * ey), (lam2 * ex, lam2 * ey)
+
+    def jerk_bound(self, t0: float, t1: float) -> float:
+        """``λ³‖d_from − d_to‖e^{−λ·max(t0, 0)}``: the jerk ``−λ³(d − d_to)`` shrinks in norm."""
+        fx, fy = self.from_
+        tx, ty = self.to
+        return self.rate**3 * math.hypot(fx - tx, fy - ty) * math.exp(-self.rate * max(t0, 0.0))
 
 
 def make_offset(spec: OffsetSpec) -> Offset:

@@ -131,6 +131,7 @@ class _Agent:
                 P=tuple(tuple(r) for r in d.P.tolist()),
                 certificate=d.certificate.to_dict(),
                 startup_s=startup_s,
+                law=controller.law.declared_law,
             )
         )
         self.cmd_pub = session.declare_publisher(self.keys.cmd(self.robot), **CMD_QOS)

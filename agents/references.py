@@ -76,6 +76,12 @@ class Reference(Protocol):
         """
         ...
 
+    def jerk_bound(self, t0: float, t1: float) -> float:
+        """An upper bound on ``‖d³p/dt³‖`` over ``[t0, t1]``, so that
+        ``‖p̈(t) − p̈(t0)‖ ≤ (t − t0)·jerk_bound(t0, t1)`` there (the verdict's
+        sampled-data allowance, docs/theory-notes.md §12)."""
+        ...
+
 
 # ---------------------------------------------------------------------------
 # Validation helpers (also used by platoon.agents.offsets)
@@ -191,6 +197,10 @@ class Circle:
         w2 = w * w
         return (cx + rc, cy + rs), (-w * rs, w * rc), (-w2 * rc, -w2 * rs)
 
+    def jerk_bound(self, t0: float, t1: float) -> float:
+        """``r|ω|³``: the jerk's norm is constant on a circle."""
+        return self.radius * abs(self.omega) ** 3
+
 
 @dataclass(frozen=True, slots=True)
 class Ramp:
@@ -236,6 +246,10 @@ class Ramp:
         x0, y0 = self.start
         vx, vy = self.velocity
         return (x0 + vx * t, y0 + vy * t), (vx, vy), (0.0, 0.0)
+
+    def jerk_bound(self, t0: float, t1: float) -> float:
+        """0: a ramp has no acceleration."""
+        return 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -308,6 +322,10 @@ class Lemniscate:
             (aw * c1, aw * c2),
             (-aw2 * s1, -2.0 * aw2 * s2),
         )
+
+    def jerk_bound(self, t0: float, t1: float) -> float:
+        """``a|ω|³·√17``: ``d³p/dt³ = −aω³(cos ϑ, 4 cos 2ϑ)``, whose norm is at most that."""
+        return self.size * abs(self.omega) ** 3 * math.sqrt(17.0)
 
 
 # ---------------------------------------------------------------------------
@@ -456,6 +474,11 @@ class Waypoints:
             ),
             ((6.0 * x3 * ds + 2.0 * x2) * v2, (6.0 * y3 * ds + 2.0 * y2) * v2),
         )
+
+    def jerk_bound(self, t0: float, t1: float) -> float:
+        """``6V³·max ‖(x₃, y₃)‖`` over the pieces: the jerk of each cubic piece is constant
+        (0 beyond the ends)."""
+        return 6.0 * self.speed**3 * max(math.hypot(c[0], c[4]) for c in self._coefs)
 
 
 # ---------------------------------------------------------------------------

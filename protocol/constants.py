@@ -65,3 +65,11 @@ FAULT_NAME_CHARS: Final[int] = 128
 #: The project's distribution name on the package index (the import name is ``platoon``;
 #: the index's ``platoon`` is another project). Versions are looked up under this name.
 DISTRIBUTION: Final[str] = "wmr-platoon"
+
+#: The built-in control laws a controller may declare that it runs (the gains message's
+#: ``law``, docs/protocol.md): the paper's laws (9) and (22), and the string-stable law
+#: (22) with the predecessor's command fed forward (theory-notes §14). The verdict computes
+#: every command of a robot that declares one of them again (docs/verdicts.md).
+LAW_PAPER: Final[str] = "paper"
+LAW_STRING_STABLE: Final[str] = "string-stable"
+BUILTIN_LAWS: Final[tuple[str, ...]] = (LAW_PAPER, LAW_STRING_STABLE)

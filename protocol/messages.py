@@ -28,7 +28,7 @@ Robot = Annotated[
 ]
 
 
-class Measurement(msgspec.Struct, frozen=True):
+class Measurement(msgspec.Struct, frozen=True, gc=False):
     """What one robot's sensors report at tick ``k`` (noise already added).
 
     Attributes
@@ -92,7 +92,7 @@ class Measurement(msgspec.Struct, frozen=True):
     ] = -1
 
 
-class Command(msgspec.Struct, frozen=True):
+class Command(msgspec.Struct, frozen=True, gc=False):
     """One agent's reply to the measurement of tick ``k``.
 
     Attributes
@@ -108,6 +108,11 @@ class Command(msgspec.Struct, frozen=True):
         The Cartesian acceleration the law asked for, ``u`` of eq. (9)/(22).
     u_fb : tuple of float
         Its feedback part ``K ẽ`` (the paper's "a"), reported for the ``‖K e‖ < η`` check.
+    lead_k : int
+        The tick of the predecessor's command the law fed forward (the string-stable law,
+        docs/controllers.md), or −1 when it fed none forward. With ``k``, it says what the
+        command was computed from, so that the verdict can compute it again
+        (docs/verdicts.md, "Law conformance").
     """
 
     k: int
@@ -132,3 +137,14 @@ class Command(msgspec.Struct, frozen=True):
             parts=("x", "y"),
         ),
     ]
+    lead_k: Annotated[
+        int,
+        Wire(
+            "int",
+            "tick",
+            "the tick of the predecessor's command the law fed forward (the string-stable "
+            "law); `−1`: none. With `k` it names what the command was computed from",
+            minimum=-1,
+            optional=True,
+        ),
+    ] = -1

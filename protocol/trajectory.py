@@ -27,17 +27,31 @@ key                     shape         meaning
 ``u_fb``                (T, N, 2)     feedback part ``K ẽ``
 ``accel``               (T, N, 2)     the robot's actual Cartesian acceleration
                                       at ``t_k`` (``s`` of Assumption 2)
+``meas``                (T, N, 6)     the measurement of tick ``k`` as its agent received
+                                      it (``pos``, ``vel``, ``θ``, ``v``); NaN: none
+``meas_lead``           (T, N)        its ``lead_k``
+``meas_biased``         (T, N)        the channel biased it (``corrupt``, ``mode = "bias"``)
+``reply``               (T, N, 6)     the first command answering that measurement, as
+                                      its agent sent it (``a``, ``ω``, ``u``, ``u_fb``)
+``reply_lead``          (T, N)        its ``lead_k`` (−1: nothing fed forward)
+``replies``             (T, N)        how many commands answered that measurement
 ======================  ============  =====================================================
+
+``meas`` and ``reply`` are indexed by the measurement's tick, not by the tick the command
+was applied at (``age`` relates the two); they are what the verdict computes each command
+again from (docs/verdicts.md, "Law conformance").
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from platoon.protocol.messages import Command, Measurement
 from platoon.protocol.scenario import Scenario
 
 __all__ = ["Trajectory"]
@@ -56,6 +70,12 @@ _FIELDS = (
     "fallback",
     "age",
     "tainted",
+    "meas",
+    "meas_lead",
+    "meas_biased",
+    "reply",
+    "reply_lead",
+    "replies",
 )
 
 #: Values of ``Trajectory.fallback``.
@@ -81,6 +101,12 @@ class Trajectory:
     fallback: np.ndarray
     age: np.ndarray
     tainted: np.ndarray
+    meas: np.ndarray
+    meas_lead: np.ndarray
+    meas_biased: np.ndarray
+    reply: np.ndarray
+    reply_lead: np.ndarray
+    replies: np.ndarray
 
     @classmethod
     def empty(
@@ -105,6 +131,7 @@ class Trajectory:
             u=np.full((ticks, n, 2), nan),
             u_fb=np.full((ticks, n, 2), nan),
             accel=np.full((ticks, n, 2), nan),
+            **_empty_records(ticks, n),
         )
 
     @classmethod
@@ -157,6 +184,63 @@ class Trajectory:
         self.age[k, col] = age
         self.tainted[k, col] = tainted
 
+    def record_measurements(
+        self,
+        delivered: Sequence[Measurement],
+        leads: Sequence[int],
+        biased: Sequence[bool] | None = None,
+    ) -> None:
+        """Record measurements as their agents received them (in the order received), with
+        each one's ``lead_k`` and whether the channel biased it; the first of several
+        deliveries of one tick is kept."""
+        rows = self._rows(delivered)
+        if rows is None:
+            return
+        k, col, first, ok = rows
+        keep = first[np.isnan(self.meas[k[first], col[first], 0])]
+        pick = [delivered[i] for i in ok[keep]]
+        values = np.empty((len(pick), 6))
+        values[:, 0:2] = [m.pos for m in pick]
+        values[:, 2:4] = [m.vel for m in pick]
+        values[:, 4] = [m.theta for m in pick]
+        values[:, 5] = [m.v for m in pick]
+        self.meas[k[keep], col[keep]] = values
+        self.meas_lead[k[keep], col[keep]] = np.asarray(leads, dtype=np.int32)[ok[keep]]
+        if biased is not None:
+            self.meas_biased[k[keep], col[keep]] = np.asarray(biased, dtype=np.bool_)[ok[keep]]
+
+    def record_replies(self, replies: Sequence[Command]) -> None:
+        """Record commands as their agents sent them (in the order received), by the tick
+        they answer: the first reply to a measurement is kept, ``replies`` counts them all.
+        """
+        rows = self._rows(replies)
+        if rows is None:
+            return
+        k, col, first, ok = rows
+        np.add.at(self.replies, (k, col), 1)
+        keep = first[np.isnan(self.reply[k[first], col[first], 0])]
+        pick = [replies[i] for i in ok[keep]]
+        values = np.empty((len(pick), 6))
+        values[:, 0] = [c.a for c in pick]
+        values[:, 1] = [c.omega for c in pick]
+        values[:, 2:4] = [c.u for c in pick]
+        values[:, 4:6] = [c.u_fb for c in pick]
+        self.reply[k[keep], col[keep]] = values
+        self.reply_lead[k[keep], col[keep]] = [c.lead_k for c in pick]
+
+    def _rows(self, msgs: Sequence[Measurement] | Sequence[Command]) -> tuple[Any, ...] | None:
+        """Ticks and columns of the messages of a tick of this run, the positions among
+        those of the first one of each (tick, robot), and their indices in ``msgs``."""
+        column = {r: i for i, r in enumerate(self.robots)}
+        k = np.array([m.k for m in msgs], dtype=np.intp)
+        col = np.array([column.get(m.robot, -1) for m in msgs], dtype=np.intp)
+        ok = np.flatnonzero((k >= 0) & (k < self.ticks) & (col >= 0))
+        if not ok.size:
+            return None
+        k, col = k[ok], col[ok]
+        _, first = np.unique(k * len(self.robots) + col, return_index=True)
+        return k, col, first, ok
+
     def equal(self, other: Trajectory) -> bool:
         """Bit-identical comparison of every array (NaN equals NaN)."""
         if self.robots != other.robots or self.follows != other.follows:
@@ -166,12 +250,27 @@ class Trajectory:
         )
 
 
+def _empty_records(ticks: int, n: int) -> dict[str, np.ndarray]:
+    """The measurement and reply records of a run of ``ticks`` ticks, none received yet."""
+    return {
+        "meas": np.full((ticks, n, 6), np.nan),
+        "meas_lead": np.full((ticks, n), -1, dtype=np.int32),
+        "meas_biased": np.zeros((ticks, n), dtype=np.bool_),
+        "reply": np.full((ticks, n, 6), np.nan),
+        "reply_lead": np.full((ticks, n), -1, dtype=np.int32),
+        "replies": np.zeros((ticks, n), dtype=np.int16),
+    }
+
+
 def _defaults_for_old_files(z: Any) -> dict[str, np.ndarray]:
-    """``age`` and ``tainted`` of a file written before faults existed (no faults then)."""
+    """What a file written before a field existed lacks: ``age`` and ``tainted`` (before
+    faults existed: none then), and the measurement and reply records (none recorded)."""
     shape = z["fallback"].shape
     out: dict[str, np.ndarray] = {}
     if "age" not in z:
         out["age"] = np.zeros(shape, dtype=np.int32)
     if "tainted" not in z:
         out["tainted"] = np.zeros(shape, dtype=np.bool_)
+    if "meas" not in z:
+        out.update(_empty_records(*shape))
     return out

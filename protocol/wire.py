@@ -230,6 +230,17 @@ class GainsMsg(msgspec.Struct, frozen=True):
     startup_s: Annotated[
         float, Wire("number", "s", "wall time from the agent's start to having solved")
     ]
+    law: Annotated[
+        str | None,
+        Wire(
+            "str",
+            doc="the control law the agent declares it runs: `paper` (laws (9) and (22)), "
+            "`string-stable` (law (22) with the predecessor's command fed forward), or nil: "
+            "its own. The verdict computes every command of a built-in law again",
+            limit=32,
+            optional=True,
+        ),
+    ] = None
 
 
 class EventMsg(msgspec.Struct, frozen=True):

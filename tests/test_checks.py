@@ -20,7 +20,7 @@ from platoon.tools.inprocess import RunResult, run_in_process
 from platoon.tools.report.summary import DesignInfo, evaluate_run
 from platoon.tools.runner import summarise_in_process
 from platoon.tools.verdict import hypotheses
-from platoon.tools.verdict.checks import FAILED, NOT_EVALUATED, PASSED, Check, checks_for_robot
+from platoon.tools.verdict.checks import FAILED, NOT_EVALUATED, PASSED, Check, evaluate_robot
 from platoon.tools.verdict.verdict import MIN_COVERAGE, decide
 
 
@@ -42,14 +42,14 @@ def case41() -> RunResult:
 
 
 def _info(run: RunResult, robot: str) -> DesignInfo:
-    c = run.controllers[robot].design
-    return DesignInfo(method=c.method, K=c.K, P=c.P, certificate=c.certificate.to_dict())
+    c = run.controllers[robot]
+    d = c.design
+    return DesignInfo(d.method, d.K, d.P, d.certificate.to_dict(), c.law.declared_law)
 
 
 def _checks(run: RunResult, robot: str, traj: Trajectory | None = None) -> dict[str, Check]:
     traj = traj or run.trajectory
-    hyp = hypotheses.evaluate(run.scenario, traj, robot)
-    found = checks_for_robot(run.scenario, traj, robot, _info(run, robot), hyp)
+    found = evaluate_robot(run.scenario, traj, robot, _info(run, robot)).checks
     return {c.name: c for c in found}
 
 
@@ -165,16 +165,19 @@ def test_input_bound_catches_an_input_above_eta_plus_sigma() -> None:
     assert bad.status == FAILED and math.isclose(bad.at, 150.0)
 
 
-def test_gain_without_alpha_is_not_verified_never_passed() -> None:
+def test_a_gain_without_alpha_is_checked_at_the_largest_alpha_it_certifies() -> None:
     scn = scenario("paper-5.2-formation-case2-printed")
     robots = tuple(
         r.model_copy(update={"design": r.design.model_copy(update={"alpha": None, "b": None})})
         for r in scn.robots
     )
     summary = summarise_in_process(run_in_process(scn.model_copy(update={"robots": robots})))
-    assert summary["verdict"] == "NOT VERIFIED" and summary["passed"] is False
-    assert summary["checks"] == []
-    assert all("claims no guarantee" in why for why in summary["not_verified"])
+    cert = [c for c in summary["checks"] if c["name"] == "certificate"]
+    assert len(cert) == 3 and all(c["status"] == PASSED for c in cert), cert
+    # The printed gain certifies alpha = 0.04 with b (theory-notes §8): more without b.
+    alphas = [float(c["note"].split("alpha = ")[1].split(",")[0].split(" ")[0]) for c in cert]
+    assert all(a > 0.04 for a in alphas), alphas
+    assert any(c["name"] == "lyapunov" for c in summary["checks"])
 
 
 def test_uncertified_gain_fails_the_run() -> None:
@@ -192,7 +195,7 @@ def test_uncertified_gain_fails_the_run() -> None:
     )
     summary = summarise_in_process(run_in_process(scn.model_copy(update={"robots": robots})))
     assert summary["verdict"] == "FAILED"
-    assert "gain_certified:leader" in summary["failed_checks"]
+    assert "certificate:leader" in summary["failed_checks"]
 
 
 def test_odometry_noise_voids_every_window(case2: RunResult) -> None:
@@ -209,10 +212,11 @@ def test_odometry_noise_voids_every_window(case2: RunResult) -> None:
         }
     )
     designs = {r.id: _info(case2, r.id) for r in scn.robots}
-    checks, verdict, hyps = evaluate_run(noisy, case2.trajectory, designs)
+    checks, verdict, evals = evaluate_run(noisy, case2.trajectory, designs)
     assert verdict["verdict"] == "NOT VERIFIED"
-    assert all(c.status == NOT_EVALUATED for c in checks if c.name != "gain_certified")
-    assert all(h.coverage == 0.0 for h in hyps.values())
+    theorem = [c for c in checks if c.name not in ("certificate", "conformance")]
+    assert theorem and all(c.status == NOT_EVALUATED for c in theorem)
+    assert all(e.hypotheses.coverage == 0.0 for e in evals.values())
     assert any("odometry failed on 100.0% of the run" in why for why in verdict["not_verified"])
 
 
@@ -255,16 +259,24 @@ def test_windows_are_the_maximal_runs_of_true(seed: int) -> None:
     assert np.array_equal(rebuilt, ok)
 
 
-def test_a_certificate_with_an_indefinite_p_fails(case41: RunResult) -> None:
+def test_a_follower_whose_published_p_does_not_certify_fails(case2: RunResult) -> None:
+    # Law (22) uses P in its robust term: the follower's published P must certify.
+    good = _info(case2, "f1")
+    for P, why in ((-good.P, "margin"), (np.full((4, 4), np.nan), "margin"), (3.0 * np.eye(4), "margin")):
+        bad = DesignInfo(good.method, good.K, P, good.certificate, good.law)
+        got = evaluate_robot(case2.scenario, case2.trajectory, "f1", bad).checks
+        cert = next(c for c in got if c.name == "certificate")
+        assert cert.status == FAILED and why in cert.note, cert
+        assert not any(c.name == "lyapunov" for c in got)  # nothing is derived from it
+
+
+def test_a_leaders_bad_p_is_replaced_by_the_verdicts_own(case41: RunResult) -> None:
+    # Law (9) does not use P: any P that certifies the claim will do, and the verdict finds one.
     good = _info(case41, "leader")
-    for P, why in ((-good.P, "not positive definite"), (np.full((4, 4), np.nan), "finite")):
-        bad = DesignInfo(good.method, good.K, P, good.certificate)
-        hyp = hypotheses.evaluate(case41.scenario, case41.trajectory, "leader")
-        got = checks_for_robot(case41.scenario, case41.trajectory, "leader", bad, hyp)
-        assert [(c.name, c.status) for c in got if c.name != "gain_certified"] == [
-            ("certificate", FAILED)
-        ]
-        assert why in got[-1].note
+    bad = DesignInfo(good.method, good.K, np.eye(4), good.certificate, good.law)
+    got = {c.name: c for c in evaluate_robot(case41.scenario, case41.trajectory, "leader", bad).checks}
+    assert got["certificate"].status == PASSED and "own search" in got["certificate"].note
+    assert got["lyapunov"].status == PASSED
 
 
 def _exact_v(alpha: float, g: np.ndarray, c: np.ndarray, v0: float, dt: float) -> np.ndarray:

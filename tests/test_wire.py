@@ -181,10 +181,10 @@ _DECODERS: dict[str, Callable[..., Any]] = {
 HEADER = frozenset({"schema", "type", "run", "seq", "k"})
 FIELDS: dict[str, frozenset[str]] = {
     "meas": HEADER | {"robot", "pos", "vel", "theta", "v", "lead_k"},
-    "cmd": HEADER | {"robot", "a", "omega", "u", "u_fb"},
+    "cmd": HEADER | {"robot", "a", "omega", "u", "u_fb", "lead_k"},
     "state": HEADER
     | {"robot", "x", "y", "theta", "v", "applied", "requested", "fallback", "age", "tainted"},
-    "gains": HEADER | {"robot", "method", "K", "P", "certificate", "startup_s"},
+    "gains": HEADER | {"robot", "method", "K", "P", "certificate", "startup_s", "law"},
     "event": HEADER | {"kind", "robot", "detail"},
     "scenario": HEADER | {"text", "source", "seed", "noise_free"},
     "fault": HEADER | {"link", "fault", "action", "msg_k", "detail"},
@@ -531,10 +531,13 @@ def test_wrong_robot_is_rejected(kind: str) -> None:
         decode(kind, encode(SAMPLES[kind]()), robot="f2")
 
 
-#: Fields added with faults; absent in older logs, so optional on the wire.
+#: Fields added after the first logs were written (with faults, with the verdict's law
+#: conformance); absent in older logs, so optional on the wire.
 OPTIONAL = {
     "state": frozenset({"fallback", "age", "tainted"}),
     "meas": frozenset({"lead_k"}),
+    "cmd": frozenset({"lead_k"}),
+    "gains": frozenset({"law"}),
     "fault_ctl": frozenset({"name"}),
 }
 

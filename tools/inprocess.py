@@ -134,7 +134,7 @@ def run_in_process(
     controllers = dict(controllers)
     steps, listeners = _wiring(controllers)
     v2v = any(listeners.values())
-    ticker = Ticker(scenario, policy=policy, hold_s=hold_s, lead_k=v2v)
+    ticker = Ticker(scenario, policy=policy, hold_s=hold_s, lead_in_payload=v2v)
     ticks = scenario.ticks
     rank = {rid: n for n, rid in enumerate(scenario.chain_order())}
     killed: set[str] = set()
@@ -158,6 +158,7 @@ def run_in_process(
             answered = [answers[r.robot] for r in delivered]
         else:
             answered = [steps[r.robot](r.item.payload) for r in delivered]  # type: ignore[arg-type]
+        ticker.record_replies(answered)
         for cmd in answered:
             ticker.send_command(cmd)
         ticker.apply()

@@ -47,6 +47,7 @@ def summarise_in_process(result: RunResult) -> dict[str, Any]:
             K=c.design.K,
             P=c.design.P,
             certificate=c.design.certificate.to_dict(),
+            law=c.law.declared_law,
         )
         for rid, c in result.controllers.items()
     }

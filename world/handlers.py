@@ -91,6 +91,9 @@ class BusHandlers:
         if msg.k > k:
             self.reject(key, f"future tick {msg.k} (current {k})")
             return
+        # Every reply is recorded as sent, whether the clock takes it or not (a second
+        # reply to one measurement is a fault of the agent's: docs/verdicts.md).
+        self.ticker.record_replies((msg.cmd,))
         if self.opts.clock == "realtime":
             # Any newer reply enters the link at its arrival tick (zero-order hold).
             if msg.k > self.newest_cmd.get(robot, -1):

@@ -424,6 +424,7 @@ def serve(
             # Agents leave on "stop" rather than waiting for the world's token to vanish;
             # the partial record is kept for diagnosis.
             server.failed = str(exc)
+            server.ticker.flush_records()
             server.event("stop", None, f"failed: {exc}")
             server.apply_live_faults(refuse="the run has failed")
             server.write(server.report(time.perf_counter() - t0, startup_wait))

@@ -99,6 +99,7 @@ def world_report(
                 "P": [list(row) for row in g.P],
                 "certificate": g.certificate,
                 "startup_s": g.startup_s,
+                "law": g.law,
             }
             for r, g in sorted(gains.items())
         },

@@ -18,13 +18,13 @@ lockstep run and the reference cannot differ in what they write.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 from msgspec.structs import replace
 
 from platoon.protocol.errors import StepContractError
-from platoon.protocol.messages import Command
+from platoon.protocol.messages import Command, Measurement
 from platoon.protocol.scenario import Scenario
 from platoon.protocol.trajectory import Trajectory
 from platoon.world.actuator import Actuator, Applied
@@ -84,10 +84,11 @@ class Ticker:
         Sim seconds a robot holds its last command before braking.
     on_fault : callable, optional
         Called with every :class:`~platoon.world.channel.FaultEvent` the channel applies.
-    lead_k : bool
-        Set each follower's ``Measurement.lead_k`` (the world does, for agents that wait
-        for their predecessor's command; the in-process reference needs it only when one of
-        its controllers takes that command, and skips its cost otherwise).
+    lead_in_payload : bool
+        Set each follower's ``Measurement.lead_k`` in what it is handed (the world does:
+        agents that wait for their predecessor's command read it; the in-process reference
+        needs it only when one of its controllers takes that command, and skips its cost
+        otherwise). The trajectory records it either way (``meas_lead``).
 
     Raises
     ------
@@ -102,7 +103,7 @@ class Ticker:
         policy: str,
         hold_s: float,
         on_fault: Callable[[FaultEvent], None] | None = None,
-        lead_k: bool = True,
+        lead_in_payload: bool = True,
     ) -> None:
         self.world = World(scenario)
         self.robots = self.world.robot_ids
@@ -116,12 +117,18 @@ class Ticker:
             scenario.faults, dt, scenario.ticks
         )
         self.trajectory = Trajectory.for_scenario(scenario)
-        #: Each follower's predecessor, for ``Measurement.lead_k`` (empty: not set).
-        self.follows = (
-            {r.id: r.follows for r in scenario.robots if r.follows is not None} if lead_k else {}
-        )
+        #: Each follower's predecessor, for ``lead_k``.
+        self.follows = {r.id: r.follows for r in scenario.robots if r.follows is not None}
+        self.lead_in_payload = lead_in_payload
         #: The newest measurement each robot was handed that it will answer.
         self.handed: dict[str, int] = {}
+        # What the agents received (and each one's lead_k) and sent, kept as they come and
+        # written into the trajectory once (flush_records): a list append costs a tenth of
+        # a row assignment.
+        self._delivered: list[Measurement] = []
+        self._leads: list[int] = []
+        self._biased: list[bool] = []
+        self._replies: list[Command] = []
 
     @property
     def k(self) -> int:
@@ -142,7 +149,8 @@ class Ticker:
     ) -> list[Reading]:
         """Phase 1: measure, send every measurement over its link, read what arrives.
 
-        Each follower's measurement then carries ``lead_k``: the tick of the newest valid
+        Each follower's measurement then carries ``lead_k`` (unless ``lead_in_payload`` is
+        off: the record has it then, the payload not): the tick of the newest valid
         measurement its predecessor was handed and will answer (now or at an earlier tick).
 
         Parameters
@@ -171,12 +179,20 @@ class Ticker:
                 continue
             valid = channel.accept_meas(k, robot, got.newest)
             readings.append(Reading(robot, got.newest, valid, got.extra))
+        valid = [r for r in readings if r.valid]
+        self._delivered += [r.item.payload for r in valid]  # type: ignore[misc]
+        self._biased += [r.item.corrupted is not None for r in valid]
         if not self.follows:
+            self._leads += [-1] * len(valid)
             return readings
         handed = self.handed
-        for r in readings:
-            if r.valid and (answering is None or answering(r.robot)):
+        for r in valid:
+            if answering is None or answering(r.robot):
                 handed[r.robot] = r.item.msg_k
+        follows = self.follows
+        self._leads += [handed.get(follows.get(r.robot, ""), -1) for r in valid]
+        if not self.lead_in_payload:
+            return readings
         return [self._with_lead(r, handed) for r in readings]
 
     def _with_lead(self, reading: Reading, handed: dict[str, int]) -> Reading:
@@ -196,6 +212,19 @@ class Ticker:
     def send_command(self, cmd: Command) -> None:
         """Phase 2: an agent's reply enters its robot's command link at this tick."""
         self.channel.send_cmd(self.world.k, cmd)
+
+    def record_replies(self, cmds: Iterable[Command]) -> None:
+        """Record commands as their agents sent them (every one received, sent on or not)."""
+        self._replies.extend(cmds)
+
+    def flush_records(self) -> None:
+        """Write the measurements and replies recorded so far into :attr:`trajectory`."""
+        self.trajectory.record_measurements(self._delivered, self._leads, self._biased)
+        self.trajectory.record_replies(self._replies)
+        self._delivered.clear()
+        self._leads.clear()
+        self._biased.clear()
+        self._replies.clear()
 
     def apply(self, on_resolved: Callable[[Resolved], None] | None = None) -> None:
         """Phase 3: resolve, record and apply every robot's command; advance one tick.
@@ -236,5 +265,7 @@ class Ticker:
         traj.cmd[k, :, 1] = w_applied
 
     def record_final_state(self) -> None:
-        """Record the state after the last step (row ``ticks`` of the trajectory)."""
+        """Record the state after the last step (row ``ticks`` of the trajectory), and the
+        measurements and replies (:meth:`flush_records`)."""
         self.trajectory.state[self.world.k] = self.world.plant._state
+        self.flush_records()

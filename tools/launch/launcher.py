@@ -676,7 +676,11 @@ def _summary(launcher: _Launcher) -> dict[str, Any]:
     traj.save(out / "trajectory.npz")
     designs = {
         rid: DesignInfo(
-            method=a["method"], K=np.array(a["K"]), P=np.array(a["P"]), certificate=a["certificate"]
+            method=a["method"],
+            K=np.array(a["K"]),
+            P=np.array(a["P"]),
+            certificate=a["certificate"],
+            law=a.get("law"),
         )
         for rid, a in report["agents"].items()
     }
@@ -737,4 +741,5 @@ def _summary(launcher: _Launcher) -> dict[str, Any]:
         wall_time=report["wall_time"],
         faults=report["faults"],
         extra=extra,
+        lockstep=report["clock"] == "lockstep",
     )

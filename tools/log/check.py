@@ -24,9 +24,8 @@ __all__ = ["summarise_log", "summarise_messages"]
 def _design(rec: RunMessages, robot: str) -> DesignInfo:
     g = rec.gains.get(robot)
     if g is None:  # claims nothing: the verdict names it as not verified
-        nan = np.full((4, 4), np.nan)
-        return DesignInfo("none (no gains message in the log)", nan[:2], nan, {})
-    return DesignInfo(g.method, np.array(g.K), np.array(g.P), dict(g.certificate))
+        return DesignInfo.missing()
+    return DesignInfo(g.method, np.array(g.K), np.array(g.P), dict(g.certificate), g.law)
 
 
 def _saturations(rec: RunMessages, traj: Trajectory) -> dict[str, dict[str, int]]:
@@ -67,6 +66,7 @@ def summarise_messages(
         mode=mode,
         wall_time=0.0,
         extra={"run_id": msgs.run, "recorded_ticks": recorded, **(extra or {})},
+        lockstep=msgs.clock != "realtime",
     )
 
 

@@ -109,8 +109,7 @@ def rerun(path: Path, out_dir: Path) -> RerunResult:
     """Run the log's scenario again (lockstep, recording on) and compare the logs."""
     old = open_log(path)
     rec = load_run(old)
-    start = [e for e in rec.events if e.kind == "start"]
-    if start and "clock realtime" in start[0].detail:
+    if rec.clock == "realtime":
         raise RerunError(
             "the recorded run used the realtime clock; only lockstep runs reproduce bit for bit"
         )

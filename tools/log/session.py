@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from platoon.protocol.constants import CLOCKS
 from platoon.protocol.keys import RunKeys, route
 from platoon.protocol.scenario import Scenario, parse_scenario
 from platoon.protocol.trajectory import FALLBACK_BRAKE, Trajectory
@@ -83,6 +84,14 @@ class RunMessages:
         elif isinstance(msg, FaultMsg):
             self.faults.append(msg)
 
+    @property
+    def clock(self) -> str | None:
+        """The world's clock, as its ``start`` event names it (``None``: not logged yet)."""
+        for e in self.events:
+            if e.kind == "start":
+                return next((c for c in CLOCKS if f"clock {c}" in e.detail), None)
+        return None
+
     def trajectory(self) -> Trajectory:
         """The per-tick arrays of the run, as ``platoon run`` wrote them, from the log.
 
@@ -119,6 +128,16 @@ class RunMessages:
                 if c is not None:
                     traj.u[k, col] = c.cmd.u
                     traj.u_fb[k, col] = c.cmd.u_fb
+        # What each agent received (a follower's lead_k is in its measurement) and sent.
+        delivered = [m.meas for robot in robots for m in self.meas.get(robot, [])]
+        # A measurement the channel biased is named by the fault event ("meas/<robot>").
+        biased = {(f.link, f.msg_k) for f in self.faults if f.action == "corrupted"}
+        traj.record_measurements(
+            delivered,
+            [m.lead_k for m in delivered],
+            [(f"meas/{m.robot}", m.k) in biased for m in delivered],
+        )
+        traj.record_replies([c.cmd for robot in robots for c in self.cmds.get(robot, [])])
         fill_true_errors(scn, traj)
         return traj
 

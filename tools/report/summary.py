@@ -17,7 +17,7 @@ from platoon.protocol.errors import PlatoonError
 from platoon.protocol.scenario import Scenario, parse_scenario
 from platoon.protocol.trajectory import FALLBACK_BRAKE, FALLBACK_HOLD, Trajectory
 from platoon.tools.verdict import hypotheses
-from platoon.tools.verdict.checks import Check, DesignInfo, checks_for_robot
+from platoon.tools.verdict.checks import Check, DesignInfo, RobotEvaluation, evaluate_robot
 from platoon.tools.verdict.string_growth import string_growth
 from platoon.tools.verdict.verdict import decide
 
@@ -46,28 +46,21 @@ def _max(x: np.ndarray) -> float:
     return float(hypotheses.nanmax(x)) if x.size else 0.0
 
 
-def _no_claim(design: DesignInfo) -> str | None:
-    """Why a robot's design claims no guarantee, or ``None`` when it claims one."""
-    cert = design.certificate
-    if design.certified:
-        return None
-    if cert.get("alpha") is None:
-        return f"its design ({design.method}) claims no guarantee: no certified decay rate alpha"
-    return f"its design ({design.method}) is not certified: {cert.get('message', '')}".rstrip(": ")
-
-
 def evaluate_run(
-    scenario: Scenario, traj: Trajectory, designs: dict[str, DesignInfo]
-) -> tuple[list[Check], dict[str, Any], dict[str, hypotheses.Hypotheses]]:
-    """Every robot's checks, the verdict section and the hypotheses of a run."""
-    checks: list[Check] = []
-    hyps: dict[str, hypotheses.Hypotheses] = {}
-    claims: dict[str, str | None] = {}
-    for r in scenario.robots:
-        hyps[r.id] = hypotheses.evaluate(scenario, traj, r.id, designs[r.id].disturbance)
-        checks += checks_for_robot(scenario, traj, r.id, designs[r.id], hyps[r.id])
-        claims[r.id] = _no_claim(designs[r.id])
-    return checks, decide(checks, claims).to_dict(), hyps
+    scenario: Scenario,
+    traj: Trajectory,
+    designs: dict[str, DesignInfo],
+    *,
+    lockstep: bool = True,
+) -> tuple[list[Check], dict[str, Any], dict[str, RobotEvaluation]]:
+    """Every robot's checks, the verdict section and each robot's evaluation of a run."""
+    evals = {
+        r.id: evaluate_robot(scenario, traj, r.id, designs[r.id], lockstep=lockstep)
+        for r in scenario.robots
+    }
+    checks = [c for e in evals.values() for c in e.checks]
+    claims = {rid: e.no_claim for rid, e in evals.items()}
+    return checks, decide(checks, claims).to_dict(), evals
 
 
 def robot_metrics(
@@ -76,7 +69,7 @@ def robot_metrics(
     robot_id: str,
     design: DesignInfo,
     saturations: dict[str, int],
-    hyp: hypotheses.Hypotheses,
+    ev: RobotEvaluation,
 ) -> dict[str, Any]:
     """The ``summary["robots"][id]`` entry."""
     robot = scenario.robot(robot_id)
@@ -108,7 +101,7 @@ def robot_metrics(
         "braked_ticks": int(np.count_nonzero(traj.fallback[:, i] == FALLBACK_BRAKE)),
         "max_command_age_ticks": int(traj.age[:, i].max(initial=0)),
         "assumption2": _assumption2(scenario, traj, robot_id),
-        "hypotheses": _hypotheses_entry(hyp, scenario.sim.dt),
+        "hypotheses": _hypotheses_entry(ev.hypotheses, scenario.sim.dt),
     }
 
 
@@ -185,6 +178,7 @@ def build_summary(
     wall_time: float,
     faults: dict[str, dict[str, int]] | None = None,
     extra: dict[str, Any] | None = None,
+    lockstep: bool = True,
 ) -> dict[str, Any]:
     """Assemble ``summary.json``.
 
@@ -206,10 +200,12 @@ def build_summary(
         Per link, the channel's counts (:meth:`platoon.world.channel.Channel.counts`).
     extra : dict, optional
         Mode-specific sections merged into the top level.
+    lockstep : bool
+        The run's clock was lockstep (the in-process reference's is).
     """
-    checks, verdict, hyps = evaluate_run(scenario, traj, designs)
+    checks, verdict, evals = evaluate_run(scenario, traj, designs, lockstep=lockstep)
     robots = {
-        r.id: robot_metrics(scenario, traj, r.id, designs[r.id], saturations[r.id], hyps[r.id])
+        r.id: robot_metrics(scenario, traj, r.id, designs[r.id], saturations[r.id], evals[r.id])
         for r in scenario.robots
     }
     summary: dict[str, Any] = {

@@ -42,73 +42,56 @@ import numpy as np
 
 from platoon.protocol.scenario import Scenario
 from platoon.protocol.trajectory import Trajectory
+from platoon.tools.verdict import hypotheses
 from platoon.tools.verdict.bounds import ERROR_RESOLUTION, LyapunovModel, lyapunov_model
+from platoon.tools.verdict.certify import Certification, certify
+from platoon.tools.verdict.claims import Claims, Published, claims_of
+from platoon.tools.verdict.conformance import conformance
 from platoon.tools.verdict.hypotheses import Hypotheses, Window, norms
-from platoon.tools.verdict.status import FAILED, NOT_EVALUATED, PASSED
+from platoon.tools.verdict.record import Check
+from platoon.tools.verdict.status import FAILED, NOT_APPLICABLE, NOT_EVALUATED, PASSED
+from platoon.tools.verdict.world_checks import plant_check, sensors_check
+
+#: The method name of a design nobody published (a log without the robot's gains message).
+MISSING_DESIGN = "none (no gains message)"
 
 __all__ = [
     "FAILED",
+    "MISSING_DESIGN",
+    "NOT_APPLICABLE",
     "NOT_EVALUATED",
     "PASSED",
     "Check",
     "DesignInfo",
-    "checks_for_robot",
+    "RobotEvaluation",
+    "evaluate_robot",
 ]
 
 
 @dataclass(frozen=True)
 class DesignInfo:
-    """What the checks need to know of one robot's design (from its gains message)."""
+    """What one robot's agent published at start-up (its gains message), unparsed.
+
+    ``law`` is the law its controller declares (``None``: its own, or not said).
+    """
 
     method: str
     K: np.ndarray
     P: np.ndarray
     certificate: dict[str, Any]
+    law: str | None = None
 
-    @property
-    def certified(self) -> bool:
-        """The design published a certificate that holds, with a decay rate ``α``."""
-        return bool(self.certificate.get("certified")) and self.certificate.get("alpha") is not None
+    @classmethod
+    def missing(cls) -> DesignInfo:
+        """A robot whose agent published nothing (a log without its gains message)."""
+        nan = np.full((4, 4), np.nan)
+        return cls(MISSING_DESIGN, nan[:2], nan, {})
 
-    @property
-    def disturbance(self) -> str:
-        """What Assumption 2 bounds (``"acceleration"`` unless the certificate says)."""
-        return str(self.certificate.get("disturbance", "acceleration"))
-
-
-@dataclass(frozen=True)
-class Check:
-    """One entry of ``summary["checks"]``."""
-
-    name: str
-    robot: str
-    status: str
-    value: float | None
-    limit: float | None
-    coverage: float
-    note: str = ""
-    at: float | None = None
-    extra: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def passed(self) -> bool | None:
-        """``True``/``False`` when evaluated, ``None`` when not."""
-        return None if self.status == NOT_EVALUATED else self.status == PASSED
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-friendly form."""
-        return {
-            "name": self.name,
-            "robot": self.robot,
-            "status": self.status,
-            "passed": self.passed,
-            "value": self.value,
-            "limit": self.limit,
-            "coverage": self.coverage,
-            "at": self.at,
-            "note": self.note,
-            **self.extra,
-        }
+    def published(self) -> Published:
+        """The published design, parsed (:class:`platoon.tools.verdict.claims.Published`)."""
+        if self.method == MISSING_DESIGN:
+            return Published.missing()
+        return Published.parse(self.method, self.K, self.P, self.certificate, self.law)
 
 
 @dataclass
@@ -160,90 +143,174 @@ class _Tally:
         return Check(name, robot, status, self.value, self.limit, self.steps / ticks, note, at)
 
 
-def checks_for_robot(
+@dataclass(frozen=True)
+class RobotEvaluation:
+    """Everything the verdict found for one robot.
+
+    Attributes
+    ----------
+    published : Published
+        What its agent published.
+    claims : Claims
+        What it is checked against, and the law it is held to.
+    certification : Certification
+        The verdict's own certification of its design.
+    hypotheses : Hypotheses
+        Where the theorems' hypotheses held.
+    checks : list of Check
+        Its checks, in the order they are reported.
+    """
+
+    published: Published
+    claims: Claims
+    certification: Certification
+    hypotheses: Hypotheses
+    checks: list[Check]
+
+    @property
+    def no_claim(self) -> str | None:
+        """Why the robot's design claims no guarantee, or ``None`` when it claims one."""
+        if not self.published.present:
+            return "no gains message was published: its design is unknown"
+        if self.certification.claims_anything:
+            return None
+        method = self.published.method
+        return f"its design ({method}) claims no guarantee: no decay rate alpha is claimed"
+
+
+def evaluate_robot(
     scenario: Scenario,
     traj: Trajectory,
     robot_id: str,
     design: DesignInfo,
-    hyp: Hypotheses,
-) -> list[Check]:
-    """The checks of every guarantee robot ``robot_id``'s design claims, on this run.
+    *,
+    lockstep: bool = True,
+) -> RobotEvaluation:
+    """Certify robot ``robot_id``'s design, check its law, and check every guarantee.
 
     Parameters
     ----------
     scenario : Scenario
         The scenario that was run.
     traj : Trajectory
-        Its trajectory, with true errors filled in.
+        Its trajectory, with true errors and the measurement and reply records.
     robot_id : str
         Which robot.
     design : DesignInfo
-        The robot's published gains and certificate.
-    hyp : Hypotheses
-        The robot's hypotheses on this run.
-
-    Returns
-    -------
-    list of Check
-        Empty when the design claims nothing (no certified ``α``).
+        What its agent published.
+    lockstep : bool
+        The run was in lockstep (a string-stable follower must then feed forward its
+        predecessor's answer to the tick handed to it, :mod:`.conformance`).
     """
-    cert = design.certificate
-    checks: list[Check] = []
-    if design.method == "gain" and cert.get("alpha") is not None:
-        ok = bool(cert.get("certified"))
-        checks.append(
-            Check(
-                "gain_certified",
-                robot_id,
-                PASSED if ok else FAILED,
-                None,
-                None,
-                1.0,
-                str(cert.get("message", "")),
-            )
+    robot = scenario.robot(robot_id)
+    published = design.published()
+    claims = claims_of(robot, published)
+    hyp = hypotheses.evaluate(scenario, traj, robot_id, claims.disturbance)
+    # The world's own part, whatever the robot claims: it measured and moved as modelled.
+    world = [sensors_check(scenario, traj, robot_id), plant_check(scenario, traj, robot_id)]
+    if not published.present:  # nothing to certify or compute again: NOT VERIFIED
+        cert = certify(replace(claims, alpha=None, derive_alpha=False), published, robot, 0.0)
+        return RobotEvaluation(published, claims, cert, hyp, world)
+    cert = certify(claims, published, robot, scenario.sensors.delta_e())
+    checks = [_law_check(scenario, traj, robot_id, claims, published, lockstep), *world]
+    if cert.claims_anything:
+        checks.insert(0, _certificate_check(robot_id, cert))
+    if cert.ok:
+        checks += _guarantee_checks(scenario, traj, robot_id, published, cert, claims, hyp)
+    return RobotEvaluation(published, claims, cert, hyp, checks)
+
+
+def _certificate_check(robot_id: str, cert: Certification) -> Check:
+    return Check(
+        "certificate",
+        robot_id,
+        PASSED if cert.ok else FAILED,
+        None,
+        None,
+        1.0,
+        cert.note,
+        None if cert.ok else 0.0,
+    )
+
+
+def _law_check(
+    scenario: Scenario,
+    traj: Trajectory,
+    robot_id: str,
+    claims: Claims,
+    published: Published,
+    lockstep: bool,
+) -> Check:
+    """The ``conformance`` check: every reply computed again under the robot's law."""
+    if claims.law is None:
+        return Check(
+            "conformance",
+            robot_id,
+            NOT_APPLICABLE,
+            None,
+            None,
+            0.0,
+            f"not applicable: own law ({claims.law_reason})",
         )
-    if not design.certified:
-        return checks
-    bad = _malformed(design)
-    if bad:  # a certificate that claims alpha with a P no Lyapunov function can have
-        return [*checks, Check("certificate", robot_id, FAILED, None, None, 1.0, bad)]
-    model = lyapunov_model(scenario, traj, robot_id, design.K, design.P, cert)
-    ctx = _Context(scenario, traj, robot_id, design, hyp, model)
-    checks += [ctx.lyapunov(), ctx.decay()]
-    if cert.get("noise_bound") is not None and scenario.sensors.delta_e() > 0.0:
-        checks.append(ctx.noise_bound(float(cert["noise_bound"])))
-    if cert.get("eta") is not None:
-        checks += ctx.feedback_and_input(float(cert["eta"]))
+    held = f"held to the {claims.law} law: {claims.law_reason}"
+    if published.problem:
+        return Check(
+            "conformance",
+            robot_id,
+            NOT_EVALUATED,
+            None,
+            1.0,
+            0.0,
+            f"its law cannot be computed again: {published.problem}; {held}",
+        )
+    res = conformance(
+        scenario, traj, robot_id, claims.law, published.K, published.P, lockstep=lockstep
+    )
+    dt = scenario.sim.dt
+    coverage = res.checked / traj.ticks if traj.ticks else 0.0
+    if res.first is not None:
+        at = res.first * dt
+        note = (
+            f"first violated at t = {at:.2f} s: {res.problem}; {res.bad} of {res.checked} "
+            f"replies do not conform; {held}"
+        )
+        return Check("conformance", robot_id, FAILED, res.ratio, 1.0, coverage, note, at)
+    if res.checked == 0:
+        return Check(
+            "conformance",
+            robot_id,
+            NOT_EVALUATED,
+            None,
+            1.0,
+            0.0,
+            f"no recorded reply to compute again; {held}",
+        )
+    note = (
+        f"max |sent - computed|/tolerance over {res.checked} replies, each computed again "
+        f"from the measurement it answers; {held}"
+    )
+    return Check("conformance", robot_id, PASSED, res.ratio, 1.0, coverage, note)
+
+
+def _guarantee_checks(
+    scenario: Scenario,
+    traj: Trajectory,
+    robot_id: str,
+    published: Published,
+    cert: Certification,
+    claims: Claims,
+    hyp: Hypotheses,
+) -> list[Check]:
+    """The checks of every guarantee the certified design gives, on this run."""
+    assert cert.alpha is not None  # noqa: S101 (a certified design has its alpha)
+    model = lyapunov_model(scenario, traj, robot_id, published.K, cert.P, cert.alpha, cert.b)
+    ctx = _Context(scenario, traj, robot_id, published, cert, claims, hyp, model)
+    checks = [ctx.lyapunov(), ctx.decay()]
+    if cert.noise_bound is not None and scenario.sensors.delta_e() > 0.0:
+        checks.append(ctx.noise_bound(cert.noise_bound))
+    if cert.eta is not None:
+        checks += ctx.feedback_and_input(cert.eta)
     return checks
-
-
-def _malformed(design: DesignInfo) -> str:
-    """Why a certified design cannot be what it claims, or ``""``.
-
-    A foreign agent publishes any certificate (docs/protocol.md): its numbers are checked
-    here before any bound is computed from them.
-    """
-    cert = design.certificate
-    for name, strict in (("alpha", True), ("b", False), ("eta", True), ("noise_bound", False)):
-        x = cert.get(name)
-        if name != "alpha" and x is None:
-            continue
-        if not isinstance(x, int | float) or isinstance(x, bool) or not math.isfinite(x):
-            return f"the certificate's {name} is not a finite number ({x!r})"
-        if x < 0 or (strict and x == 0):
-            return f"the certificate's {name} must be {'>' if strict else '>='} 0, got {x!r}"
-    K, P = np.asarray(design.K, dtype=np.float64), np.asarray(design.P, dtype=np.float64)
-    if (
-        K.shape != (2, 4)
-        or P.shape != (4, 4)
-        or not (np.all(np.isfinite(K)) and np.all(np.isfinite(P)))
-    ):
-        return "the published K or P is not a finite 2x4 / 4x4 matrix"
-    if not np.allclose(P, P.T, rtol=1e-9, atol=1e-12):
-        return "the published P is not symmetric"
-    if float(np.linalg.eigvalsh(P)[0]) <= 0.0:
-        return "the published P is not positive definite: V = e'Pe is no Lyapunov function"
-    return ""
 
 
 @dataclass
@@ -251,7 +318,9 @@ class _Context:
     scenario: Scenario
     traj: Trajectory
     robot_id: str
-    design: DesignInfo
+    published: Published
+    cert: Certification
+    claims: Claims
     hyp: Hypotheses
     model: LyapunovModel
 
@@ -360,7 +429,7 @@ class _Context:
 
     def feedback_and_input(self, eta: float) -> list[Check]:
         """Theorem 2/5 on the steps where ``E = {V ≤ 1}`` is entered and stays invariant."""
-        K = self.design.K
+        K = self.published.K
         fb, ub = _Tally(), _Tally()
         u_limit, u = self._input()
         for w in self.hyp.windows:
@@ -406,14 +475,17 @@ class _Context:
         ]
 
     def _input(self) -> tuple[float, np.ndarray]:
-        """Theorem 5's limit on ``‖u‖`` and the applied ``u`` per step (less the feed-forward)."""
+        """Theorem 5's limit on ``‖u‖`` and the applied ``u`` per step, less what the law
+        feeds forward: ``a_r``, ``d̈``, and the predecessor's command it added."""
         robot = self.scenario.robot(self.robot_id)
         i = self.traj.column(self.robot_id)
         applied = self.traj.accel[:, i, :]
         if self.model.feedforward is not None:  # a_r, or d̈ (sampled once, in the model)
             applied = applied - self.model.feedforward[:-1]
-        eta = float(self.design.certificate["eta"])
-        limit = eta + float(np.linalg.norm(self.design.K, 2)) * math.sqrt(
+        if self.claims.disturbance == "unannounced" and not robot.is_leader:
+            applied = applied - hypotheses.fed_forward(self.traj, i)
+        eta = float(self.cert.eta)  # type: ignore[arg-type]
+        limit = eta + float(np.linalg.norm(self.published.K, 2)) * math.sqrt(
             self.scenario.sensors.delta_e()
         )
         if not robot.is_leader:

@@ -20,9 +20,10 @@ name                holds over step ``k`` when
 ``odometry``        the robot's measured heading and speed are exact (no heading or
                     speed noise: the noise model of the bounds is ``δ`` on ``e`` only)
 ``assumption2``     follower only: the predecessor's ``‖s(t_k)‖ ≤ σ`` (Assumption 2); for
-                    a follower that feeds its predecessor's command forward (certificate
-                    ``disturbance = "unannounced"``), ``‖s(t_k) − u(t_k)‖ ≤ σ`` with
-                    the predecessor's own fresh command applied at ``t_k``
+                    a follower that feeds its predecessor's command forward (the
+                    string-stable law), ``‖s(t_k) − u_fed(t_k)‖ ≤ σ`` (Assumption 2′),
+                    with ``u_fed`` the predecessor's ``u`` that the applied command fed
+                    forward (the predecessor's reply named by its ``lead_k``)
 ==================  ===============================================================
 
 The offset term ``φ = −ḋ`` is not a hypothesis: the bounds carry it
@@ -38,13 +39,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from platoon.protocol.scenario import Scenario
-from platoon.protocol.trajectory import FALLBACK_NONE, Trajectory
+from platoon.protocol.trajectory import FALLBACK_BRAKE, FALLBACK_NONE, Trajectory
 
 __all__ = [
     "HYPOTHESES",
     "Hypotheses",
     "Window",
     "evaluate",
+    "fed_forward",
     "nanmax",
     "norms",
     "odometry_noise",
@@ -161,8 +163,9 @@ def evaluate(
     robot_id : str
         Which robot.
     disturbance : {"acceleration", "unannounced"}
-        What Assumption 2 bounds, from the robot's certificate: the predecessor's
-        acceleration, or its part that the predecessor's command did not announce.
+        What Assumption 2 bounds, from the law the robot is held to
+        (:class:`platoon.tools.verdict.claims.Claims`): the predecessor's acceleration, or
+        its part that the command the follower fed forward did not announce.
 
     Returns
     -------
@@ -193,10 +196,8 @@ def evaluate(
         j = traj.column(robot.follows)
         s = traj.accel[:, j, :]
         if disturbance == "unannounced":
-            # The follower added the predecessor's command of the same tick; that is the
-            # command applied to the predecessor only when it is its own and fresh.
-            announced = (traj.fallback[:, j] == FALLBACK_NONE) & (traj.age[:, j] == 0)
-            s = np.where(announced[:, None], s - traj.u[:, j, :], np.inf)
+            # What was fed forward, unknown (NaN) made infinite: Assumption 2′ fails there.
+            s = s - np.nan_to_num(fed_forward(traj, i), nan=np.inf)
         holds["assumption2"] = ~(norms(s) > robot.sigma)
         holds["speed_limit"] &= ~speed_clipped(traj, j, scenario.limits.speed)
     ok = np.logical_and.reduce([holds[name] for name in HYPOTHESES])
@@ -204,6 +205,31 @@ def evaluate(
     failed = {name: int(np.count_nonzero(recorded & ~holds[name])) for name in HYPOTHESES}
     failed["recorded"] = int(np.count_nonzero(~recorded))
     return Hypotheses(ok=ok, failed=failed, windows=windows_of(ok), ticks=traj.ticks)
+
+
+def fed_forward(traj: Trajectory, col: int) -> np.ndarray:
+    """What robot ``col``'s applied command fed forward, per step (shape (T, 2)).
+
+    The command applied over step ``k`` answers the measurement of tick ``k − age``; its
+    reply names the predecessor's command it added (``reply_lead``), whose ``u`` is the
+    predecessor's reply to that tick. Nothing fed forward is ``0``; where it cannot be
+    known (braking, an unrecorded reply, a lead the predecessor never sent) it is NaN,
+    so that Assumption 2′ fails there.
+    """
+    T = traj.ticks
+    j = traj.robots.index(traj.follows[col])
+    answered = np.arange(T) - traj.age[:, col]
+    known = (traj.fallback[:, col] != FALLBACK_BRAKE) & (answered >= 0) & (answered < T)
+    out = np.full((T, 2), np.nan)
+    k = np.flatnonzero(known)
+    lead = traj.reply_lead[answered[k], col]
+    replied = traj.replies[answered[k], col] > 0
+    none = replied & (lead == -1)
+    out[k[none]] = 0.0
+    some = replied & (lead >= 0) & (lead < T)
+    sent = traj.replies[lead[some], j] > 0
+    out[k[some][sent]] = traj.reply[lead[some][sent], j, 2:4]
+    return out
 
 
 def odometry_noise(scenario: Scenario) -> bool:

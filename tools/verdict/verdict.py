@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from platoon.tools.verdict.checks import Check
 from platoon.tools.verdict.status import (
     FAILED,
+    NOT_APPLICABLE,
     NOT_EVALUATED,
     NOT_VERIFIED,
     VERDICT_FAILED,
@@ -65,11 +66,11 @@ def decide(checks: Iterable[Check], robots: Mapping[str, str | None]) -> Verdict
     Parameters
     ----------
     checks : iterable of Check
-        Every robot's checks.
+        Every robot's checks (those not applicable count for nothing).
     robots : mapping
         Robot id → ``None`` if its design claims a guarantee, else why it claims none.
     """
-    checks = list(checks)
+    checks = [c for c in checks if c.status != NOT_APPLICABLE]
     failed = tuple(f"{c.name}:{c.robot}" for c in checks if c.status == FAILED)
     evaluated = sum(1 for c in checks if c.status != NOT_EVALUATED)
     reasons = [f"{rid}: {why}" for rid, why in robots.items() if why is not None]
