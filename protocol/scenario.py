@@ -64,6 +64,7 @@ from platoon.protocol.constants import (
     SCENARIO_SCHEMA_VERSION,
 )
 from platoon.protocol.errors import ScenarioError
+from platoon.protocol.requirements import Requirement, StlRequirement, requirement_name
 from platoon.protocol.faults import (
     ALL_ROBOTS,
     LINK_KINDS,
@@ -764,6 +765,9 @@ class Scenario(_Model):
         TOML ``[[robot]]``, in file order.
     faults : tuple of Fault
         TOML ``[[fault]]``: scheduled link and process faults (:mod:`platoon.protocol.faults`).
+    requirements : tuple of Requirement
+        TOML ``[[requirement]]``: what the task needs, monitored as STL formulas
+        (:mod:`platoon.protocol.requirements`).
     """
 
     schema_version: Annotated[int, Strict()] = Field(alias="schema")
@@ -774,6 +778,7 @@ class Scenario(_Model):
     sensors: Sensors = Sensors()
     robots: tuple[Robot, ...] = Field(alias="robot")
     faults: tuple[Fault, ...] = Field(default=(), alias="fault")
+    requirements: tuple[Requirement, ...] = Field(default=(), alias="requirement")
 
     _text: str = ""
     _source: str = "<string>"
@@ -784,7 +789,12 @@ class Scenario(_Model):
         return _reject_python_names(
             data,
             info,
-            {"schema_version": "schema", "robots": "robot", "faults": "fault"},
+            {
+                "schema_version": "schema",
+                "robots": "robot",
+                "faults": "fault",
+                "requirements": "requirement",
+            },
         )
 
     @field_validator("schema_version")
@@ -906,7 +916,36 @@ class Scenario(_Model):
                         f"overlaps fault[{min(i, j)}] on agent {robot} (one process fault "
                         "at a time)",
                     )
+        self._check_requirements(first, ids)
         return self
+
+    def _check_requirements(self, first: dict[str, int], ids: str) -> None:
+        """Every requirement names robots that exist, a window inside the run, a unique
+        name; an ``stl`` formula names signals of robots that exist."""
+        signal_robots = {r.id.replace("-", "_"): r.id for r in self.robots}
+        names: dict[str, int] = {}
+        for i, q in enumerate(self.requirements):
+            label = f"requirement[{i}]"
+            for rid in getattr(q, "robots", None) or ():
+                if rid not in first:
+                    raise _FieldError(f"{label}.robots", f"'{rid}' names no robot (ids: {ids})")
+            try:
+                q.check_window(self.sim.duration)
+            except _FieldError as exc:
+                raise _FieldError(f"{label}.{exc.path}", exc.message) from None
+            if isinstance(q, StlRequirement):
+                for sig, rid in q.signals():
+                    if rid is not None and rid not in signal_robots:
+                        raise _FieldError(
+                            f"{label}.formula",
+                            f"signal '{sig}' names no robot (ids: {ids}; write '-' as '_')",
+                        )
+            name = requirement_name(q, i, self.requirements)
+            if name in names:
+                raise _FieldError(
+                    f"{label}.name", f"duplicate name '{name}' (also requirement[{names[name]}])"
+                )
+            names[name] = i
 
     def __eq__(self, other: object) -> bool:
         """Compare the schema fields, ignoring :attr:`text` and :attr:`source`."""

@@ -18,6 +18,8 @@ from platoon.protocol.scenario import Scenario, parse_scenario
 from platoon.protocol.trajectory import FALLBACK_BRAKE, FALLBACK_HOLD, Trajectory
 from platoon.tools.verdict import hypotheses
 from platoon.tools.verdict.checks import Check, DesignInfo, RobotEvaluation, evaluate_robot
+from platoon.tools.verdict.requirements import monitor
+from platoon.tools.verdict.string_certificate import LinkGain, link_gains, string_checks
 from platoon.tools.verdict.string_growth import string_growth
 from platoon.tools.verdict.verdict import decide
 
@@ -52,15 +54,23 @@ def evaluate_run(
     designs: dict[str, DesignInfo],
     *,
     lockstep: bool = True,
-) -> tuple[list[Check], dict[str, Any], dict[str, RobotEvaluation]]:
-    """Every robot's checks, the verdict section and each robot's evaluation of a run."""
+) -> tuple[list[Check], dict[str, Any], dict[str, RobotEvaluation], list[LinkGain]]:
+    """Every robot's checks, the verdict section, each robot's evaluation and each link's
+    string gain of a run."""
     evals = {
         r.id: evaluate_robot(scenario, traj, r.id, designs[r.id], lockstep=lockstep)
         for r in scenario.robots
     }
     checks = [c for e in evals.values() for c in e.checks]
+    gains = link_gains(
+        scenario,
+        traj,
+        {rid: (e.published.K, e.published.P, e.claims.law) for rid, e in evals.items()},
+    )
+    checks += string_checks(gains, scenario.sim.dt)
+    checks += [q.check() for q in monitor(scenario, traj)]
     claims = {rid: e.no_claim for rid, e in evals.items()}
-    return checks, decide(checks, claims).to_dict(), evals
+    return checks, decide(checks, claims).to_dict(), evals, gains
 
 
 def robot_metrics(
@@ -203,7 +213,7 @@ def build_summary(
     lockstep : bool
         The run's clock was lockstep (the in-process reference's is).
     """
-    checks, verdict, evals = evaluate_run(scenario, traj, designs, lockstep=lockstep)
+    checks, verdict, evals, gains = evaluate_run(scenario, traj, designs, lockstep=lockstep)
     robots = {
         r.id: robot_metrics(scenario, traj, r.id, designs[r.id], saturations[r.id], evals[r.id])
         for r in scenario.robots
@@ -223,7 +233,7 @@ def build_summary(
         "robots": robots,
         "checks": [c.to_dict() for c in checks],
         **verdict,
-        "string": string_growth(scenario, traj, steady_state_start(traj.ticks)),
+        "string": string_growth(scenario, traj, steady_state_start(traj.ticks), gains),
         "faults": {
             "scheduled": [f.model_dump(exclude_none=True) for f in scenario.faults],
             "links": faults or {},

@@ -14,6 +14,7 @@ from typing import Any
 from platoon.protocol.scenario import Scenario
 from platoon.protocol.trajectory import Trajectory
 from platoon.tools.verdict.hypotheses import nanmax, norms
+from platoon.tools.verdict.string_certificate import LinkGain
 
 __all__ = ["string_growth"]
 
@@ -22,7 +23,9 @@ def _ratio(a: float, b: float) -> float | None:
     return a / b if b > 0.0 else None
 
 
-def string_growth(scenario: Scenario, traj: Trajectory, steady_from: int) -> dict[str, Any] | None:
+def string_growth(
+    scenario: Scenario, traj: Trajectory, steady_from: int, gains: list[LinkGain] | None = None
+) -> dict[str, Any] | None:
     """The ``summary["string"]`` section, or ``None`` for a run without followers.
 
     Parameters
@@ -31,6 +34,8 @@ def string_growth(scenario: Scenario, traj: Trajectory, steady_from: int) -> dic
         The run, with true errors, targets and offsets filled in.
     steady_from : int
         First tick of the steady-state window.
+    gains : list of LinkGain, optional
+        Each link's certified and measured gain (:mod:`.string_certificate`).
     """
     if all(r.is_leader for r in scenario.robots):
         return None
@@ -63,4 +68,23 @@ def string_growth(scenario: Scenario, traj: Trajectory, steady_from: int) -> dic
             "steady": float(nanmax(dist[steady_from:])),
             "final": float(dist[-1]),
         }
-    return {"links": links, "slot_distance": slots}
+    by_robot = {g.robot: g for g in gains or ()}
+    for link in links:
+        g = by_robot.get(link["robot"])
+        if g is not None:
+            link.update(
+                certified_gain=g.peak,
+                certified_frequency=g.frequency,
+                measured_gain=g.measured,
+                measured_frequency=g.measured_frequency,
+                delay_ticks=g.delay,
+                gain_note=g.note,
+            )
+    peaks = [g.peak for g in gains or () if g.peak is not None]
+    measured = [g.measured for g in gains or () if g.measured is not None]
+    return {
+        "links": links,
+        "slot_distance": slots,
+        "chain_certified_gain": max(peaks) if peaks else None,
+        "chain_measured_gain": max(measured) if measured else None,
+    }
