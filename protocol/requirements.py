@@ -32,7 +32,11 @@ Examples
 
 from __future__ import annotations
 
+import logging
 import re
+import sys
+import types
+import warnings
 from typing import Annotated, Any, Final, Literal
 
 from pydantic import Field, Strict, TypeAdapter, ValidationError
@@ -50,6 +54,7 @@ __all__ = [
     "Requirement",
     "SpeedRequirement",
     "StlRequirement",
+    "import_rtamt",
     "parse_requirement",
     "requirement_name",
 ]
@@ -95,14 +100,16 @@ class _Window(SchemaModel):
     def window(self, duration: float) -> str:
         """The STL interval ``[after:until]`` (``until`` clipped to the run)."""
         end = duration if self.until is None else min(self.until, duration)
-        return f"[{_number(self.after)}:{_number(end)}]"
+        return f"[{_number(self.after)}:{_number(max(end, self.after))}]"
 
     def check_window(self, duration: float) -> None:
-        """Raise :class:`FieldError` if the window is empty or starts after the run."""
+        """Raise :class:`FieldError` if the window is empty.
+
+        A window that begins after the run's end is not an error (a run shortened to look
+        at its start): the requirement is then not evaluated, and the verdict says so.
+        """
         if self.until is not None and self.until <= self.after:
             raise FieldError("until", f"must be after 'after' ({self.after:g} s)")
-        if self.after >= duration:
-            raise FieldError("after", f"{self.after:g} s is not before the run's end ({duration:g} s)")
 
 
 class PositionErrorRequirement(_Window):
@@ -170,12 +177,36 @@ class StlRequirement(SchemaModel):
         out = []
         for name in dict.fromkeys(re.findall(SIGNAL_PATTERN, self.text)):
             # "position_error_f1" is position_error of f1, not error of "f1" after "position".
-            kind = max((k for k in ROBOT_SIGNALS if name.startswith(k + "_")), key=len, default=None)
+            kind = max(
+                (k for k in ROBOT_SIGNALS if name.startswith(k + "_")), key=len, default=None
+            )
             out.append((name, None if kind is None else name[len(kind) + 1 :]))
         return tuple(out)
 
     def check_window(self, duration: float) -> None:
-        """An ``stl`` formula's own intervals are rtamt's to judge."""
+        """The formula must parse (rtamt's parser, its signals declared as floats)."""
+        spec = import_rtamt().StlDiscreteTimeSpecification()
+        for name, _ in self.signals():
+            spec.declare_var(name, "float")
+        spec.spec = self.text
+        root = logging.getLogger()
+        quiet = logging.Filter("rtamt-parse")  # rtamt warns on the root logger of undeclared names
+        root.addFilter(quiet)
+        try:
+            spec.parse()
+        except KeyError as exc:  # a name rtamt was not given: no signal of the run
+            raise FieldError(
+                "formula",
+                f"{exc.args[0]!r} is no signal of the run (the signals: "
+                f"{', '.join(s + '_<robot>' for s in ROBOT_SIGNALS)}, min_distance)",
+            ) from None
+        except Exception as exc:  # rtamt raises its own and ANTLR's errors: report any
+            text = (str(exc).strip().splitlines() or [""])[0]
+            raise FieldError(
+                "formula", f"rtamt cannot parse it: {type(exc).__name__}: {text}"
+            ) from None
+        finally:
+            root.removeFilter(quiet)
 
 
 #: One ``[[requirement]]`` table, chosen by ``kind``.
@@ -187,6 +218,29 @@ Requirement = Annotated[
     | StlRequirement,
     Field(discriminator="kind"),
 ]
+
+
+def import_rtamt() -> Any:
+    """rtamt, imported on first use (0.06 s; only scenarios with requirements pay it).
+
+    Its generated STL parser imports ``typing.io``, which Python deprecates (a warning on
+    every import, silenced here) and removed in 3.13; there the module is provided from
+    :mod:`typing`, which holds the same names.
+    """
+    if "typing.io" not in sys.modules:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            try:
+                import typing.io
+            except ImportError:
+                shim = types.ModuleType("typing.io")
+                shim.IO, shim.TextIO, shim.BinaryIO = typing.IO, typing.TextIO, typing.BinaryIO  # type: ignore[attr-defined]
+                sys.modules["typing.io"] = shim
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        import rtamt
+    return rtamt
+
 
 _ADAPTER: TypeAdapter[Requirement] = TypeAdapter(Requirement)
 

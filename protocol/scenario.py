@@ -64,7 +64,6 @@ from platoon.protocol.constants import (
     SCENARIO_SCHEMA_VERSION,
 )
 from platoon.protocol.errors import ScenarioError
-from platoon.protocol.requirements import Requirement, StlRequirement, requirement_name
 from platoon.protocol.faults import (
     ALL_ROBOTS,
     LINK_KINDS,
@@ -77,6 +76,7 @@ from platoon.protocol.faults import (
     tick_of,
 )
 from platoon.protocol.keys import SEGMENT_PATTERN
+from platoon.protocol.requirements import Requirement, StlRequirement, requirement_name
 from platoon.protocol.schema_base import CONTEXT_TOML as _CONTEXT_TOML
 from platoon.protocol.schema_base import FieldError as _FieldError
 from platoon.protocol.schema_base import (

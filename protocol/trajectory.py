@@ -78,6 +78,10 @@ _FIELDS = (
     "replies",
 )
 
+#: The records of what the agents received and sent (:meth:`Trajectory.record_measurements`,
+#: :meth:`Trajectory.record_replies`).
+_RECORD_FIELDS = ("meas", "meas_lead", "meas_biased", "reply", "reply_lead", "replies")
+
 #: Values of ``Trajectory.fallback``.
 FALLBACK_NONE, FALLBACK_HOLD, FALLBACK_BRAKE = 0, 1, 2
 
@@ -241,12 +245,21 @@ class Trajectory:
         _, first = np.unique(k * len(self.robots) + col, return_index=True)
         return k, col, first, ok
 
-    def equal(self, other: Trajectory) -> bool:
-        """Bit-identical comparison of every array (NaN equals NaN)."""
+    def equal(self, other: Trajectory, *, records: bool = True) -> bool:
+        """Bit-identical comparison of every array (NaN equals NaN).
+
+        ``records=False`` leaves out the records of what the agents received and sent
+        (``meas…``, ``reply…``): of two runs that move alike they may differ, as when an
+        agent process frozen by SIGSTOP answers late, after its thaw, the measurements it
+        had queued (the world records those replies and discards them; the reference,
+        which models a frozen agent as answering nothing, has none), or when a delay sits
+        on the measurement link instead of the command link.
+        """
         if self.robots != other.robots or self.follows != other.follows:
             return False
+        fields = _FIELDS if records else tuple(f for f in _FIELDS if f not in _RECORD_FIELDS)
         return all(
-            np.array_equal(getattr(self, f), getattr(other, f), equal_nan=True) for f in _FIELDS
+            np.array_equal(getattr(self, f), getattr(other, f), equal_nan=True) for f in fields
         )
 
 

@@ -67,7 +67,7 @@ def _tampered(run: RunResult, robot: str, change: Any) -> Trajectory:
 def test_untampered_checks_pass_with_their_limits(case2: RunResult, robot: str) -> None:
     for c in _checks(case2, robot).values():
         assert c.status == PASSED, c
-        if c.value is not None:
+        if c.value is not None and c.limit is not None:
             assert c.value <= c.limit
 
 
@@ -212,7 +212,7 @@ def test_odometry_noise_voids_every_window(case2: RunResult) -> None:
         }
     )
     designs = {r.id: _info(case2, r.id) for r in scn.robots}
-    checks, verdict, evals = evaluate_run(noisy, case2.trajectory, designs)
+    checks, verdict, evals, _ = evaluate_run(noisy, case2.trajectory, designs)
     assert verdict["verdict"] == "NOT VERIFIED"
     theorem = [c for c in checks if c.name not in ("certificate", "conformance")]
     assert theorem and all(c.status == NOT_EVALUATED for c in theorem)
@@ -262,7 +262,11 @@ def test_windows_are_the_maximal_runs_of_true(seed: int) -> None:
 def test_a_follower_whose_published_p_does_not_certify_fails(case2: RunResult) -> None:
     # Law (22) uses P in its robust term: the follower's published P must certify.
     good = _info(case2, "f1")
-    for P, why in ((-good.P, "margin"), (np.full((4, 4), np.nan), "margin"), (3.0 * np.eye(4), "margin")):
+    for P, why in (
+        (-good.P, "margin"),
+        (np.full((4, 4), np.nan), "margin"),
+        (3.0 * np.eye(4), "margin"),
+    ):
         bad = DesignInfo(good.method, good.K, P, good.certificate, good.law)
         got = evaluate_robot(case2.scenario, case2.trajectory, "f1", bad).checks
         cert = next(c for c in got if c.name == "certificate")
@@ -274,7 +278,9 @@ def test_a_leaders_bad_p_is_replaced_by_the_verdicts_own(case41: RunResult) -> N
     # Law (9) does not use P: any P that certifies the claim will do, and the verdict finds one.
     good = _info(case41, "leader")
     bad = DesignInfo(good.method, good.K, np.eye(4), good.certificate, good.law)
-    got = {c.name: c for c in evaluate_robot(case41.scenario, case41.trajectory, "leader", bad).checks}
+    got = {
+        c.name: c for c in evaluate_robot(case41.scenario, case41.trajectory, "leader", bad).checks
+    }
     assert got["certificate"].status == PASSED and "own search" in got["certificate"].note
     assert got["lyapunov"].status == PASSED
 

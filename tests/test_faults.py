@@ -461,7 +461,8 @@ def test_a_delay_on_either_link_gives_the_same_run(tmp_path: Path) -> None:
         (tmp_path / link).mkdir()
         table = f'\n[[fault]]\nlink = "{link}"\nrobot = "*"\nkind = "delay"\ndelay = 0.07\n'
         runs.append(run_in_process(load_scenario(_with_faults(tmp_path / link, table, 2.0))))
-    assert runs[0].trajectory.equal(runs[1].trajectory)
+    # What the agents received differs (a delayed measurement arrives later), not the run.
+    assert runs[0].trajectory.equal(runs[1].trajectory, records=False)
     assert (runs[0].trajectory.age[10:] == 7).all()
 
 

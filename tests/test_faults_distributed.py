@@ -70,7 +70,8 @@ def test_kill_restart_and_freeze_in_lockstep_match_the_reference(tmp_path: Path)
     res = run_cli("run", "--allow-not-verified", str(path), "--out", str(out), "--no-plots", "-q")
     assert res.returncode == 0, res.stderr
     got = Trajectory.load(out / "trajectory.npz")
-    assert got.equal(run_in_process(load_scenario(path)).trajectory)
+    # A frozen agent answers late after its thaw, what the reference models as no answer.
+    assert got.equal(run_in_process(load_scenario(path)).trajectory, records=False)
     assert (got.fallback[100:150, 1] == FALLBACK_BRAKE).all()
     world = json.loads((out / "world.json").read_text())
     requested = [

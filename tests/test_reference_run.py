@@ -29,7 +29,7 @@ def _passed(summary: dict[str, Any]) -> None:
     assert summary["passed"] and not summary["failed_checks"] and not summary["not_verified"]
     for c in summary["checks"]:
         assert c["status"] == "passed", c
-        if c["value"] is not None:
+        if c["value"] is not None and c["limit"] is not None:
             assert c["value"] <= c["limit"], c
 
 
@@ -39,7 +39,8 @@ PAPER_CASES = [
         "paper-4.1-single-printed",
         False,
         [
-            ("gain_certified", "leader"),
+            ("certificate", "leader"),
+            ("conformance", "leader"),
             ("lyapunov", "leader"),
             ("feedback_bound", "leader"),
             ("input_bound", "leader"),
@@ -49,7 +50,7 @@ PAPER_CASES = [
     pytest.param(
         "paper-4.1-single-designed",
         True,
-        [("lyapunov", "leader"), ("decay", "leader"), ("feedback_bound", "leader")],
+        [("lyapunov", "leader"), ("plant", "leader"), ("feedback_bound", "leader")],
         marks=pytest.mark.long,
     ),
     pytest.param(
@@ -61,7 +62,7 @@ PAPER_CASES = [
     pytest.param(
         "paper-5.1-formation-case1-designed",
         True,
-        [("lyapunov", "f1"), ("decay", "f1"), ("input_bound", "f1")],
+        [("lyapunov", "f1"), ("conformance", "f1"), ("input_bound", "f1")],
         marks=pytest.mark.long,
     ),
     pytest.param(
@@ -109,7 +110,8 @@ def test_follower_checks_with_offset_feedforward() -> None:
     robots = tuple(
         r.model_copy(update={"feedforward": True}) if not r.is_leader else r for r in base.robots
     )
-    scn = base.model_copy(update={"robots": robots})
+    # The scenario's requirements are for its own law (feed-forward drives past 0.3 m/s).
+    scn = base.model_copy(update={"robots": robots, "requirements": ()})
     summary = _summary(scn)
     _passed(summary)
     assert "offset term" not in _check(summary, "lyapunov", "f1")["note"]
@@ -124,7 +126,11 @@ def test_chain_at_the_papers_sigma_is_not_verified_and_its_errors_grow() -> None
         for r in base.robots
     )
     summary = _summary(base.model_copy(update={"robots": robots}))
-    assert summary["verdict"] == "NOT VERIFIED", summary["failed_checks"]
+    # The theorems' checks cannot be evaluated on enough of the run; the task's requirements
+    # (every robot within 6 cm of its predecessor's offset after 60 s, no two robots within
+    # 0.3 m) fail outright.
+    assert summary["verdict"] == "FAILED", summary["failed_checks"]
+    assert summary["failed_checks"] == ["requirement:tracking", "requirement:no-collision"]
     assert any(
         "assumption2" in why or "evaluated on only" in why for why in summary["not_verified"]
     )

@@ -62,18 +62,20 @@ def test_the_string_stable_chain_passes_its_checks(tmp_path: Path) -> None:
             K=np.asarray(c.design.K),
             P=np.asarray(c.design.P),
             certificate=c.design.certificate.to_dict(),
+            law=c.law.declared_law,
         )
         for rid, c in result.controllers.items()
     }
     assert designs["f1"].certificate["disturbance"] == "unannounced"
     assert designs["leader"].certificate["disturbance"] == "acceleration"
-    _, verdict, hyps = evaluate_run(scenario, traj, designs)
+    _, verdict, evals, _ = evaluate_run(scenario, traj, designs)
     assert verdict["verdict"] == "PASSED", verdict
     # Assumption 2 on the unannounced acceleration holds after the leader's start-up
     # (where it saturates and its command is not what it does), so most of the run is
     # checked; on the predecessor's raw acceleration (the paper's form) it would not be.
     for rid in ("f1", "f2", "f3"):
-        assert hyps[rid].coverage > 0.9, (rid, hyps[rid].failed)
+        hyp = evals[rid].hypotheses
+        assert hyp.coverage > 0.9, (rid, hyp.failed)
     from platoon.tools.verdict.hypotheses import evaluate
 
     raw = evaluate(scenario, traj, "f2", "acceleration")
@@ -88,7 +90,7 @@ class _DoubleFeed(StringStable):
 
 
 def test_a_wrong_feed_forward_is_never_passed(tmp_path: Path) -> None:
-    """The check sees what the follower did (its error), not what it claims to feed."""
+    """The verdict computes what the law would have sent, not what the follower claims."""
     path = _scenario(tmp_path, 3, "string-stable", 30.0)
     scenario = load_scenario(path)
     from platoon.agents.build import Controller
@@ -117,11 +119,14 @@ def test_a_wrong_feed_forward_is_never_passed(tmp_path: Path) -> None:
             np.asarray(c.design.K),
             np.asarray(c.design.P),
             c.design.certificate.to_dict(),
+            c.law.declared_law,
         )
         for rid, c in controllers.items()
     }
-    _, verdict, _ = evaluate_run(scenario, result.trajectory, designs)
-    assert verdict["verdict"] != "PASSED", verdict
+    _, verdict, _, _ = evaluate_run(scenario, result.trajectory, designs)
+    # The law is computed again: the doubled feed-forward is FAILED at its first command.
+    assert verdict["verdict"] == "FAILED", verdict
+    assert "conformance:f1" in verdict["failed_checks"]
 
 
 def test_distributed_agents_feed_forward_bit_identically(tmp_path: Path) -> None:
@@ -142,14 +147,17 @@ def test_distributed_agents_feed_forward_bit_identically(tmp_path: Path) -> None
     runs = {}
     for mode, extra in (("in", ("--in-process",)), ("dist", ())):
         out = tmp_path / mode
+        # With the leader killed and braking, the robots come within 0.11 m of each other:
+        # the requirement of no collision fails, as it should (allowed here).
         res = run_cli(
-            "run", str(path), *extra, "-o", str(out), "-q", "--no-plots", "--allow-not-verified"
+            "run", str(path), *extra, "-o", str(out), "-q", "--no-plots", "--allow-failed-checks"
         )
         assert res.returncode == 0, res.stdout + res.stderr
         runs[mode] = out
     a = Trajectory.load(runs["in"] / "trajectory.npz")
     b = Trajectory.load(runs["dist"] / "trajectory.npz")
-    assert a.equal(b), "the string-stable chain is not bit-identical across modes"
+    # A frozen agent answers late after its thaw, what the reference models as no answer.
+    assert a.equal(b, records=False), "the string-stable chain is not bit-identical across modes"
     summary = json.loads((runs["dist"] / "summary.json").read_text())
     assert summary["robots"]["f1"]["design"]["certificate"]["disturbance"] == "unannounced"
     # No follower waited in vain for a predecessor command (a warning in its log).

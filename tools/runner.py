@@ -22,7 +22,7 @@ from platoon.protocol.trajectory import Trajectory
 from platoon.tools.console import fmt_value, json_safe, wide_console
 from platoon.tools.launch.launcher import LaunchOptions
 from platoon.tools.launch.launcher import launch as launch_run
-from platoon.tools.verdict.status import FAILED, NOT_EVALUATED, PASSED
+from platoon.tools.verdict.status import FAILED, NOT_APPLICABLE, NOT_EVALUATED, PASSED
 
 if TYPE_CHECKING:
     from platoon.tools.inprocess import RunResult
@@ -100,6 +100,7 @@ _RESULT = {
     PASSED: "[green]pass[/]",
     FAILED: "[red]FAIL[/]",
     NOT_EVALUATED: "[yellow]not evaluated[/]",
+    NOT_APPLICABLE: "[dim]not applicable[/]",
 }
 
 
@@ -114,12 +115,12 @@ def print_summary(summary: dict[str, Any], console: Console) -> None:
         "role",
         "method",
         "K (kp, kv)",
-        "final |e_p|",
-        "steady |e_p|",
-        "max |Ke|",
-        "eta",
-        "noise bound",
-        "saturations",
+        "final |e_p| (m)",
+        "steady |e_p| (m)",
+        "max |Ke| (m/s²)",
+        "eta (m/s²)",
+        "noise bound (|e|)",
+        "saturations (ticks)",
     ):
         robots.add_column(col)
     for rid, r in summary["robots"].items():
@@ -139,8 +140,8 @@ def print_summary(summary: dict[str, Any], console: Console) -> None:
     console.print(robots)
     # The checks' notes are paragraphs: they are in summary.json and report.html, and a
     # failed or unevaluated check's reason is in the verdict lines under the tables.
-    checks = Table(title="checks")
-    for col in ("check", "robot", "result", "value", "limit", "coverage"):
+    checks = Table(title="checks (value and limit in the check's unit: docs/verdicts.md)")
+    for col in ("check", "robot", "result", "value", "limit", "coverage (of the run)"):
         checks.add_column(col)
     for c in summary["checks"]:
         result = _RESULT[c["status"]]
@@ -155,8 +156,18 @@ def print_summary(summary: dict[str, Any], console: Console) -> None:
     console.print(checks)
     string = summary.get("string")
     if string:
-        chain = Table(title="string growth (position error, m)")
-        for col in ("robot", "follows", "peak", "peak ratio", "steady", "steady ratio", "slot"):
+        chain = Table(title="string growth and gain")
+        for col in (
+            "robot",
+            "follows",
+            "peak (m)",
+            "peak ratio",
+            "steady (m)",
+            "steady ratio",
+            "slot (m)",
+            "gain: certified",
+            "gain: from the run",
+        ):
             chain.add_column(col)
         for link in string["links"]:
             chain.add_row(
@@ -167,6 +178,8 @@ def print_summary(summary: dict[str, Any], console: Console) -> None:
                 fmt_value(link["steady_error"]),
                 fmt_value(link["steady_ratio"]),
                 fmt_value(string["slot_distance"][link["robot"]]["steady"]),
+                fmt_value(link.get("certified_gain")),
+                fmt_value(link.get("measured_gain")),
             )
         console.print(chain)
     links = summary.get("faults", {}).get("links", {})
@@ -309,18 +322,22 @@ def _distributed_progress(
         yield update
 
 
+#: Checks whose failure is said in their note: a value against a limit says little of it.
+_SAID_IN_WORDS = frozenset({"certificate", "conformance", "sensors", "plant", "requirement"})
+
+
 def verdict_lines(summary: dict[str, Any]) -> list[str]:
     """The verdict line of a summary and, under it, what it rests on (docs/verdicts.md)."""
     verdict = summary["verdict"]
-    checks = summary["checks"]
+    checks = [c for c in summary["checks"] if c["status"] != NOT_APPLICABLE]
     evaluated = [c for c in checks if c["status"] != NOT_EVALUATED]
     held = sum(1 for c in evaluated if c["status"] == PASSED)
-    head = f"{verdict}: {len(evaluated)} of {len(checks)} guarantee checks evaluated, {held} held"
+    head = f"{verdict}: {len(evaluated)} of {len(checks)} checks evaluated, {held} held"
     lines = [head]
     by_name = {f"{c['name']}:{c['robot']}": c for c in checks}
     for name in summary["failed_checks"]:
         c = by_name[name]
-        if c["value"] is None:  # a claim about the design itself
+        if c["limit"] is None or c["name"] in _SAID_IN_WORDS:
             lines.append(f"  failed: {name}: {c['note']}")
         else:
             lines.append(

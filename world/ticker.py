@@ -180,10 +180,15 @@ class Ticker:
             valid = channel.accept_meas(k, robot, got.newest)
             readings.append(Reading(robot, got.newest, valid, got.extra))
         valid = [r for r in readings if r.valid]
+        # Overtaken and duplicated measurements reach the agent too (it discards them):
+        # recorded, as a log records them, unless their payload cannot be decoded (NaN).
+        extra = [x for r in readings for x in r.extra if x.corrupted != "nan"]
         self._delivered += [r.item.payload for r in valid]  # type: ignore[misc]
+        self._delivered += [x.payload for x in extra]  # type: ignore[misc]
         self._biased += [r.item.corrupted is not None for r in valid]
+        self._biased += [x.corrupted is not None for x in extra]
         if not self.follows:
-            self._leads += [-1] * len(valid)
+            self._leads += [-1] * (len(valid) + len(extra))
             return readings
         handed = self.handed
         for r in valid:
@@ -191,6 +196,7 @@ class Ticker:
                 handed[r.robot] = r.item.msg_k
         follows = self.follows
         self._leads += [handed.get(follows.get(r.robot, ""), -1) for r in valid]
+        self._leads += [-1] * len(extra)  # handed on as they were sent: no lead_k
         if not self.lead_in_payload:
             return readings
         return [self._with_lead(r, handed) for r in readings]

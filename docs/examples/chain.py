@@ -4,6 +4,8 @@ The chains of docs/string-stability.md and ``scenarios/chain-32-*.toml`` come fr
 
     python docs/examples/chain.py 32 paper > scenarios/chain-32-paper.toml
     python docs/examples/chain.py 32 string-stable > scenarios/chain-32-string-stable.toml
+    python docs/examples/chain.py 4 string-stable --duration 30 \
+        > scenarios/chain-4-string-stable.toml
 
 ``paper`` is the paper's law (22) with sigma = 0.05, rho = 0.001 (sigma/rho = 50, as in the
 paper's cases); ``string-stable`` is ``platoon.agents.builtin:StringStable``, law (22) with
@@ -19,6 +21,11 @@ import math
 
 #: The offset from the predecessor, m: 0.57 m behind it along the reference's start heading.
 OFFSET = (-0.4, -0.4)
+#: The chains' requirements: each robot within this of its slot (m) from this time (s) on,
+#: and no two robots closer than this (m).
+TRACKING_M = 0.005
+TRACKING_AFTER_S = 10.0
+MIN_DISTANCE_M = 0.3
 LAWS = {
     "paper": {"sigma": 0.05, "rho": 0.001, "controller": None},
     "string-stable": {
@@ -74,6 +81,23 @@ def chain_toml(n: int, law: str, duration: float = 120.0, seed: int = 7) -> str:
         ]
         if spec["controller"]:
             lines.append(f'controller = "{spec["controller"]}"')
+    lines += [
+        "",
+        "# Requirements: every robot's position error (a follower's, from its predecessor) at",
+        f"# most {TRACKING_M} m from t = {TRACKING_AFTER_S} s on (the string-stable chain of 32",
+        f"# reaches 3 mm there); no two robots closer than {MIN_DISTANCE_M} m (they start",
+        f"# {math.hypot(*OFFSET):.2f} m apart).",
+        "[[requirement]]",
+        'name = "tracking"',
+        'kind = "position_error"',
+        f"max = {TRACKING_M!r}",
+        f"after = {TRACKING_AFTER_S!r}",
+        "",
+        "[[requirement]]",
+        'name = "no-collision"',
+        'kind = "min_distance"',
+        f"min = {MIN_DISTANCE_M!r}",
+    ]
     return "\n".join(lines) + "\n"
 
 

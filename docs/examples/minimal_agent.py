@@ -54,15 +54,14 @@ def to_unicycle(u1: float, u2: float, theta: float, v: float, v_min: float) -> t
     return c * u1 + s * u2, (-s * u1 + c * u2) / v_eff
 
 
-def main(robot: str, run: str, connect: str, scenario_path: str) -> int:
-    t0 = time.perf_counter()
-    with open(scenario_path, "rb") as f:
-        scenario = tomllib.load(f)
-    (entry,) = [r for r in scenario["robot"] if r["id"] == robot]
-    kp, kv = float(entry["params"]["kp"]), float(entry["params"]["kv"])
-    v_min = float(entry.get("v_min", 0.01))
-    dt = float(scenario["sim"]["dt"])
+def serve(robot: str, run: str, connect: str, gains: dict, answer, name: str) -> int:
+    """Publish ``gains``, answer each measurement with ``answer(m) -> (a, ω, u, u_fb)``.
 
+    The protocol's agent side (docs/protocol.md, "Writing an agent"), in one loop: every
+    Zenoh callback only enqueues; the main loop answers each new measurement once, replies
+    to gains queries, and stops on the world's ``stop`` event or when the world vanishes.
+    Returns the exit status (7: the world vanished before its stop event).
+    """
     conf = zenoh.Config()
     conf.insert_json5("mode", '"client"')
     conf.insert_json5("connect/endpoints", json.dumps([connect]))
@@ -73,20 +72,8 @@ def main(robot: str, run: str, connect: str, scenario_path: str) -> int:
     conf.insert_json5("transport/shared_memory/enabled", "false")
     root = f"platoon/{run}"
     inbox: queue.SimpleQueue = queue.SimpleQueue()  # callbacks only enqueue
-    gains = msgpack.packb(
-        {
-            "schema": SCHEMA,
-            "type": "gains",
-            "run": run,
-            "seq": 0,
-            "k": 0,
-            "robot": robot,
-            "method": "pd-minimal",
-            "K": [[-kp, 0.0, -kv, 0.0], [0.0, -kp, 0.0, -kv]],
-            "P": [[0.0] * 4 for _ in range(4)],
-            "certificate": {"certified": False, "message": "minimal agent: no certificate"},
-            "startup_s": time.perf_counter() - t0,
-        }
+    payload = msgpack.packb(
+        {"schema": SCHEMA, "type": "gains", "run": run, "seq": 0, "k": 0, "robot": robot, **gains}
     )
     with zenoh.open(conf) as session:
         cmd_pub = session.declare_publisher(
@@ -104,14 +91,14 @@ def main(robot: str, run: str, connect: str, scenario_path: str) -> int:
             f"{root}/alive/world", lambda s: inbox.put(("world", s)), history=True
         )
         session.put(
-            f"{root}/agent/{robot}/gains", gains, congestion_control=zenoh.CongestionControl.BLOCK
+            f"{root}/agent/{robot}/gains", payload, congestion_control=zenoh.CongestionControl.BLOCK
         )
         token = session.liveliness().declare_token(f"{root}/alive/agent/{robot}")
         seq, last_k, world_seen, status = 0, -1, False, 0
         while True:
             tag, item = inbox.get()
             if tag == "gq":
-                item.reply(item.key_expr, gains)
+                item.reply(item.key_expr, payload)
             elif tag == "meas":
                 m = msgpack.unpackb(item.payload.to_bytes())
                 if m.get("schema") != SCHEMA or m.get("type") != "meas" or m.get("run") != run:
@@ -119,11 +106,7 @@ def main(robot: str, run: str, connect: str, scenario_path: str) -> int:
                 if m["robot"] != robot or m["k"] <= last_k:
                     continue  # not ours, a duplicate or overtaken
                 last_k = m["k"]
-                (px, py), (vx, vy), (ax, ay) = offset_sample(entry["offset"], m["k"] * dt)
-                f1 = -kp * (m["pos"][0] - px) - kv * (m["vel"][0] - vx)
-                f2 = -kp * (m["pos"][1] - py) - kv * (m["vel"][1] - vy)
-                u1, u2 = f1 + ax, f2 + ay
-                a, w = to_unicycle(u1, u2, m["theta"], m["v"], v_min)
+                a, w, u, u_fb = answer(m)
                 cmd = {
                     "schema": SCHEMA,
                     "type": "cmd",
@@ -133,8 +116,8 @@ def main(robot: str, run: str, connect: str, scenario_path: str) -> int:
                     "robot": robot,
                     "a": a,
                     "omega": w,
-                    "u": [u1, u2],
-                    "u_fb": [f1, f2],
+                    "u": list(u),
+                    "u_fb": list(u_fb),
                 }
                 cmd_pub.put(msgpack.packb(cmd))
                 seq += 1
@@ -150,8 +133,35 @@ def main(robot: str, run: str, connect: str, scenario_path: str) -> int:
                     break
         for entity in (token, ms, es, ws, gq):
             entity.undeclare()
-    print(f"minimal-agent {robot}: done: {seq} commands", flush=True)
+    print(f"{name} {robot}: done: {seq} commands", flush=True)
     return status
+
+
+def main(robot: str, run: str, connect: str, scenario_path: str) -> int:
+    t0 = time.perf_counter()
+    with open(scenario_path, "rb") as f:
+        scenario = tomllib.load(f)
+    (entry,) = [r for r in scenario["robot"] if r["id"] == robot]
+    kp, kv = float(entry["params"]["kp"]), float(entry["params"]["kv"])
+    v_min = float(entry.get("v_min", 0.01))
+    dt = float(scenario["sim"]["dt"])
+
+    def answer(m: dict) -> tuple:
+        (px, py), (vx, vy), (ax, ay) = offset_sample(entry["offset"], m["k"] * dt)
+        f1 = -kp * (m["pos"][0] - px) - kv * (m["vel"][0] - vx)
+        f2 = -kp * (m["pos"][1] - py) - kv * (m["vel"][1] - vy)
+        u1, u2 = f1 + ax, f2 + ay
+        a, w = to_unicycle(u1, u2, m["theta"], m["v"], v_min)
+        return a, w, (u1, u2), (f1, f2)
+
+    gains = {
+        "method": "pd-minimal",
+        "K": [[-kp, 0.0, -kv, 0.0], [0.0, -kp, 0.0, -kv]],
+        "P": [[0.0] * 4 for _ in range(4)],
+        "certificate": {"certified": False, "message": "minimal agent: no certificate"},
+        "startup_s": time.perf_counter() - t0,
+    }
+    return serve(robot, run, connect, gains, answer, "minimal-agent")
 
 
 if __name__ == "__main__":

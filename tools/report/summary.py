@@ -104,8 +104,11 @@ def robot_metrics(
         "max_applied_feedback_norm": _max(_norms(traj.u_fb[:, i, :])),
         "max_u_norm": _max(_norms(traj.u[:, i, :])),
         "max_accel_norm": _max(_norms(traj.accel[:, i, :])),
-        "eta": cert.get("eta"),
-        "noise_bound": cert.get("noise_bound"),
+        # What the verdict certified, not what the certificate says (docs/outputs.md).
+        "eta": ev.certification.eta if ev.certification.ok else None,
+        "noise_bound": ev.certification.noise_bound if ev.certification.ok else None,
+        "alpha": ev.certification.alpha if ev.certification.ok else None,
+        "law": ev.claims.law,
         "saturations": saturations,
         "held_ticks": int(np.count_nonzero(traj.fallback[:, i] == FALLBACK_HOLD)),
         "braked_ticks": int(np.count_nonzero(traj.fallback[:, i] == FALLBACK_BRAKE)),

@@ -104,7 +104,9 @@ def lmi_margins(
 
 
 def decay_rate(K: np.ndarray, P: np.ndarray) -> float:
-    """The largest ``α`` with ``A_clᵀP + P A_cl + αP ⪯ 0``: ``−λmax(P^{-1/2}(A_clᵀP + PA_cl)P^{-1/2})``.
+    """The largest ``α`` with ``A_clᵀP + P A_cl + αP ⪯ 0``.
+
+    That is ``−λmax(P^{-1/2}(A_clᵀP + PA_cl)P^{-1/2})``.
 
     ``−inf`` when ``P`` is not positive definite.
     """
@@ -170,7 +172,7 @@ def _largest_alpha_with(K: np.ndarray, P: np.ndarray) -> float | None:
 def _searched_p(K: np.ndarray, claims: Claims) -> np.ndarray | None:
     """A ``P`` of the verdict's own for a leader's claim (decay: closed form; else an SDP)."""
     if claims.eta is None and claims.b is None:
-        assert claims.alpha is not None  # noqa: S101 (only called with a claimed α)
+        assert claims.alpha is not None
         return _shifted_lyapunov(K, claims.alpha)
     from platoon.agents.lmi import verify_gain
     from platoon.protocol.errors import DesignError
@@ -245,7 +247,8 @@ def _lies(claims: Claims, published: Published, robot: Robot) -> list[str]:
         said = published.numbers.get(name)
         if said is not None and said != claimed:
             out.append(
-                f"its certificate says {name} = {said:g}, the scenario's design {name} = {claimed:g}"
+                f"its certificate says {name} = {said:g}, "
+                f"the scenario's design {name} = {claimed:g}"
             )
     return out
 
@@ -348,10 +351,13 @@ def certify(claims: Claims, published: Published, robot: Robot, delta_e: float) 
             if _passes(own_margins):
                 P, margins, p_source = own, own_margins, "the verdict's own search"
     what = ", ".join(f"{n} = {v:g}" for n, v in params.items() if v is not None)
+    which = "the published P" + (
+        ", nor with any P the verdict could find" if robot.is_leader else ""
+    )
     if not _passes(margins):
         worst = min(margins, key=lambda n: margins[n])
         failures.append(
-            f"K does not certify {what} with {'the published P' if p_source == 'published' else 'any P the verdict found'}: "
+            f"K does not certify {what} with {which}: "
             f"the {worst} LMI's margin is {margins[worst]:.3g} (needs > {LMI_CHECK_TOLERANCE:g})"
         )
     noise = None
@@ -363,7 +369,8 @@ def certify(claims: Claims, published: Published, robot: Robot, delta_e: float) 
                 f"its certificate's noise_bound {said:.6g} is not its claim's {noise:.6g}"
             )
     note = (
-        f"K certifies {what} with {'its published P' if p_source == 'published' else 'P from ' + p_source}"
+        f"K certifies {what} with "
+        f"{'its published P' if p_source == 'published' else 'P from ' + p_source}"
         f" (margins: {_fmt(margins)})"
     )
     if failures:

@@ -35,7 +35,7 @@ exceeded.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -302,10 +302,10 @@ def _guarantee_checks(
     hyp: Hypotheses,
 ) -> list[Check]:
     """The checks of every guarantee the certified design gives, on this run."""
-    assert cert.alpha is not None  # noqa: S101 (a certified design has its alpha)
+    assert cert.alpha is not None
     model = lyapunov_model(scenario, traj, robot_id, published.K, cert.P, cert.alpha, cert.b)
     ctx = _Context(scenario, traj, robot_id, published, cert, claims, hyp, model)
-    checks = [ctx.lyapunov(), ctx.decay()]
+    checks = [ctx.lyapunov_and_decay()]
     if cert.noise_bound is not None and scenario.sensors.delta_e() > 0.0:
         checks.append(ctx.noise_bound(cert.noise_bound))
     if cert.eta is not None:
@@ -359,6 +359,20 @@ class _Context:
             f"{self._coverage_note()}; alpha = {m.alpha:.4g}; terms: {self.terms}"
         )
         return self._done(tally, "lyapunov", note)
+
+    def lyapunov_and_decay(self) -> Check:
+        """The ``lyapunov`` check, with the paper's norm envelope (``decay``) in it.
+
+        The envelope ``‖e(t)‖ ≤ √κ e^{−α(t−t₀)/2}‖e(t₀)‖ + …`` follows from the bound
+        ``lyapunov`` enforces from the window's start, so it is not a guarantee of its own:
+        its largest ratio is reported in the check (``envelope_ratio``), and were it ever
+        above 1 the check would fail with it.
+        """
+        lyap, env = self.lyapunov(), self.decay()
+        extra = {"envelope_ratio": env.value, "kappa": self.model.lam_max / self.model.lam_min}
+        if env.status == FAILED and lyap.status != FAILED:
+            return replace(lyap, status=FAILED, at=env.at, note=env.note, extra=extra)
+        return replace(lyap, extra=extra)
 
     def decay(self) -> Check:
         """``‖e(t)‖`` against the ``√κ`` envelope from each window's start."""
@@ -449,7 +463,14 @@ class _Context:
                 fb.add(first - 1, kv, eta, kv / eta, steps=stop)
                 uk = u[first : first + stop]
                 ub.add(first - 1, uk, u_limit, uk / u_limit)
-                k0 = first + stop + 1
+                end = first + stop
+                if stop == bound.size and end < self.ticks and self._only_dependent_fail(end):
+                    # Still inside E when a hypothesis its own error decides fails (it
+                    # saturates): the theorem bounds the law's request there, so the
+                    # request is checked against the same limit.
+                    ur = self._requested(end)
+                    ub.add(end - 1, ur, u_limit, ur / u_limit)
+                k0 = end + 1
         why = (
             "E = {V <= 1} was never entered while invariant on a window (V > 1, or the "
             "noise, robust, offset and sampled-data terms too large)"
@@ -467,12 +488,36 @@ class _Context:
             self._done(
                 ub,
                 "input_bound",
-                "max ||u|| applied (the robot's Cartesian acceleration"
-                + (", less a_r" if self.scenario.robot(self.robot_id).is_leader else "")
-                + f") on the same steps; limit eta + sigma + ||K|| sqrt(Delta_e) = {u_limit:.4g}",
+                "max ||u|| applied (the robot's Cartesian acceleration, less what the law "
+                "feeds forward) on the same steps, and requested where E is left by "
+                "saturation; limit eta + sigma + ||K|| sqrt(Delta_e) = "
+                f"{u_limit:.4g}",
                 why,
             ),
         ]
+
+    def _only_dependent_fail(self, k: int) -> bool:
+        """Over step ``k`` only hypotheses of :data:`hypotheses.DEPENDENT` fail."""
+        holds = self.hyp.holds
+        others = [h for h in hypotheses.HYPOTHESES if h not in hypotheses.DEPENDENT]
+        return all(bool(holds[h][k]) for h in others) and not self.hyp.ok[k]
+
+    def _requested(self, k: int) -> np.ndarray:
+        """``‖u‖`` of the command requested over step ``k`` (before any saturation), less
+        what the law feeds forward: the map of theory.md §2 undone with ``v_eff``."""
+        i = self.traj.column(self.robot_id)
+        robot = self.scenario.robot(self.robot_id)
+        a, w = self.traj.requested[k, i]
+        th, v = self.traj.state[k, i, 2:4]
+        v_eff = math.copysign(max(abs(v), robot.v_min), v if v != 0.0 else 1.0)
+        c, s = math.cos(th), math.sin(th)
+        lat = w * v_eff
+        u = np.array([c * a - s * lat, s * a + c * lat])
+        if self.model.feedforward is not None:
+            u = u - self.model.feedforward[k]
+        if self.claims.disturbance == "unannounced" and not robot.is_leader:
+            u = u - hypotheses.fed_forward(self.traj, i)[k]
+        return np.array([float(np.hypot(*u))])
 
     def _input(self) -> tuple[float, np.ndarray]:
         """Theorem 5's limit on ``‖u‖`` and the applied ``u`` per step, less what the law

@@ -33,6 +33,7 @@ size is FAILED, at its first tick.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -151,6 +152,61 @@ def _expected(
     return got, tol
 
 
+def _first(ks: np.ndarray, bad: np.ndarray, say: Callable[[int], str]) -> list[tuple[int, str]]:
+    """``[(tick, what)]`` of the first of the positions ``bad`` (empty if none)."""
+    if not bad.size:
+        return []
+    n = int(bad[0])
+    return [(int(ks[n]), say(n))]
+
+
+def _fed_forward(
+    traj: Trajectory, i: int, j: int, ks: np.ndarray, lockstep: bool
+) -> tuple[np.ndarray, list[tuple[int, str]]]:
+    """The predecessor's ``u`` each reply says it fed forward, and what is wrong with it.
+
+    A reply names, in ``lead_k``, the predecessor's command it added (−1: none yet); that
+    command must exist and not be newer than the tick the world handed the predecessor,
+    and in lockstep it must be the predecessor's answer to that tick when there is one.
+    """
+    lead = traj.reply_lead[ks, i]
+    handed = traj.meas_lead[ks, i]
+    inside = (lead >= 0) & (lead < traj.ticks)
+    sent = np.zeros(ks.size, dtype=bool)
+    sent[inside] = traj.replies[lead[inside], j] > 0
+    u = np.zeros((ks.size, 2))
+    u[inside] = traj.reply[lead[inside], j, 2:4]
+    problems = _first(
+        ks,
+        np.flatnonzero((lead >= 0) & ~sent),
+        lambda n: (
+            f"it fed forward the predecessor's command of tick {int(lead[n])}, "
+            "which the predecessor never sent"
+        ),
+    )
+    problems += _first(
+        ks,
+        np.flatnonzero((lead < -1) | (lead > np.maximum(handed, -1))),
+        lambda n: (
+            f"it fed forward the predecessor's command of tick {int(lead[n])}, newer "
+            f"than the tick the predecessor was handed ({int(handed[n])})"
+        ),
+    )
+    if lockstep:
+        h_in = (handed >= 0) & (handed < traj.ticks)
+        there = np.zeros(ks.size, dtype=bool)
+        there[h_in] = traj.replies[handed[h_in], j] > 0
+        problems += _first(
+            ks,
+            np.flatnonzero(there & (lead != handed)),
+            lambda n: (
+                f"at tick {int(ks[n])} it fed forward the predecessor's command of "
+                f"tick {int(lead[n])}, not its answer to tick {int(handed[n])}"
+            ),
+        )
+    return u, problems
+
+
 def conformance(
     scenario: Scenario,
     traj: Trajectory,
@@ -180,75 +236,42 @@ def conformance(
     """
     robot = scenario.robot(robot_id)
     i = traj.column(robot_id)
-    dt = scenario.sim.dt
     replies = traj.replies[:, i]
     answered = np.flatnonzero(replies > 0)
-    problems: list[tuple[int, str]] = []
+    unseen = np.isnan(traj.meas[answered, i, 0])
+    ks = answered[~unseen]
     twice = np.flatnonzero(replies > 1)
-    if twice.size:
-        k = int(twice[0])
-        problems.append((k, f"the measurement of tick {k} was answered {int(replies[k])} times"))
-    unseen = answered[np.isnan(traj.meas[answered, i, 0])]
-    if unseen.size:
-        k = int(unseen[0])
-        problems.append((k, f"a command answers tick {k}, whose measurement it was never handed"))
-    ks = answered[~np.isnan(traj.meas[answered, i, 0])]
+    problems = _first(
+        twice,
+        twice,
+        lambda n: (
+            f"the measurement of tick {int(twice[n])} was answered {int(replies[twice[n]])} times"
+        ),
+    )
+    problems += _first(
+        answered[unseen],
+        np.flatnonzero(unseen[unseen]),
+        lambda n: (
+            f"a command answers tick {int(answered[unseen][n])}, whose measurement it "
+            "was never handed"
+        ),
+    )
     lead_u = None
-    sent_lead = traj.reply_lead[ks, i]
     if law == LAW_STRING_STABLE and not robot.is_leader:
         j = traj.column(robot.follows)  # type: ignore[arg-type]
-        handed = traj.meas_lead[ks, i]
-        ok_tick = (sent_lead >= -1) & (sent_lead <= np.maximum(handed, -1))
-        pred_has = np.zeros(ks.size, dtype=bool)
-        inside = (sent_lead >= 0) & (sent_lead < traj.ticks)
-        pred_has[inside] = traj.replies[sent_lead[inside], j] > 0
-        lead_u = np.zeros((ks.size, 2))
-        lead_u[inside] = traj.reply[sent_lead[inside], j, 2:4]
-        bad = np.flatnonzero(~ok_tick | ((sent_lead >= 0) & ~pred_has))
-        if bad.size:
-            n = int(bad[0])
-            problems.append(
-                (
-                    int(ks[n]),
-                    f"it fed forward the predecessor's command of tick "
-                    f"{int(sent_lead[n])}, which "
-                    + (
-                        "was never sent"
-                        if sent_lead[n] >= 0 and not pred_has[n]
-                        else f"is newer than the one it was handed ({int(handed[n])})"
-                    ),
-                )
-            )
-        if lockstep:
-            h_in = (handed >= 0) & (handed < traj.ticks)
-            avail = np.zeros(ks.size, dtype=bool)
-            avail[h_in] = traj.replies[handed[h_in], j] > 0
-            stale = np.flatnonzero(avail & (sent_lead != handed))
-            if stale.size:
-                n = int(stale[0])
-                problems.append(
-                    (
-                        int(ks[n]),
-                        (
-                            f"at tick {int(ks[n])} it fed forward the predecessor's command of tick "
-                            f"{int(sent_lead[n])}, not its answer to tick {int(handed[n])}"
-                        ),
-                    )
-                )
+        lead_u, wrong = _fed_forward(traj, i, j, ks, lockstep)
+        problems += wrong
     else:
-        fed = np.flatnonzero(sent_lead != -1)
-        if fed.size:
-            n = int(fed[0])
-            problems.append(
-                (
-                    int(ks[n]),
-                    (
-                        f"at tick {int(ks[n])} it says it fed forward a command (lead_k = "
-                        f"{int(sent_lead[n])}), which the {law} law does not"
-                    ),
-                )
-            )
-    got, tol = _expected(robot, K, P, traj.meas[ks, i], ks * dt, lead_u)
+        lead = traj.reply_lead[ks, i]
+        problems += _first(
+            ks,
+            np.flatnonzero(lead != -1),
+            lambda n: (
+                f"at tick {int(ks[n])} it says it fed forward a command (lead_k = "
+                f"{int(lead[n])}), which the {law} law does not"
+            ),
+        )
+    got, tol = _expected(robot, K, P, traj.meas[ks, i], ks * scenario.sim.dt, lead_u)
     sent = traj.reply[ks, i]
     dev = np.abs(sent - got)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -256,24 +279,19 @@ def conformance(
     ratio = np.where(np.isfinite(ratio), ratio, math.inf)  # a NaN or an inf never conforms
     per_tick = ratio.max(axis=1) if ks.size else np.zeros(0)
     off = np.flatnonzero(per_tick > 1.0)
-    if off.size:
-        n = int(off[0])
+
+    def differs(n: int) -> str:
         c = int(np.argmax(ratio[n]))
-        problems.append(
-            (
-                int(ks[n]),
-                (
-                    f"at tick {int(ks[n])} it sent {_COMPONENTS[c]} = {sent[n, c]:.9g}, the {law} law "
-                    f"gives {got[n, c]:.9g} (difference {dev[n, c]:.3g}, tolerance {tol[n, c]:.2g})"
-                ),
-            )
+        return (
+            f"at tick {int(ks[n])} it sent {_COMPONENTS[c]} = {sent[n, c]:.9g}, the {law} law "
+            f"gives {got[n, c]:.9g} (difference {dev[n, c]:.3g}, tolerance {tol[n, c]:.2g})"
         )
-    problems.sort()
-    first = problems[0][0] if problems else None
+
+    problems = sorted(problems + _first(ks, off, differs))
     return Conformance(
         checked=int(ks.size),
         ratio=float(per_tick.max()) if per_tick.size else 0.0,
-        first=first,
+        first=problems[0][0] if problems else None,
         problem=problems[0][1] if problems else "",
-        bad=int(off.size) + int(twice.size) + int(unseen.size),
+        bad=int(off.size) + int(twice.size) + int(np.count_nonzero(unseen)),
     )

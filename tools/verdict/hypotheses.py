@@ -42,6 +42,7 @@ from platoon.protocol.scenario import Scenario
 from platoon.protocol.trajectory import FALLBACK_BRAKE, FALLBACK_NONE, Trajectory
 
 __all__ = [
+    "DEPENDENT",
     "HYPOTHESES",
     "Hypotheses",
     "Window",
@@ -53,6 +54,11 @@ __all__ = [
     "speed_clipped",
     "windows_of",
 ]
+
+#: The hypotheses that the error's own size decides (through the law's command and the
+#: robot's speed): inside its invariant set the theorem itself implies them, so where they
+#: fail there the theorem's conclusion failed (docs/verdicts.md, "Divergence").
+DEPENDENT: tuple[str, ...] = ("v_min", "no_saturation", "speed_limit")
 
 #: The hypotheses, in the order they are reported.
 HYPOTHESES: tuple[str, ...] = (
@@ -95,12 +101,15 @@ class Hypotheses:
         Maximal runs of ``ok`` steps, in order.
     ticks : int
         Steps in the run, ``T``.
+    holds : dict
+        Hypothesis name → whether it holds over each step (shape (T,)).
     """
 
     ok: np.ndarray
     failed: dict[str, int]
     windows: tuple[Window, ...]
     ticks: int
+    holds: dict[str, np.ndarray]
 
     @property
     def coverage(self) -> float:
@@ -204,7 +213,7 @@ def evaluate(
     # A missing step counts against "recorded" only, not against what could not be seen.
     failed = {name: int(np.count_nonzero(recorded & ~holds[name])) for name in HYPOTHESES}
     failed["recorded"] = int(np.count_nonzero(~recorded))
-    return Hypotheses(ok=ok, failed=failed, windows=windows_of(ok), ticks=traj.ticks)
+    return Hypotheses(ok=ok, failed=failed, windows=windows_of(ok), ticks=traj.ticks, holds=holds)
 
 
 def fed_forward(traj: Trajectory, col: int) -> np.ndarray:

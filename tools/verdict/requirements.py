@@ -37,6 +37,7 @@ from platoon.protocol.requirements import (
     MinDistanceRequirement,
     Requirement,
     StlRequirement,
+    import_rtamt,
     requirement_name,
 )
 from platoon.protocol.scenario import Scenario
@@ -86,8 +87,14 @@ class RequirementResult:
     def check(self) -> Check:
         """The result as a check (``requirement:<name>``) for the verdict."""
         return Check(
-            "requirement", self.name, self.status, self.robustness, None, self.coverage,
-            self.note, self.at,
+            "requirement",
+            self.name,
+            self.status,
+            self.robustness,
+            None,
+            self.coverage,
+            self.note,
+            self.at,
         )
 
 
@@ -118,8 +125,7 @@ def _distances(traj: Trajectory, robots: tuple[str, ...], n: int) -> tuple[np.nd
 
 def _evaluate(formula: str, signals: dict[str, np.ndarray], dt: float) -> float:
     """rtamt's discrete-time robustness of ``formula`` at ``t = 0``."""
-    import rtamt  # imported by the monitor: ~0.06 s, only for scenarios with requirements
-
+    rtamt = import_rtamt()
     spec = rtamt.StlDiscreteTimeSpecification()
     for name in signals:
         spec.declare_var(name, "float")
@@ -131,7 +137,9 @@ def _evaluate(formula: str, signals: dict[str, np.ndarray], dt: float) -> float:
     return float(spec.evaluate(data)[0][1])
 
 
-def _one(scenario: Scenario, traj: Trajectory, q: Requirement, name: str, n: int) -> RequirementResult:
+def _one(
+    scenario: Scenario, traj: Trajectory, q: Requirement, name: str, n: int
+) -> RequirementResult:
     dt = scenario.sim.dt
     duration = scenario.sim.duration
     formula = q.formula(duration)
@@ -167,24 +175,47 @@ def _one(scenario: Scenario, traj: Trajectory, q: Requirement, name: str, n: int
             pick = lambda k: robots[int(np.argmax(per[k]))]  # noqa: E731
             signal_name = kind
         if hi < lo:
+            where = "after the run's end" if q.after >= duration else "after the ticks recorded"
             return RequirementResult(
-                name, q.kind, formula, robots, None, NOT_EVALUATED, None, None, 0.0,
-                f"its window from {q.after:g} s is not reached yet ({formula})",
+                name,
+                q.kind,
+                formula,
+                robots,
+                None,
+                NOT_EVALUATED,
+                None,
+                None,
+                0.0,
+                f"its window begins at {q.after:g} s, {where} ({formula})",
             )
         window = np.arange(lo, hi + 1)
-        worst_k = int(window[np.argmin(signal[window])] if signal_name == "min_distance"
-                      else window[np.argmax(signal[window])])
+        worst_k = int(
+            window[np.argmin(signal[window])]
+            if signal_name == "min_distance"
+            else window[np.argmax(signal[window])]
+        )
         worst = pick(worst_k)
         first = window[bad[window]]
         at = float(first[0] * dt) if first.size else None
         series = {signal_name: signal}
     if n < 2:
-        return RequirementResult(name, q.kind, formula, robots, None, NOT_EVALUATED, None, None,
-                                 0.0, "no tick recorded")
+        return RequirementResult(
+            name, q.kind, formula, robots, None, NOT_EVALUATED, None, None, 0.0, "no tick recorded"
+        )
     rob = _evaluate(formula, series, dt)
     if not math.isfinite(rob):
-        return RequirementResult(name, q.kind, formula, robots, None, NOT_EVALUATED, None, worst,
-                                 cover, f"not evaluated on the ticks recorded ({formula})")
+        return RequirementResult(
+            name,
+            q.kind,
+            formula,
+            robots,
+            None,
+            NOT_EVALUATED,
+            None,
+            worst,
+            cover,
+            f"not evaluated on the ticks recorded ({formula})",
+        )
     status = PASSED if rob >= 0.0 else FAILED
     where = "" if worst is None else f"; worst: {worst}"
     when = "" if at is None else f"; first broken at t = {at:.2f} s"
@@ -196,6 +227,4 @@ def monitor(scenario: Scenario, traj: Trajectory) -> list[RequirementResult]:
     """Every requirement of ``scenario`` evaluated on ``traj`` (true errors filled in)."""
     n = _recorded(traj)
     reqs = scenario.requirements
-    return [
-        _one(scenario, traj, q, requirement_name(q, i, reqs), n) for i, q in enumerate(reqs)
-    ]
+    return [_one(scenario, traj, q, requirement_name(q, i, reqs), n) for i, q in enumerate(reqs)]

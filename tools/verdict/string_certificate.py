@@ -123,7 +123,9 @@ def _axes(gain: np.ndarray) -> list[tuple[float, float]]:
     return [(float(gain[a, a]), float(gain[a, a + 2])) for a in (0, 1)]
 
 
-def _peak(kp_j: float, kv_j: float, kp_i: float, kv_i: float, d_i: int, d_j: int, dt: float) -> tuple[float, float]:
+def _peak(
+    kp_j: float, kv_j: float, kp_i: float, kv_i: float, d_i: int, d_j: int, dt: float
+) -> tuple[float, float]:
     """``‖H‖_∞`` and its frequency for the paper's law on one axis (python-control)."""
     import control  # ~1 s to import: only a run with followers pays for it, once
 
@@ -253,11 +255,25 @@ def string_checks(links: list[LinkGain], dt: float) -> list[Check]:
         if g.law != LAW_STRING_STABLE:
             continue
         if g.peak is None:
-            checks.append(Check("string_certificate", g.robot, NOT_EVALUATED, None, 1.0, 0.0, g.note))
+            checks.append(
+                Check("string_certificate", g.robot, NOT_EVALUATED, None, 1.0, 0.0, g.note)
+            )
             continue
         status = PASSED if g.peak <= 1.0 else FAILED
         measured = "none coherent" if g.measured is None else f"{g.measured:.3g}"
-        note = f"peak |H| from {g.follows}'s error to {g.robot}'s: {g.note}; from the run: {measured}"
-        checks.append(Check("string_certificate", g.robot, status, g.peak, 1.0, 1.0, note,
-                            None if status == PASSED else 0.0))
+        note = (
+            f"peak |H| from {g.follows}'s error to {g.robot}'s: {g.note}; from the run: {measured}"
+        )
+        checks.append(
+            Check(
+                "string_certificate",
+                g.robot,
+                status,
+                g.peak,
+                1.0,
+                1.0,
+                note,
+                None if status == PASSED else 0.0,
+            )
+        )
     return checks

@@ -164,7 +164,8 @@ def plant_check(scenario: Scenario, traj: Trajectory, robot_id: str) -> Check:
         ],
         1,
     )
-    ratio = np.hstack([diff / tol, np.where(sat_err > 0, np.inf, 0.0)])
+    within = np.divide(diff, tol, out=np.where(diff > 0, np.inf, 0.0), where=tol > 0)
+    ratio = np.hstack([within, np.where(sat_err > 0, np.inf, 0.0)])
     value = float(np.max(ratio))
     bad = np.flatnonzero((ratio > 1.0).any(axis=1))
     names = ("x", "y", "theta", "v", "applied a", "applied omega")
@@ -178,7 +179,10 @@ def plant_check(scenario: Scenario, traj: Trajectory, robot_id: str) -> Check:
             else f"the {names[c]} {cmd[k[n], c - 4]:.9g} is not the request "
             f"{req[k[n], c - 4]:.9g} clipped to the limits"
         )
-        note = f"first violated at t = {at:.2f} s (step {int(k[n])}): {what}; {bad.size} of {k.size} steps"
+        note = (
+            f"first violated at t = {at:.2f} s (step {int(k[n])}): {what}; "
+            f"{bad.size} of {k.size} steps"
+        )
         return Check("plant", robot_id, FAILED, value, 1.0, k.size / traj.ticks, note, at)
     note = (
         f"each of {k.size} steps is the RK4 step of eq. (3) under the applied input, which is "
