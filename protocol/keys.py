@@ -96,6 +96,11 @@ class RunKeys:
         """Every robot's command key."""
         return f"{self.root}/cmd/*"
 
+    @property
+    def meas_all(self) -> str:
+        """Every robot's measurement key."""
+        return f"{self.root}/meas/*"
+
     def state(self, robot: str) -> str:
         """Ground truth of ``robot``."""
         return f"{self.root}/state/{robot}"

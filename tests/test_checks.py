@@ -89,7 +89,8 @@ def test_frozen_error_is_caught_within_seconds_not_minutes(case41: RunResult) ->
 
     got = _checks(case41, "leader", _tampered(case41, "leader", freeze))
     assert got["lyapunov"].status == FAILED and got["lyapunov"].at < 25.0
-    assert got["decay"].status == FAILED  # the looser sqrt(kappa) envelope catches it later
+    # The looser sqrt(kappa) envelope, reported in the same check, is exceeded later.
+    assert got["lyapunov"].extra["envelope_ratio"] > 1.0
 
 
 @pytest.mark.parametrize("robot", ["leader", "f2"])
@@ -136,18 +137,37 @@ def test_follower_checks_cover_the_formation_change(case2_noise_free: RunResult)
     assert bad.status == FAILED and bad.at < 20.0, bad
 
 
-def test_one_saturated_tick_near_the_end_splits_a_window_not_the_verdict(case41: RunResult) -> None:
-    traj = Trajectory(
-        **{f: getattr(case41.trajectory, f) for f in case41.trajectory.__dataclass_fields__}
-    )
+def _saturated(run: RunResult, robot: str, k: int) -> Trajectory:
+    """The run's trajectory with the request of step ``k`` raised by 1 rad/s (clipped)."""
+    traj = Trajectory(**{f: getattr(run.trajectory, f) for f in run.trajectory.__dataclass_fields__})
     traj.requested = traj.requested.copy()
-    k = traj.ticks - 10
-    traj.requested[k, 0, 1] = traj.cmd[k, 0, 1] + 1.0  # the world clipped this tick's omega
-    before = hypotheses.evaluate(case41.scenario, case41.trajectory, "leader")
-    after = hypotheses.evaluate(case41.scenario, traj, "leader")
+    traj.requested[k, traj.column(robot), 1] = traj.cmd[k, traj.column(robot), 1] + 1.0
+    return traj
+
+
+def test_one_saturated_tick_near_the_end_splits_a_window_not_the_verdict(case2: RunResult) -> None:
+    # A design without eta promises no input bound: a saturated tick is a gap, not a failure.
+    k = case2.trajectory.ticks - 10
+    traj = _saturated(case2, "f1", k)
+    before = hypotheses.evaluate(case2.scenario, case2.trajectory, "f1")
+    after = hypotheses.evaluate(case2.scenario, traj, "f1")
     assert len(after.windows) == len(before.windows) + 1
     assert after.failed["no_saturation"] == before.failed["no_saturation"] + 1
-    assert all(c.status == PASSED for c in _checks(case41, "leader", traj).values())
+    got = _checks(case2, "f1", traj)
+    # The tampered request is not what the world applied: the plant check sees it.
+    assert got["plant"].status == FAILED and math.isclose(got["plant"].at, k * 0.01)
+    assert all(c.status == PASSED for name, c in got.items() if name != "plant"), got
+
+
+def test_a_saturation_inside_the_invariant_ellipsoid_fails_the_input_bound(
+    case41: RunResult,
+) -> None:
+    # Inside E, Theorem 2 bounds the law's request: one above it is the theorem failing.
+    k = case41.trajectory.ticks - 10
+    got = _checks(case41, "leader", _saturated(case41, "leader", k))
+    assert got["input_bound"].status == FAILED, got["input_bound"]
+    assert math.isclose(got["input_bound"].at, k * 0.01)
+    assert got["lyapunov"].status == PASSED
 
 
 def test_input_bound_catches_an_input_above_eta_plus_sigma() -> None:
@@ -214,8 +234,9 @@ def test_odometry_noise_voids_every_window(case2: RunResult) -> None:
     designs = {r.id: _info(case2, r.id) for r in scn.robots}
     checks, verdict, evals, _ = evaluate_run(noisy, case2.trajectory, designs)
     assert verdict["verdict"] == "NOT VERIFIED"
-    theorem = [c for c in checks if c.name not in ("certificate", "conformance")]
+    theorem = [c for c in checks if c.name in ("lyapunov", "noise_bound")]
     assert theorem and all(c.status == NOT_EVALUATED for c in theorem)
+    assert all(c.status == "not applicable" for c in checks if c.name == "sensors")
     assert all(e.hypotheses.coverage == 0.0 for e in evals.values())
     assert any("odometry failed on 100.0% of the run" in why for why in verdict["not_verified"])
 

@@ -31,7 +31,7 @@ def test_run_in_process_writes_summary_trajectory_and_plots(tmp_path: Path) -> N
     out = tmp_path / "out"
     res = run_cli("run", str(CASE2), "--in-process", "--out", str(out))
     assert res.returncode == 0, res.stderr
-    assert "\nPASSED: 12 of 12 guarantee checks evaluated, 12 held;" in res.stdout
+    assert "\nPASSED: 20 of 20 checks evaluated, 20 held;" in res.stdout
     summary = json.loads((out / "summary.json").read_text())
     assert summary["mode"] == "in-process" and summary["passed"] is True
     with np.load(out / "trajectory.npz") as z:
@@ -117,7 +117,7 @@ def test_failed_check_sets_exit_status_unless_allowed(tmp_path: Path) -> None:
     )
     assert res.returncode == 1  # --allow-not-verified never lets FAILED through
     assert res.stdout.startswith("FAILED: ")
-    assert "  failed: gain_certified:leader" in res.stdout
+    assert "  failed: certificate:leader: K does not certify" in res.stdout
     res = run_cli(
         "run",
         "--allow-not-verified",

@@ -93,7 +93,7 @@ def test_malformed_messages_on_the_worlds_keys_are_counted_and_change_nothing(
     run = Child(
         platoon_argv(
             "run",
-            "--allow-not-verified",
+            "--allow-failed-checks",
             str(path),
             "--out",
             str(out),
@@ -160,8 +160,13 @@ def test_malformed_messages_on_the_worlds_keys_are_counted_and_change_nothing(
     # (This is also the suite's full-length check that the README's main job, recorded,
     # is bit-identical to the in-process reference.)
     got = Trajectory.load(out / "trajectory.npz")
-    assert got.equal(run_in_process(load_scenario(path)).trajectory)
+    assert got.equal(run_in_process(load_scenario(path)).trajectory, records=False)
     summary = json.loads((out / "summary.json").read_text())
+    # The forged replies to tick 0 are replies on f2's key: on an open bus the verdict
+    # cannot tell them from f2's agent answering again, and says so (docs/verdicts.md).
+    assert summary["failed_checks"] == ["conformance:f2"], summary["failed_checks"]
+    (conf,) = [c for c in summary["checks"] if c["name"] == "conformance" and c["robot"] == "f2"]
+    assert "the measurement of tick 0 was answered 101 times" in conf["note"]
     assert set(summary["exit_codes"].values()) == {0}
     assert summary["bus"]["recorded"]["messages"] >= sent
     # Each agent rejected what was sent on its keys, and published one event for each,

@@ -45,7 +45,12 @@ def row(m: Mutant, got: dict[str, object]) -> str:
         t = float(first["at"])  # type: ignore[index]
         at = f"{t:.2f} s (tick {round(t / float(got['dt']))})"  # type: ignore[arg-type]
     where = m.scenario + (f", {m.agent}'s agent process" if m.agent else "")
-    return f"| `{m.name}` | {m.kind} | {m.bug} | `{where}` | {got['verdict']} | {caught} | {at} |"
+    also = [c for c in got["failed"] if first is None or c != first["check"]]  # type: ignore[union-attr,index]
+    others = ", ".join(f"`{c}`" for c in also) or "—"
+    return (
+        f"| `{m.name}` | {m.kind} | {m.bug} | `{where}` | {got['verdict']} | {caught} | {at} "
+        f"| {others} |"
+    )
 
 
 def test_the_table_has_the_bugs_the_issue_asks_for() -> None:

@@ -81,7 +81,7 @@ def _record(run_dir: Path, summary: dict[str, Any] | None = None) -> RunRecord:
 def _failed(summary: dict[str, Any]) -> tuple[dict[str, Any], str]:
     """``summary`` with one evaluated check turned into a failure, as ``decide`` marks one."""
     s = copy.deepcopy(summary)
-    check = next(c for c in s["checks"] if c["status"] == "passed" and c["value"] is not None)
+    check = next(c for c in s["checks"] if c["status"] == "passed" and c["name"] == "lyapunov")
     check.update(status="failed", passed=False, value=2.5 * check["limit"], at=1.23)
     name = f"{check['name']}:{check['robot']}"
     s.update(verdict="FAILED", passed=False, failed_checks=[name])

@@ -107,6 +107,13 @@ def _versions() -> dict[str, str]:
     return out
 
 
+#: A chunk is finished once it holds this many bytes, or after FLUSH_INTERVAL_S, whichever
+#: comes first. 128 KiB: a salvaged or damaged file loses at most that much beyond the
+#: flush interval, whatever the run's pace (a 5 s run of case 2, about 0.9 MB, is seven
+#: chunks however fast it ran), at the cost of an index entry per chunk.
+CHUNK_BYTES = 1 << 17
+
+
 class _Recorder:
     def __init__(self, stream: IO[bytes], run: str, scenario: Scenario, inbox: Inbox) -> None:
         self.run = run
@@ -114,7 +121,7 @@ class _Recorder:
 
         self.keys = RunKeys(run)
         self.dt_ns = dt_ns(scenario.sim.dt)
-        self.writer = Writer(stream, chunk_size=1 << 20, compression=CompressionType.ZSTD)
+        self.writer = Writer(stream, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD)
         self.writer.start(profile=PROFILE, library=f"platoon {_versions()[DISTRIBUTION]}")
         self.channels: dict[str, int] = {}
         self.stats = RecorderStats()

@@ -32,14 +32,17 @@ from platoon.protocol.faults import WHERE_AND_WHEN
 from platoon.protocol.trajectory import FALLBACK_BRAKE, FALLBACK_HOLD, Trajectory
 from platoon.tools.console import fmt_value
 from platoon.tools.exits import verdict_exit
+from platoon.tools.verdict.record import CHECK_UNITS
 from platoon.tools.verdict.status import (
     FAILED,
+    NOT_APPLICABLE,
     NOT_EVALUATED,
     NOT_VERIFIED,
     PASSED,
     VERDICT_FAILED,
     VERDICT_PASSED,
 )
+from platoon.tools.verdict.verdict import MIN_COVERAGE
 
 __all__ = [
     "REPORT_NAME",
@@ -218,6 +221,7 @@ def render(record: RunRecord, verdict_lines: Sequence[str], *, figures: bool = T
     parts = [
         _verdict_section(s, verdict_lines),
         _checks_section(s),
+        _string_section(s),
         _robots_section(record, figures),
         _timeline_section(record),
         _bus_section(record),
@@ -292,13 +296,31 @@ def _verdict_section(s: dict[str, Any], lines: Sequence[str]) -> str:
     )
 
 
-_STATUS = {PASSED: "pass", FAILED: "FAIL", NOT_EVALUATED: "not evaluated"}
+#: A check that held on less than MIN_COVERAGE of the run, as the page shows it.
+_TOO_LITTLE = "held on too little"
+_STATUS = {
+    PASSED: "pass",
+    FAILED: "FAIL",
+    NOT_EVALUATED: "not evaluated",
+    NOT_APPLICABLE: "not applicable",
+    _TOO_LITTLE: "held, too little of the run",
+}
+
+
+def _shown_status(c: dict[str, Any]) -> str:
+    """A check's status as the page shows it: one that held on too little of the run to
+    count (coverage below MIN_COVERAGE) is not shown as a pass."""
+    status = str(c.get("status", ""))
+    cov = c.get("coverage")
+    if status == PASSED and isinstance(cov, int | float) and cov < MIN_COVERAGE:
+        return _TOO_LITTLE
+    return status
 
 
 def _checks_section(s: dict[str, Any]) -> str:
     rows = []
     for c in s.get("checks", []):
-        status = str(c.get("status", ""))
+        status = _shown_status(c)
         at = c.get("at")
         cov = c.get("coverage")
         rows.append(
@@ -308,21 +330,79 @@ def _checks_section(s: dict[str, Any]) -> str:
                 _e(c.get("robot", "")),
                 _num(c.get("value")),
                 _num(c.get("limit")),
+                _e(CHECK_UNITS.get(str(c.get("name")), "")),
                 "—" if cov is None else _e(f"{cov:.0%}"),
                 "—" if at is None or status != FAILED else _e(f"{at:.2f} s"),
                 f'<span class="note">{_e(c.get("note", ""))}</span>',
             )
         )
     table = _table(
-        ("status", "check", "robot", "value", "limit", "coverage", "first failed", "note"),
+        (
+            "status",
+            "check",
+            "robot",
+            "value",
+            "limit",
+            "unit",
+            "coverage (of the run)",
+            "first failed",
+            "note",
+        ),
         rows,
         "checks",
     )
     return (
         '<section id="checks"><h2>Checks</h2>'
-        "<p>Each check enforces <i>value ≤ limit</i> on the steps where its hypotheses "
-        "held (<i>coverage</i>, the fraction of the run); a check with no such step is "
-        "not evaluated and never counts as a pass (docs/verdicts.md).</p>"
+        "<p>Each check enforces <i>value ≤ limit</i> (a requirement: its robustness ≥ 0) on "
+        "the steps where its hypotheses held (<i>coverage</i>, the fraction of the run); a "
+        "check with no such step is not evaluated, and one that held on less than half the "
+        "run does not count: neither is a pass (docs/verdicts.md).</p>"
+        f"{table}</section>"
+    )
+
+
+def _string_section(s: dict[str, Any]) -> str:
+    string = s.get("string")
+    if not isinstance(string, dict) or not string.get("links"):
+        return ""
+    rows = [
+        (
+            _e(ln.get("robot", "")),
+            _e(ln.get("follows", "")),
+            _num(ln.get("peak_error")),
+            _num(ln.get("peak_ratio")),
+            _num(ln.get("steady_error")),
+            _num(ln.get("steady_ratio")),
+            _num(string.get("slot_distance", {}).get(ln.get("robot"), {}).get("steady")),
+            _num(ln.get("certified_gain")),
+            _num(ln.get("measured_gain")),
+        )
+        for ln in string["links"]
+    ]
+    table = _table(
+        (
+            "robot",
+            "follows",
+            "peak ‖e_p‖ [m]",
+            "peak ratio",
+            "steady ‖e_p‖ [m]",
+            "steady ratio",
+            "slot distance [m]",
+            "error gain: certified",
+            "error gain: from the run",
+        ),
+        rows,
+        "string",
+    )
+    return (
+        '<section id="string"><h2>String stability</h2>'
+        "<p>A ratio is a follower's error over its predecessor's. The first follower's is "
+        "taken against the leader's <i>tracking</i> error, another quantity than a formation "
+        "error and often near zero, so it can be large without anything growing. The error "
+        "gain is the peak over frequency of the transfer function from the predecessor's "
+        "error to the follower's: certified from the closed loop, and estimated from the "
+        f"run (docs/verdicts.md). Chain: certified {_num(string.get('chain_certified_gain'))}, "
+        f"from the run {_num(string.get('chain_measured_gain'))}.</p>"
         f"{table}</section>"
     )
 
@@ -386,18 +466,25 @@ def _robot_table(rid: str, r: dict[str, Any], checks: list[dict[str, Any]]) -> s
     sat = r.get("saturations", {}) or {}
     hyp = r.get("hypotheses", {}) or {}
     a2 = r.get("assumption2")
-    counts = {st: sum(1 for c in checks if c.get("status") == st) for st in _STATUS}
+    counts = {st: sum(1 for c in checks if _shown_status(c) == st) for st in _STATUS}
+    own = next((c for c in checks if c.get("name") == "certificate"), None)
     rows = [
         (
             "role",
             _e(r.get("role", "")) + (f", follows {_e(r['follows'])}" if r.get("follows") else ""),
         ),
-        ("design", f"{_e(design.get('method', ''))}, certified: {_num(cert.get('certified'))}"),
+        (
+            "design",
+            f"{_e(design.get('method', ''))}; certified by the verdict: "
+            + ("—" if own is None else _e(_STATUS.get(str(own.get("status")), "")))
+            + f" (its certificate says {_num(cert.get('certified'))})",
+        ),
+        ("law it is held to", _e(r.get("law") or "its own")),
         ("K (k_p, k_v)", f"{_num(K[0][0])}, {_num(K[0][2] if len(K[0]) > 2 else None)}"),
         (
             "checks",
             f"{counts[PASSED]} passed, {counts[FAILED]} failed, "
-            f"{counts[NOT_EVALUATED]} not evaluated",
+            f"{counts[NOT_EVALUATED]} not evaluated, {counts[_TOO_LITTLE]} held on too little",
         ),
         (
             "hypotheses held on",
@@ -407,8 +494,9 @@ def _robot_table(rid: str, r: dict[str, Any], checks: list[dict[str, Any]]) -> s
         ("steady-state ‖e_p‖ [m]", _num(r.get("steady_state_position_error"))),
         ("peak ‖e_p‖ [m]", _num(r.get("peak_position_error"))),
         ("max ‖K e‖ [m/s²]", _num(r.get("max_feedback_norm"))),
-        ("η [m/s²]", _num(r.get("eta"))),
-        ("noise bound", _num(r.get("noise_bound"))),
+        ("α, certified [1/s]", _num(r.get("alpha"))),
+        ("η, certified [m/s²]", _num(r.get("eta"))),
+        ("steady-state bound on ‖e‖, certified [m, m/s]", _num(r.get("noise_bound"))),
         (
             "saturated ticks (a, ω, v)",
             f"{_num(sat.get('accel'))}, {_num(sat.get('omega'))}, {_num(sat.get('speed'))}",
@@ -873,6 +961,7 @@ table.kv td:first-child{color:var(--muted);white-space:nowrap}
 .note{color:var(--muted);font-size:.82rem}
 .st{font-weight:600;white-space:nowrap}
 .st-passed{color:var(--pass)}.st-failed{color:var(--fail)}.st-not-evaluated{color:var(--nv)}
+.st-held-on-too-little{color:var(--nv)}.st-not-applicable{color:var(--muted)}
 figure{margin:.6rem 0}
 figure svg{max-width:100%;height:auto;display:block}
 figcaption{color:var(--muted);font-size:.85rem}

@@ -61,7 +61,7 @@ class Conformance:
     Attributes
     ----------
     checked : int
-        Replies compared.
+        Replies compared (those whose measurement is recorded).
     ratio : float
         The largest ``|sent − computed| / tolerance`` over them (≤ 1 conforms).
     first : int or None
@@ -238,22 +238,15 @@ def conformance(
     i = traj.column(robot_id)
     replies = traj.replies[:, i]
     answered = np.flatnonzero(replies > 0)
-    unseen = np.isnan(traj.meas[answered, i, 0])
-    ks = answered[~unseen]
+    # A reply whose measurement is not in the record (a salvaged log, a live view whose
+    # ring dropped it) cannot be computed again: it is left out, and the coverage says so.
+    ks = answered[~np.isnan(traj.meas[answered, i, 0])]
     twice = np.flatnonzero(replies > 1)
     problems = _first(
         twice,
-        twice,
+        np.arange(twice.size),
         lambda n: (
             f"the measurement of tick {int(twice[n])} was answered {int(replies[twice[n]])} times"
-        ),
-    )
-    problems += _first(
-        answered[unseen],
-        np.flatnonzero(unseen[unseen]),
-        lambda n: (
-            f"a command answers tick {int(answered[unseen][n])}, whose measurement it "
-            "was never handed"
         ),
     )
     lead_u = None
@@ -293,5 +286,5 @@ def conformance(
         ratio=float(per_tick.max()) if per_tick.size else 0.0,
         first=problems[0][0] if problems else None,
         problem=problems[0][1] if problems else "",
-        bad=int(off.size) + int(twice.size) + int(np.count_nonzero(unseen)),
+        bad=int(off.size) + int(twice.size),
     )

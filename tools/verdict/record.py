@@ -7,7 +7,21 @@ from typing import Any
 
 from platoon.tools.verdict.status import NOT_APPLICABLE, NOT_EVALUATED, PASSED
 
-__all__ = ["Check"]
+__all__ = ["CHECK_UNITS", "Check"]
+
+#: The unit of each check's ``value`` and ``limit`` (docs/verdicts.md, "The checks").
+CHECK_UNITS: dict[str, str] = {
+    "certificate": "—",
+    "conformance": "× rounding tolerance",
+    "sensors": "× half the noise range",
+    "plant": "× rounding tolerance",
+    "lyapunov": "V / bound",
+    "noise_bound": "‖e‖ (m, m/s)",
+    "feedback_bound": "m/s²",
+    "input_bound": "m/s²",
+    "string_certificate": "error gain",
+    "requirement": "robustness (the signal's unit)",
+}
 
 
 @dataclass(frozen=True)

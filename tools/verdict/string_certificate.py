@@ -19,7 +19,9 @@ of ``|H(e^{jω dt})|``, the discrete-time transfer function from ``j``'s positio
   ``(1 − z^{−d_i}G_pC_i) E_i = G_p(z^{−d_i} − z^{−d_j}) U_j``, so ``H = 0`` when the two
   delays are equal: the link is decoupled from its predecessor's error.
 
-The peak is python-control's ``norm(H, p="inf")``. The string-stable law claims a peak
+The peak is searched on a frequency grid and refined (:func:`peak_gain`); python-control's
+``norm(H, p="inf")`` agrees, but cannot take a delay's poles at ``z = 0`` without Slycot.
+The string-stable law claims a peak
 ``≤ 1`` on every link, and a link above 1 is FAILED (``string_certificate``); the paper's
 law claims nothing and is reported. The same gain is estimated from the run
 (:func:`measured_gain`): Welch's cross-spectral estimate ``P_ji/P_jj`` of the two errors,
@@ -48,13 +50,17 @@ __all__ = [
     "COHERENCE_MIN",
     "LinkGain",
     "link_gains",
+    "link_transfer",
     "measured_gain",
+    "peak_gain",
     "string_checks",
 ]
 
 #: Frequencies at which the two errors' coherence is below this are not used in the
 #: estimate from the run: there the follower's error is not driven by its predecessor's.
 COHERENCE_MIN = 0.5
+#: Frequencies of the grid the peak gain is searched on.
+_GRID = 4000
 #: The estimate is read below this many times the follower's natural frequency.
 BAND_FACTOR = 4.0
 #: Welch segment length, in ticks (at dt = 0.01 s: 20.48 s, 0.05 Hz resolution).
@@ -123,28 +129,77 @@ def _axes(gain: np.ndarray) -> list[tuple[float, float]]:
     return [(float(gain[a, a]), float(gain[a, a + 2])) for a in (0, 1)]
 
 
+def peak_gain(H: object, dt: float) -> tuple[float, float]:
+    """``max_ω |H(e^{jω dt})|`` over ``0 < ω ≤ π/dt`` and where it is, rad/s.
+
+    A log-spaced grid of :data:`_GRID` frequencies, then a bounded search on
+    ``log ω`` between the best grid point's neighbours. python-control's
+    ``norm(H, p="inf")`` gives the same number where it can compute it (it cannot, without
+    Slycot, for a delay's poles at ``z = 0``), which tests/test_string_certificate.py checks.
+    """
+    from scipy.optimize import minimize_scalar
+
+    top = math.log10(math.pi / dt)
+    w = np.logspace(top - 6.0, top, _GRID)
+    mag = np.abs(H(np.exp(1j * w * dt)))  # type: ignore[operator]
+    if not np.all(np.isfinite(mag)):
+        return math.inf, float(w[int(np.argmax(~np.isfinite(mag)))])
+    m = int(np.argmax(mag))
+    lo, hi = math.log10(w[max(m - 1, 0)]), math.log10(w[min(m + 1, w.size - 1)])
+    if hi <= lo:
+        return float(mag[m]), float(w[m])
+    res = minimize_scalar(
+        lambda x: -abs(H(np.exp(1j * (10.0**x) * dt))),  # type: ignore[operator]
+        bounds=(lo, hi),
+        method="bounded",
+        options={"xatol": 1e-10},
+    )
+    best = -float(res.fun)
+    return (best, float(10.0**res.x)) if best > mag[m] else (float(mag[m]), float(w[m]))
+
+
+def link_transfer(
+    kp_j: float, kv_j: float, kp_i: float, kv_i: float, d_i: int, d_j: int, dt: float
+) -> object:
+    """``H = −z^{−d_j}G_pC_j / (1 − z^{−d_i}G_pC_i)`` of the paper's law on one axis.
+
+    Built without cancelling poles numerically: ``G_p = n(z)/(z−1)²`` from python-control's
+    ``sample_system`` has ``n ∝ z+1``, so ``G_pC = N(z)/D(z)`` with
+    ``N = k_p n + k_v(2/dt)(z−1)n/(z+1)`` exact and ``D = (z−1)²``, and
+    ``H = −z^{d_i−d_j}N_j / (z^{d_i}D − N_i)``. (``minreal`` on the product form leaves
+    pole pairs just outside the unit circle for the paper's tiny §4.1 gains.)
+    """
+    import control  # ~1 s to import: only a run with followers pays for it, once
+
+    Gp = control.sample_system(control.tf([1.0], [1.0, 0.0, 0.0]), dt, method="zoh")
+    n = np.asarray(Gp.num[0][0], dtype=np.float64)
+    D = np.asarray(Gp.den[0][0], dtype=np.float64)
+    q, r = np.polydiv(n, [1.0, 1.0])  # n = q·(z + 1) for the ZOH double integrator
+    if np.max(np.abs(r)) > 1e-9 * np.max(np.abs(n)):
+        raise ValueError("the sampled double integrator's numerator is not a multiple of z+1")
+
+    def N(kp: float, kv: float) -> np.ndarray:
+        return np.polyadd(kp * n, kv * (2.0 / dt) * np.polymul(q, [1.0, -1.0]))
+
+    char = np.polysub(np.polymul(D, [1.0] + [0.0] * d_i), N(kp_i, kv_i))
+    num = -np.asarray(N(kp_j, kv_j))
+    if d_i >= d_j:
+        num = np.polymul(num, [1.0] + [0.0] * (d_i - d_j))
+    else:
+        char = np.polymul(char, [1.0] + [0.0] * (d_j - d_i))
+    return control.tf(num, char, dt)
+
+
 def _peak(
     kp_j: float, kv_j: float, kp_i: float, kv_i: float, d_i: int, d_j: int, dt: float
 ) -> tuple[float, float]:
-    """``‖H‖_∞`` and its frequency for the paper's law on one axis (python-control)."""
-    import control  # ~1 s to import: only a run with followers pays for it, once
+    """The link's peak gain on one axis (``inf`` if its closed loop is unstable)."""
+    import control
 
-    z = control.tf([1.0, 0.0], [1.0], dt)
-    Gp = control.sample_system(control.tf([1.0], [1.0, 0.0, 0.0]), dt, method="zoh")
-    deriv = 2.0 * (z - 1) / (dt * (z + 1))
-
-    def delay(n: int) -> control.TransferFunction:
-        return control.tf([1.0], [1.0] + [0.0] * n, dt) if n else control.tf([1.0], [1.0], dt)
-
-    L_i = delay(d_i) * Gp * (kp_i + kv_i * deriv)
-    L_j = delay(d_j) * Gp * (kp_j + kv_j * deriv)
-    H = control.minreal(-L_j / (1 - L_i), verbose=False)
+    H = link_transfer(kp_j, kv_j, kp_i, kv_i, d_i, d_j, dt)
     if np.any(np.abs(control.poles(H)) >= 1.0):
         return math.inf, 0.0
-    peak = float(control.norm(H, p="inf"))
-    w = np.logspace(-4, math.log10(math.pi / dt), 4000)
-    mag = np.abs(H(np.exp(1j * w * dt)))
-    return peak, float(w[int(np.argmax(mag))])
+    return peak_gain(H, dt)
 
 
 def _band(K: np.ndarray) -> float:

@@ -38,6 +38,7 @@ from platoon.protocol.wire import (
     EventMsg,
     FaultMsg,
     GainsMsg,
+    MeasMsg,
     ProtocolError,
     StateMsg,
     decode,
@@ -282,6 +283,7 @@ def serve_view(
 _TYPES: dict[str, type] = {
     "state": StateMsg,
     "cmd": CmdMsg,
+    "meas": MeasMsg,
     "event": EventMsg,
     "fault": FaultMsg,
     "gains": GainsMsg,
@@ -313,6 +315,7 @@ class _View:
         self.next_checks = 0.0
         self.scene_k = -1
         self.cmd_sub: Any = None
+        self.meas_sub: Any = None
         self.state_sub: Any = None
         # Per-robot series carry every stride-th tick (1 below 2·SERIES_HZ ticks/s).
         self.stride = 1
@@ -357,17 +360,19 @@ class _View:
 
     def watch(self, buf: _Rings) -> None:
         """Subscribe to the states once a client subscribes to any channel, and to the
-        commands once one watches the checks.
+        commands and measurements once one watches the checks.
 
         Unwatched, the view takes no per-tick traffic at all: the world routes nothing to
-        it. The checks need each command's feedback part (u_fb); commands are the express
-        control traffic the world routes on its critical path, so the view asks for them
-        only then (docs/view.md, "Cost").
+        it. The checks compute every command again from the measurement it answers (law
+        conformance) and compare each measurement with the truth (the sensors); commands
+        and measurements are the express control traffic the world routes on its
+        critical path, so the view asks for them only then (docs/view.md, "Cost").
         """
         if self.state_sub is None and self.ch.watched():
             self.state_sub = buf.add(f"{self.keys.root}/state/*", "state")
         if self.cmd_sub is None and self.ch.checks.has_sinks():
             self.cmd_sub = buf.add(self.keys.cmd_all, "cmd")
+            self.meas_sub = buf.add(self.keys.meas_all, "meas")
 
     def pace(self, now: float) -> None:
         """Update the tick rate seen, and the stride of the per-robot series from it."""
