@@ -564,7 +564,7 @@ def _in_process(m: Mutant | None, scn_name: str) -> dict[str, object]:
 
     # Import everything the run uses first, so that the rebinding reaches every importer.
     import platoon.agents.build
-    import platoon.tools.report.summary
+    import platoon.tools.verdict.summary
     import platoon.world.world  # noqa: F401
 
     if m is not None:

@@ -16,44 +16,44 @@ from helpers import scenario
 
 from platoon.protocol.scenario import Scenario
 from platoon.protocol.trajectory import Trajectory
-from platoon.tools.inprocess import RunResult, run_in_process
-from platoon.tools.report.summary import DesignInfo, evaluate_run
+from platoon.tools.inprocess import InProcessRun, run_in_process
 from platoon.tools.runner import summarise_in_process
 from platoon.tools.verdict import hypotheses
 from platoon.tools.verdict.checks import FAILED, NOT_EVALUATED, PASSED, Check, evaluate_robot
+from platoon.tools.verdict.summary import DesignInfo, evaluate_run
 from platoon.tools.verdict.verdict import MIN_COVERAGE, decide
 
 
 @pytest.fixture(scope="module")
-def case2() -> RunResult:
+def case2() -> InProcessRun:
     return run_in_process(scenario("paper-5.2-formation-case2-printed"))
 
 
 @pytest.fixture(scope="module")
-def case2_noise_free() -> RunResult:
+def case2_noise_free() -> InProcessRun:
     return run_in_process(
         scenario("paper-5.2-formation-case2-printed").with_overrides(noise_free=True)
     )
 
 
 @pytest.fixture(scope="module")
-def case41() -> RunResult:
+def case41() -> InProcessRun:
     return run_in_process(scenario("paper-4.1-single-printed").with_overrides(noise_free=True))
 
 
-def _info(run: RunResult, robot: str) -> DesignInfo:
+def _info(run: InProcessRun, robot: str) -> DesignInfo:
     c = run.controllers[robot]
     d = c.design
     return DesignInfo(d.method, d.K, d.P, d.certificate.to_dict(), c.law.declared_law)
 
 
-def _checks(run: RunResult, robot: str, traj: Trajectory | None = None) -> dict[str, Check]:
+def _checks(run: InProcessRun, robot: str, traj: Trajectory | None = None) -> dict[str, Check]:
     traj = traj or run.trajectory
     found = evaluate_robot(run.scenario, traj, robot, _info(run, robot)).checks
     return {c.name: c for c in found}
 
 
-def _tampered(run: RunResult, robot: str, change: Any) -> Trajectory:
+def _tampered(run: InProcessRun, robot: str, change: Any) -> Trajectory:
     """A copy of the run's trajectory with ``change(error_of_robot, t)`` applied in place."""
     traj = Trajectory(
         **{f: getattr(run.trajectory, f) for f in run.trajectory.__dataclass_fields__}
@@ -64,14 +64,14 @@ def _tampered(run: RunResult, robot: str, change: Any) -> Trajectory:
 
 
 @pytest.mark.parametrize("robot", ["leader", "f1", "f2"])
-def test_untampered_checks_pass_with_their_limits(case2: RunResult, robot: str) -> None:
+def test_untampered_checks_pass_with_their_limits(case2: InProcessRun, robot: str) -> None:
     for c in _checks(case2, robot).values():
         assert c.status == PASSED, c
         if c.value is not None and c.limit is not None:
             assert c.value <= c.limit
 
 
-def test_lyapunov_catches_a_slow_one_percent_per_second_growth(case41: RunResult) -> None:
+def test_lyapunov_catches_a_slow_one_percent_per_second_growth(case41: InProcessRun) -> None:
     # Far subtler than a jump: from t = 100 s the error grows by 1 %/s instead of decaying.
     def grow(e: np.ndarray, t: np.ndarray) -> None:
         k = int(np.searchsorted(t, 100.0))
@@ -82,7 +82,7 @@ def test_lyapunov_catches_a_slow_one_percent_per_second_growth(case41: RunResult
     assert 100.0 < got["lyapunov"].at < 110.0  # caught within 10 s, not at the end
 
 
-def test_frozen_error_is_caught_within_seconds_not_minutes(case41: RunResult) -> None:
+def test_frozen_error_is_caught_within_seconds_not_minutes(case41: InProcessRun) -> None:
     def freeze(e: np.ndarray, t: np.ndarray) -> None:
         k = int(np.searchsorted(t, 20.0))
         e[k:] = e[k]
@@ -90,11 +90,11 @@ def test_frozen_error_is_caught_within_seconds_not_minutes(case41: RunResult) ->
     got = _checks(case41, "leader", _tampered(case41, "leader", freeze))
     assert got["lyapunov"].status == FAILED and got["lyapunov"].at < 25.0
     # The looser sqrt(kappa) envelope, reported in the same check, is exceeded later.
-    assert got["lyapunov"].extra["envelope_ratio"] > 1.0
+    assert got["lyapunov"].envelope_ratio > 1.0
 
 
 @pytest.mark.parametrize("robot", ["leader", "f2"])
-def test_noise_bound_enforces_the_limit_it_reports(case2: RunResult, robot: str) -> None:
+def test_noise_bound_enforces_the_limit_it_reports(case2: InProcessRun, robot: str) -> None:
     ok = _checks(case2, robot)["noise_bound"]
     assert ok.status == PASSED and ok.value <= ok.limit
 
@@ -109,7 +109,7 @@ def test_noise_bound_enforces_the_limit_it_reports(case2: RunResult, robot: str)
     assert cert <= bad.limit <= 1.1 * cert
 
 
-def test_error_times_300_over_the_last_30_percent_fails(case2: RunResult) -> None:
+def test_error_times_300_over_the_last_30_percent_fails(case2: InProcessRun) -> None:
     # Once passed (the noise bound was not enforced while "unsettled").
     def scale(e: np.ndarray, t: np.ndarray) -> None:
         e[int(0.7 * e.shape[0]) :] *= 300.0
@@ -120,7 +120,7 @@ def test_error_times_300_over_the_last_30_percent_fails(case2: RunResult) -> Non
         assert got["noise_bound"].at == pytest.approx(0.7 * case2.scenario.sim.duration, abs=0.02)
 
 
-def test_follower_checks_cover_the_formation_change(case2_noise_free: RunResult) -> None:
+def test_follower_checks_cover_the_formation_change(case2_noise_free: InProcessRun) -> None:
     # The offsets move until ~20 s; the checks start within the first seconds.
     hyp = hypotheses.evaluate(case2_noise_free.scenario, case2_noise_free.trajectory, "f1")
     assert hyp.windows[0].start * case2_noise_free.scenario.sim.dt < 5.0
@@ -137,15 +137,19 @@ def test_follower_checks_cover_the_formation_change(case2_noise_free: RunResult)
     assert bad.status == FAILED and bad.at < 20.0, bad
 
 
-def _saturated(run: RunResult, robot: str, k: int) -> Trajectory:
+def _saturated(run: InProcessRun, robot: str, k: int) -> Trajectory:
     """The run's trajectory with the request of step ``k`` raised by 1 rad/s (clipped)."""
-    traj = Trajectory(**{f: getattr(run.trajectory, f) for f in run.trajectory.__dataclass_fields__})
+    traj = Trajectory(
+        **{f: getattr(run.trajectory, f) for f in run.trajectory.__dataclass_fields__}
+    )
     traj.requested = traj.requested.copy()
     traj.requested[k, traj.column(robot), 1] = traj.cmd[k, traj.column(robot), 1] + 1.0
     return traj
 
 
-def test_one_saturated_tick_near_the_end_splits_a_window_not_the_verdict(case2: RunResult) -> None:
+def test_one_saturated_tick_near_the_end_splits_a_window_not_the_verdict(
+    case2: InProcessRun,
+) -> None:
     # A design without eta promises no input bound: a saturated tick is a gap, not a failure.
     k = case2.trajectory.ticks - 10
     traj = _saturated(case2, "f1", k)
@@ -160,7 +164,7 @@ def test_one_saturated_tick_near_the_end_splits_a_window_not_the_verdict(case2: 
 
 
 def test_a_saturation_inside_the_invariant_ellipsoid_fails_the_input_bound(
-    case41: RunResult,
+    case41: InProcessRun,
 ) -> None:
     # Inside E, Theorem 2 bounds the law's request: one above it is the theorem failing.
     k = case41.trajectory.ticks - 10
@@ -218,7 +222,7 @@ def test_uncertified_gain_fails_the_run() -> None:
     assert "certificate:leader" in summary["failed_checks"]
 
 
-def test_odometry_noise_voids_every_window(case2: RunResult) -> None:
+def test_odometry_noise_voids_every_window(case2: InProcessRun) -> None:
     scn: Scenario = case2.scenario
     noisy = scn.model_copy(
         update={
@@ -280,7 +284,7 @@ def test_windows_are_the_maximal_runs_of_true(seed: int) -> None:
     assert np.array_equal(rebuilt, ok)
 
 
-def test_a_follower_whose_published_p_does_not_certify_fails(case2: RunResult) -> None:
+def test_a_follower_whose_published_p_does_not_certify_fails(case2: InProcessRun) -> None:
     # Law (22) uses P in its robust term: the follower's published P must certify.
     good = _info(case2, "f1")
     for P, why in (
@@ -295,7 +299,7 @@ def test_a_follower_whose_published_p_does_not_certify_fails(case2: RunResult) -
         assert not any(c.name == "lyapunov" for c in got)  # nothing is derived from it
 
 
-def test_a_leaders_bad_p_is_replaced_by_the_verdicts_own(case41: RunResult) -> None:
+def test_a_leaders_bad_p_is_replaced_by_the_verdicts_own(case41: InProcessRun) -> None:
     # Law (9) does not use P: any P that certifies the claim will do, and the verdict finds one.
     good = _info(case41, "leader")
     bad = DesignInfo(good.method, good.K, np.eye(4), good.certificate, good.law)

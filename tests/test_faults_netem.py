@@ -34,7 +34,7 @@ from netns import TwoHosts, make_two_hosts, unavailable_reason
 
 from platoon.protocol.scenario import load_scenario
 from platoon.protocol.trajectory import Trajectory
-from platoon.tools.inprocess import fill_true_errors
+from platoon.tools.verdict.truth import fill_true_errors
 
 _REASON = unavailable_reason()
 pytestmark = pytest.mark.skipif(

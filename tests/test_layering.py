@@ -154,3 +154,29 @@ def test_no_import_cycle() -> None:
         if v not in index:
             visit(v)
     assert not cycles, cycles
+
+
+def test_the_verdict_layer_builds_the_summary_and_nothing_below_imports_upward() -> None:
+    # The summary and the true errors belong to the verdict (docs/verdicts.md): the log
+    # tools and the launcher take them from there, not from the runner or the report.
+    upward = (
+        "platoon.tools.inprocess",
+        "platoon.tools.runner",
+        "platoon.tools.report",
+        "platoon.tools.api",
+    )
+    below = ("platoon.tools.log.", "platoon.tools.launch.", "platoon.tools.verdict.")
+    bad = {
+        (m, d)
+        for m, deps in GRAPH.items()
+        if m.startswith(below)
+        for d in deps
+        if d.startswith(upward)
+    }
+    assert not bad
+    verdict_deps = {
+        d for m, deps in GRAPH.items() if m.startswith("platoon.tools.verdict.") for d in deps
+    }
+    assert {d for d in verdict_deps if _layer(d) == "tools"} <= {
+        m for m in MODULES if m.startswith("platoon.tools.verdict")
+    }

@@ -24,8 +24,8 @@ from helpers import run_cli, short_scenario
 from platoon.protocol.scenario import load_scenario
 from platoon.protocol.trajectory import Trajectory
 from platoon.tools.report.html import REPORT_NAME, RunRecord, load_dir, render
-from platoon.tools.report.summary import reproduce_command
 from platoon.tools.runner import execute, verdict_lines
+from platoon.tools.verdict.summary import reproduce_command
 
 VERDICTS = ("PASSED", "FAILED", "NOT VERIFIED")
 

@@ -63,6 +63,6 @@ def test_the_estimate_from_data_finds_a_known_gain() -> None:
     e_j = np.cumsum(rng.normal(size=(20000, 2)), axis=0) * 1e-3
     e_j -= e_j.mean(axis=0)
     e_i = 1.5 * np.roll(e_j, 1, axis=0)
-    gain, w = measured_gain(e_j, e_i, DT, band=50.0)
+    gain, _ = measured_gain(e_j, e_i, DT, band=50.0)
     assert gain is not None and math.isclose(gain, 1.5, rel_tol=0.02), gain
     assert measured_gain(e_j, rng.normal(size=e_j.shape), DT, band=50.0) == (None, None)

@@ -19,7 +19,7 @@ from platoon.protocol.messages import Command
 from platoon.protocol.scenario import load_scenario, parse_scenario
 from platoon.protocol.trajectory import Trajectory
 from platoon.tools.inprocess import run_in_process
-from platoon.tools.report.summary import evaluate_run
+from platoon.tools.verdict.summary import evaluate_run
 
 sys.path.insert(0, str(ROOT / "docs" / "examples"))
 from chain import chain_toml

@@ -31,6 +31,7 @@ from platoon.tools.console import json_safe
 from platoon.tools.launch import DEFAULT_AGENT_START
 from platoon.tools.launch.launcher import LaunchOptions
 from platoon.tools.runner import execute
+from platoon.tools.verdict.records import Check
 
 if TYPE_CHECKING:
     # Imported when used: the LMI stack (cvxpy) and the log session's (the in-process
@@ -52,25 +53,6 @@ __all__ = [
 ]
 
 PathLike = str | os.PathLike[str]
-
-
-class Check(msgspec.Struct, frozen=True, kw_only=True):
-    """One check of a guarantee of the theory (docs/verdicts.md).
-
-    ``status`` is ``"passed"``, ``"failed"`` or ``"not evaluated"``; ``value ≤ limit`` is
-    what was enforced, on ``coverage`` of the run's steps; ``at`` is the sim time of the
-    first violation.
-    """
-
-    name: str
-    robot: str
-    status: str
-    passed: bool | None
-    value: float | None
-    limit: float | None
-    coverage: float
-    at: float | None
-    note: str
 
 
 class RobotSummary(msgspec.Struct, frozen=True, kw_only=True):

@@ -18,26 +18,23 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from platoon.agents.build import Controller, build_controller
-from platoon.agents.offsets import make_offset
-from platoon.agents.references import make_reference
 from platoon.protocol.constants import DEFAULT_HOLD_S, DEFAULT_POLICY
 from platoon.protocol.messages import Command
 from platoon.protocol.scenario import Scenario
 from platoon.protocol.trajectory import Trajectory
+from platoon.tools.verdict.truth import fill_true_errors
 from platoon.world.ticker import Ticker
 from platoon.world.world import World
 
-__all__ = ["RunResult", "fill_true_errors", "run_in_process"]
+__all__ = ["InProcessRun", "run_in_process"]
 
 #: Called with (ticks done, ticks total) about once per percent of the run.
 ProgressFn = Callable[[int, int], None]
 
 
 @dataclass
-class RunResult:
+class InProcessRun:
     """Everything a run produced, for the summary, the files and the plots."""
 
     scenario: Scenario
@@ -49,49 +46,6 @@ class RunResult:
     faults: dict[str, dict[str, int]] = field(default_factory=dict)
 
 
-def fill_true_errors(scenario: Scenario, traj: Trajectory) -> None:
-    """Compute the true errors, targets, offsets and Cartesian accelerations of a run.
-
-    The error is the one the robot's law regulates (theory.md §3, §4), evaluated on
-    the true states rather than the noisy measurements. For a follower with offset
-    feed-forward the velocity error subtracts ``ḋ``, as its law does.
-    """
-    state = traj.state
-    x, y, th, v = state[..., 0], state[..., 1], state[..., 2], state[..., 3]
-    vx = v * np.cos(th)
-    vy = v * np.sin(th)
-    for i, robot in enumerate(scenario.robots):
-        if robot.is_leader:
-            ref = make_reference(robot.reference)
-            samples = [ref.sample(float(t)) for t in traj.t]
-            p = np.array([s[0] for s in samples])
-            pd = np.array([s[1] for s in samples])
-            traj.target[:, i] = p
-            traj.error[:, i, 0] = x[:, i] - p[:, 0]
-            traj.error[:, i, 1] = y[:, i] - p[:, 1]
-            traj.error[:, i, 2] = vx[:, i] - pd[:, 0]
-            traj.error[:, i, 3] = vy[:, i] - pd[:, 1]
-        else:
-            j = traj.column(robot.follows)
-            off = make_offset(robot.offset)
-            samples = [off.sample(float(t)) for t in traj.t]
-            d = np.array([s[0] for s in samples])
-            dd = np.array([s[1] for s in samples]) if robot.feedforward else np.zeros_like(d)
-            traj.offset[:, i] = d
-            traj.target[:, i, 0] = x[:, j] + d[:, 0]
-            traj.target[:, i, 1] = y[:, j] + d[:, 1]
-            traj.error[:, i, 0] = x[:, i] - x[:, j] - d[:, 0]
-            traj.error[:, i, 1] = y[:, i] - y[:, j] - d[:, 1]
-            traj.error[:, i, 2] = vx[:, i] - vx[:, j] - dd[:, 0]
-            traj.error[:, i, 3] = vy[:, i] - vy[:, j] - dd[:, 1]
-    a = traj.cmd[..., 0]
-    w = traj.cmd[..., 1]
-    thk = th[:-1]
-    vk = v[:-1]
-    traj.accel[..., 0] = a * np.cos(thk) - vk * w * np.sin(thk)
-    traj.accel[..., 1] = a * np.sin(thk) + vk * w * np.cos(thk)
-
-
 def run_in_process(
     scenario: Scenario,
     progress: ProgressFn | None = None,
@@ -99,7 +53,7 @@ def run_in_process(
     policy: str = DEFAULT_POLICY,
     hold_s: float = DEFAULT_HOLD_S,
     controllers: dict[str, Controller] | None = None,
-) -> RunResult:
+) -> InProcessRun:
     """Run ``scenario`` to the end in this process.
 
     Parameters
@@ -116,7 +70,7 @@ def run_in_process(
 
     Returns
     -------
-    RunResult
+    InProcessRun
 
     Raises
     ------
@@ -168,7 +122,7 @@ def run_in_process(
     ticker.record_final_state()
     wall = time.perf_counter() - t_loop
     fill_true_errors(scenario, ticker.trajectory)
-    return RunResult(
+    return InProcessRun(
         scenario=scenario,
         world=ticker.world,
         controllers=controllers,

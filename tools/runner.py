@@ -25,7 +25,7 @@ from platoon.tools.launch.launcher import launch as launch_run
 from platoon.tools.verdict.status import FAILED, NOT_APPLICABLE, NOT_EVALUATED, PASSED
 
 if TYPE_CHECKING:
-    from platoon.tools.inprocess import RunResult
+    from platoon.tools.inprocess import InProcessRun
 
 __all__ = [
     "RunOutputs",
@@ -37,9 +37,9 @@ __all__ = [
 ]
 
 
-def summarise_in_process(result: RunResult) -> dict[str, Any]:
+def summarise_in_process(result: InProcessRun) -> dict[str, Any]:
     """The summary of an in-process run."""
-    from platoon.tools.report.summary import DesignInfo, build_summary
+    from platoon.tools.verdict.summary import DesignInfo, build_summary
 
     designs = {
         rid: DesignInfo(

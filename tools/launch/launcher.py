@@ -661,8 +661,8 @@ def launch(scenario_path: Path, scenario: Scenario, opts: LaunchOptions) -> dict
 def _summary(launcher: _Launcher) -> dict[str, Any]:
     # Imported only now: they load the LMI stack (cvxpy), a second or more that would
     # otherwise delay the world's start (docs/performance.md).
-    from platoon.tools.inprocess import fill_true_errors
-    from platoon.tools.report.summary import DesignInfo, build_summary
+    from platoon.tools.verdict.summary import DesignInfo, build_summary
+    from platoon.tools.verdict.truth import fill_true_errors
 
     out = launcher.opts.out_dir
     report = json.loads((out / "world.json").read_text())

@@ -15,8 +15,8 @@ import numpy as np
 
 from platoon.protocol.trajectory import Trajectory
 from platoon.tools.log.session import RecordedRun, RunMessages
-from platoon.tools.report.summary import DesignInfo, build_summary
 from platoon.tools.verdict.hypotheses import speed_clipped
+from platoon.tools.verdict.summary import DesignInfo, build_summary
 
 __all__ = ["summarise_log", "summarise_messages"]
 

@@ -29,8 +29,8 @@ from platoon.protocol.wire import (
     StateMsg,
     decode,
 )
-from platoon.tools.inprocess import fill_true_errors
 from platoon.tools.log.reader import LogError, LogFile
+from platoon.tools.verdict.truth import fill_true_errors
 
 __all__ = ["ChannelInfo", "RecordedRun", "RunMessages", "load_run"]
 

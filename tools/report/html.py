@@ -32,7 +32,7 @@ from platoon.protocol.faults import WHERE_AND_WHEN
 from platoon.protocol.trajectory import FALLBACK_BRAKE, FALLBACK_HOLD, Trajectory
 from platoon.tools.console import fmt_value
 from platoon.tools.exits import verdict_exit
-from platoon.tools.verdict.record import CHECK_UNITS
+from platoon.tools.verdict.records import CHECK_UNITS
 from platoon.tools.verdict.status import (
     FAILED,
     NOT_APPLICABLE,

@@ -39,6 +39,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
+from msgspec.structs import replace as struct_replace
 
 from platoon.protocol.scenario import Scenario
 from platoon.protocol.trajectory import Trajectory
@@ -48,7 +49,7 @@ from platoon.tools.verdict.certify import Certification, certify
 from platoon.tools.verdict.claims import Claims, Published, claims_of
 from platoon.tools.verdict.conformance import conformance
 from platoon.tools.verdict.hypotheses import Hypotheses, Window, norms
-from platoon.tools.verdict.record import Check
+from platoon.tools.verdict.records import Check
 from platoon.tools.verdict.status import FAILED, NOT_APPLICABLE, NOT_EVALUATED, PASSED
 from platoon.tools.verdict.world_checks import plant_check, sensors_check
 
@@ -371,8 +372,8 @@ class _Context:
         lyap, env = self.lyapunov(), self.decay()
         extra = {"envelope_ratio": env.value, "kappa": self.model.lam_max / self.model.lam_min}
         if env.status == FAILED and lyap.status != FAILED:
-            return replace(lyap, status=FAILED, at=env.at, note=env.note, extra=extra)
-        return replace(lyap, extra=extra)
+            return struct_replace(lyap, status=FAILED, at=env.at, note=env.note, **extra)
+        return struct_replace(lyap, **extra)
 
     def decay(self) -> Check:
         """``‖e(t)‖`` against the ``√κ`` envelope from each window's start."""
@@ -437,9 +438,7 @@ class _Context:
             else self.why_not
         )
         check = self._done(tally, "noise_bound", note, why)
-        return replace(
-            check, extra={"certificate": certified_bound, "final_limit": tally.last_limit}
-        )
+        return struct_replace(check, certificate=certified_bound, final_limit=tally.last_limit)
 
     def feedback_and_input(self, eta: float) -> list[Check]:
         """Theorem 2/5 on the steps where ``E = {V ≤ 1}`` is entered and stays invariant."""

@@ -43,7 +43,7 @@ from platoon.protocol.requirements import (
 from platoon.protocol.scenario import Scenario
 from platoon.protocol.trajectory import Trajectory
 from platoon.tools.verdict.hypotheses import norms
-from platoon.tools.verdict.record import Check
+from platoon.tools.verdict.records import Check
 from platoon.tools.verdict.status import FAILED, NOT_EVALUATED, PASSED
 
 __all__ = ["RequirementResult", "monitor"]

@@ -42,7 +42,7 @@ from platoon.protocol.constants import LAW_PAPER, LAW_STRING_STABLE
 from platoon.protocol.faults import DelayFault
 from platoon.protocol.scenario import Robot, Scenario
 from platoon.protocol.trajectory import Trajectory
-from platoon.tools.verdict.record import Check
+from platoon.tools.verdict.records import Check
 from platoon.tools.verdict.status import FAILED, NOT_EVALUATED, PASSED
 
 __all__ = [

@@ -14,7 +14,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
-from platoon.tools.verdict.record import Check
+from platoon.tools.verdict.records import Check
 from platoon.tools.verdict.status import (
     FAILED,
     NOT_APPLICABLE,

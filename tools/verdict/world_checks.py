@@ -29,7 +29,7 @@ import numpy as np
 from platoon.protocol.scenario import Scenario
 from platoon.protocol.trajectory import Trajectory
 from platoon.tools.verdict.conformance import TOLERANCE_ULPS
-from platoon.tools.verdict.record import Check
+from platoon.tools.verdict.records import Check
 from platoon.tools.verdict.status import FAILED, NOT_APPLICABLE, NOT_EVALUATED, PASSED
 
 __all__ = ["plant_check", "sensors_check"]

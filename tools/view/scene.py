@@ -6,7 +6,7 @@ Foxglove messages are built in :mod:`platoon.tools.view.channels`.
 Geometry (theory.md §3, §4): the leader's target is its reference ``p_r(t)``; follower
 ``i``'s target slot is its predecessor's position plus the offset, ``p_j + d_i(t)``. The
 position error is the robot's position minus its target, the error the laws regulate
-(evaluated on the true state, as :func:`platoon.tools.inprocess.fill_true_errors` does for
+(evaluated on the true state, as :func:`platoon.tools.verdict.truth.fill_true_errors` does for
 a whole run).
 """
 

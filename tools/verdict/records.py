@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from typing import Any
+
+import msgspec
 
 from platoon.tools.verdict.status import NOT_APPLICABLE, NOT_EVALUATED, PASSED
 
@@ -24,9 +25,16 @@ CHECK_UNITS: dict[str, str] = {
 }
 
 
-@dataclass(frozen=True)
-class Check:
-    """One entry of ``summary["checks"]``."""
+class Check(msgspec.Struct, frozen=True):
+    """One check of a run: an entry of ``summary.json``'s ``checks`` (docs/outputs.md).
+
+    ``status`` is ``"passed"``, ``"failed"``, ``"not evaluated"`` or ``"not applicable"``;
+    ``value ≤ limit`` is what was enforced (a requirement: its robustness, no limit), on
+    ``coverage`` of the run's steps; ``at`` is the sim time of the first violation. The
+    last four fields are those of the checks that report more (``noise_bound``: the bound
+    derived from the certified numbers and the limit at the run's last state;
+    ``lyapunov``: the paper's norm envelope and ``κ(P)``), else None.
+    """
 
     name: str
     robot: str
@@ -36,7 +44,10 @@ class Check:
     coverage: float
     note: str = ""
     at: float | None = None
-    extra: dict[str, Any] = field(default_factory=dict)
+    certificate: float | None = None
+    final_limit: float | None = None
+    envelope_ratio: float | None = None
+    kappa: float | None = None
 
     @property
     def passed(self) -> bool | None:
@@ -46,8 +57,8 @@ class Check:
         return self.status == PASSED
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-friendly form."""
-        return {
+        """The ``summary.json`` form: every field, ``passed``, and the extras that are set."""
+        out: dict[str, Any] = {
             "name": self.name,
             "robot": self.robot,
             "status": self.status,
@@ -57,5 +68,12 @@ class Check:
             "coverage": self.coverage,
             "at": self.at,
             "note": self.note,
-            **self.extra,
         }
+        for name in _EXTRAS:
+            if (x := getattr(self, name)) is not None:
+                out[name] = x
+        return out
+
+
+#: The fields only some checks set.
+_EXTRAS = ("certificate", "final_limit", "envelope_ratio", "kappa")
