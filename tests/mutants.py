@@ -569,7 +569,7 @@ def _in_process(m: Mutant | None, scn_name: str) -> dict[str, object]:
 
     if m is not None:
         apply(m)
-    return summarise_in_process(run_in_process(scenario(scn_name)))
+    return summarise_in_process(run_in_process(scenario(scn_name))).to_dict()
 
 
 def _distributed(m: Mutant) -> dict[str, object]:

@@ -17,6 +17,7 @@ from platoon.tools.log.check import summarise_log
 from platoon.tools.log.reader import open_log
 from platoon.tools.log.session import load_run
 from platoon.tools.runner import summarise_in_process
+from platoon.tools.verdict.records import Check
 
 RUN_TIMEOUT_S = 240
 CASE2 = SCENARIOS / "paper-5.2-formation-case2-printed.toml"
@@ -101,13 +102,15 @@ def test_check_of_a_session_recorded_by_hand(tmp_path: Path) -> None:
     # verdict is the in-process reference's, check by check.
     ref = summarise_in_process(run_in_process(load_run(open_log(mcap)).scenario))
     logged = summarise_log(load_run(open_log(mcap)))
-    assert logged["checks"] == ref["checks"] and logged["verdict"] == ref["verdict"] == "PASSED"
+    assert logged.checks == ref.checks and logged.verdict == ref.verdict == "PASSED"
 
 
-def _same_but_notes(a: list[dict], b: list[dict]) -> bool:
+def _same_but_notes(a: list[Check], b: list[Check]) -> bool:
     """The same checks, statuses, values, limits, coverage and times (notes aside)."""
     keys = ("name", "robot", "status", "value", "limit", "coverage", "at")
-    return [tuple(c[k] for k in keys) for c in a] == [tuple(c[k] for k in keys) for c in b]
+    return [tuple(getattr(c, k) for k in keys) for c in a] == [
+        tuple(getattr(c, k) for k in keys) for c in b
+    ]
 
 
 def test_a_foreign_leader_written_from_the_protocol_gets_the_in_process_verdict(
@@ -116,10 +119,10 @@ def test_a_foreign_leader_written_from_the_protocol_gets_the_in_process_verdict(
     mcap = _session_by_hand(tmp_path, [sys.executable, str(LEADER_AGENT)])
     logged = summarise_log(load_run(open_log(mcap)))
     ref = summarise_in_process(run_in_process(load_run(open_log(mcap)).scenario))
-    assert logged["verdict"] == ref["verdict"] == "PASSED", logged["not_verified"]
-    assert _same_but_notes(logged["checks"], ref["checks"])
-    (cert,) = [c for c in logged["checks"] if c["name"] == "certificate" and c["robot"] == "leader"]
-    assert "own search" in cert["note"]  # it published no P: the verdict found its own
+    assert logged.verdict == ref.verdict == "PASSED", logged.not_verified
+    assert _same_but_notes(logged.checks, ref.checks)
+    cert = logged.check("certificate", "leader")  # it published no P: the verdict found its own
+    assert cert is not None and "own search" in cert.note
 
 
 def test_a_foreign_leader_with_a_wrong_sign_is_failed(tmp_path: Path) -> None:

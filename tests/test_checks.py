@@ -196,12 +196,12 @@ def test_a_gain_without_alpha_is_checked_at_the_largest_alpha_it_certifies() -> 
         for r in scn.robots
     )
     summary = summarise_in_process(run_in_process(scn.model_copy(update={"robots": robots})))
-    cert = [c for c in summary["checks"] if c["name"] == "certificate"]
-    assert len(cert) == 3 and all(c["status"] == PASSED for c in cert), cert
+    cert = [c for c in summary.checks if c.name == "certificate"]
+    assert len(cert) == 3 and all(c.status == PASSED for c in cert), cert
     # The printed gain certifies alpha = 0.04 with b (theory-notes §8): more without b.
-    alphas = [float(c["note"].split("alpha = ")[1].split(",")[0].split(" ")[0]) for c in cert]
+    alphas = [float(c.note.split("alpha = ")[1].split(",")[0].split(" ")[0]) for c in cert]
     assert all(a > 0.04 for a in alphas), alphas
-    assert any(c["name"] == "lyapunov" for c in summary["checks"])
+    assert any(c.name == "lyapunov" for c in summary.checks)
 
 
 def test_uncertified_gain_fails_the_run() -> None:
@@ -218,8 +218,8 @@ def test_uncertified_gain_fails_the_run() -> None:
         for r in scn.robots
     )
     summary = summarise_in_process(run_in_process(scn.model_copy(update={"robots": robots})))
-    assert summary["verdict"] == "FAILED"
-    assert "certificate:leader" in summary["failed_checks"]
+    assert summary.verdict == "FAILED"
+    assert "certificate:leader" in summary.failed_checks
 
 
 def test_odometry_noise_voids_every_window(case2: InProcessRun) -> None:
@@ -237,12 +237,12 @@ def test_odometry_noise_voids_every_window(case2: InProcessRun) -> None:
     )
     designs = {r.id: _info(case2, r.id) for r in scn.robots}
     checks, verdict, evals, _ = evaluate_run(noisy, case2.trajectory, designs)
-    assert verdict["verdict"] == "NOT VERIFIED"
+    assert verdict.status == "NOT VERIFIED"
     theorem = [c for c in checks if c.name in ("lyapunov", "noise_bound")]
     assert theorem and all(c.status == NOT_EVALUATED for c in theorem)
     assert all(c.status == "not applicable" for c in checks if c.name == "sensors")
     assert all(e.hypotheses.coverage == 0.0 for e in evals.values())
-    assert any("odometry failed on 100.0% of the run" in why for why in verdict["not_verified"])
+    assert any("odometry failed on 100.0% of the run" in why for why in verdict.reasons)
 
 
 def _c(status: str, coverage: float = 1.0) -> Check:

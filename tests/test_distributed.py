@@ -71,7 +71,7 @@ def test_lockstep_is_bit_identical_to_in_process(
     assert dist["mode"] == "distributed"
     assert dist["agent_start"] == agent_start
     ref_result = run_in_process(load_scenario(path))
-    ref = summarise_in_process(ref_result)
+    ref = summarise_in_process(ref_result).to_dict()
     got = Trajectory.load(out / "trajectory.npz")
     assert got.equal(ref_result.trajectory), "per-tick arrays differ from the in-process run"
     assert _strip_timing(dist["robots"]) == _strip_timing(ref["robots"])

@@ -41,7 +41,7 @@ def test_every_link_fault_in_lockstep_is_bit_identical_and_recorded(tmp_path: Pa
     assert got.equal(ref.trajectory)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["faults"]["links"] == ref.faults
-    ref_summary = summarise_in_process(ref)
+    ref_summary = summarise_in_process(ref).to_dict()
     assert _strip_timing(summary["robots"]) == _strip_timing(ref_summary["robots"])
     assert summary["checks"] == ref_summary["checks"]
     world = json.loads((out / "world.json").read_text())

@@ -15,7 +15,7 @@ from platoon.tools.runner import summarise_in_process
 
 
 def _summary(scn: Scenario) -> dict[str, Any]:
-    return summarise_in_process(run_in_process(scn))
+    return summarise_in_process(run_in_process(scn)).to_dict()
 
 
 def _check(summary: dict[str, Any], name: str, robot: str) -> dict[str, Any]:

@@ -25,6 +25,7 @@ from platoon.protocol.scenario import load_scenario
 from platoon.protocol.trajectory import Trajectory
 from platoon.tools.report.html import REPORT_NAME, RunRecord, load_dir, render
 from platoon.tools.runner import execute, verdict_lines
+from platoon.tools.verdict.records import Summary
 from platoon.tools.verdict.summary import reproduce_command
 
 VERDICTS = ("PASSED", "FAILED", "NOT VERIFIED")
@@ -75,7 +76,8 @@ def short_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def _record(run_dir: Path, summary: dict[str, Any] | None = None) -> RunRecord:
     rec = load_dir(run_dir)
-    return RunRecord(summary if summary is not None else rec.summary, rec.trajectory)
+    typed = rec.summary if summary is None else Summary.from_dict(summary)
+    return RunRecord(typed, rec.trajectory)
 
 
 def _failed(summary: dict[str, Any]) -> tuple[dict[str, Any], str]:
@@ -106,7 +108,8 @@ def test_every_run_writes_its_report_beside_its_summary(short_run: Path) -> None
 
 def test_a_failed_check_is_the_first_thing_the_page_says(short_run: Path) -> None:
     summary, name = _failed(json.loads((short_run / "summary.json").read_text()))
-    page = render(_record(short_run, summary), verdict_lines(summary), figures=False)
+    typed = Summary.from_dict(summary)
+    page = render(_record(short_run, summary), verdict_lines(typed), figures=False)
     text = _visible(page)
     first = min((text.find(v), v) for v in VERDICTS if v in text)
     assert first == (0, "FAILED"), text[:200]
@@ -122,7 +125,7 @@ def test_a_failed_check_is_the_first_thing_the_page_says(short_run: Path) -> Non
 def test_not_verified_never_shows_passed(short_run: Path) -> None:
     summary = json.loads((short_run / "summary.json").read_text())
     assert summary["verdict"] == "NOT VERIFIED", "the 2 s run is expected to be NOT VERIFIED"
-    page = render(_record(short_run), verdict_lines(summary), figures=False)
+    page = render(_record(short_run), verdict_lines(Summary.from_dict(summary)), figures=False)
     text = _visible(page)
     assert text.startswith("NOT VERIFIED")
     assert "PASSED" not in page
@@ -138,11 +141,11 @@ def test_strings_from_the_run_are_escaped(short_run: Path) -> None:
     robot = next(iter(summary["robots"]))
     summary["robots"][f"{robot}<b>"] = summary["robots"].pop(robot)
     record = RunRecord(
-        summary,
+        Summary.from_dict(summary),
         None,
         events=[{"k": 3, "kind": "policy", "robot": "f2", "detail": hostile}],
     )
-    page = render(record, verdict_lines(summary), figures=False)
+    page = render(record, verdict_lines(Summary.from_dict(summary)), figures=False)
     parsed = _parse(page)
     assert parsed.tags.count("script") == 1  # the page's own, no other
     assert "img" not in parsed.tags and "b" not in parsed.tags

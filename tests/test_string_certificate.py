@@ -45,16 +45,16 @@ def test_a_delay_raises_the_peak_and_an_unstable_loop_is_infinite() -> None:
 
 def test_the_shipped_chains_certificates() -> None:
     paper = summarise_in_process(run_in_process(scenario("chain-4-string-stable")))
-    assert paper["string"]["chain_certified_gain"] == 0.0
-    checks = [c for c in paper["checks"] if c["name"] == "string_certificate"]
-    assert [c["robot"] for c in checks] == ["f1", "f2", "f3"]
-    assert all(c["status"] == "passed" and c["value"] == 0.0 for c in checks)
+    assert paper.string is not None and paper.string.chain_certified_gain == 0.0
+    checks = [c for c in paper.checks if c.name == "string_certificate"]
+    assert [c.robot for c in checks] == ["f1", "f2", "f3"]
+    assert all(c.status == "passed" and c.value == 0.0 for c in checks)
 
 
 def test_the_papers_law_reports_a_peak_above_one_and_claims_nothing() -> None:
     s = summarise_in_process(run_in_process(scenario("paper-5.2-formation-case2-printed")))
-    assert s["string"]["chain_certified_gain"] > 1.0
-    assert not [c for c in s["checks"] if c["name"] == "string_certificate"]
+    assert s.string is not None and (s.string.chain_certified_gain or 0.0) > 1.0
+    assert not [c for c in s.checks if c.name == "string_certificate"]
 
 
 def test_the_estimate_from_data_finds_a_known_gain() -> None:

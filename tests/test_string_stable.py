@@ -69,7 +69,7 @@ def test_the_string_stable_chain_passes_its_checks(tmp_path: Path) -> None:
     assert designs["f1"].certificate["disturbance"] == "unannounced"
     assert designs["leader"].certificate["disturbance"] == "acceleration"
     _, verdict, evals, _ = evaluate_run(scenario, traj, designs)
-    assert verdict["verdict"] == "PASSED", verdict
+    assert verdict.status == "PASSED", verdict
     # Assumption 2 on the unannounced acceleration holds after the leader's start-up
     # (where it saturates and its command is not what it does), so most of the run is
     # checked; on the predecessor's raw acceleration (the paper's form) it would not be.
@@ -125,8 +125,8 @@ def test_a_wrong_feed_forward_is_never_passed(tmp_path: Path) -> None:
     }
     _, verdict, _, _ = evaluate_run(scenario, result.trajectory, designs)
     # The law is computed again: the doubled feed-forward is FAILED at its first command.
-    assert verdict["verdict"] == "FAILED", verdict
-    assert "conformance:f1" in verdict["failed_checks"]
+    assert verdict.status == "FAILED", verdict
+    assert "conformance:f1" in verdict.failed
 
 
 def test_distributed_agents_feed_forward_bit_identically(tmp_path: Path) -> None:

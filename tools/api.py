@@ -16,8 +16,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import msgspec
-
 from platoon.protocol.constants import (
     DEFAULT_DEADLINE_S,
     DEFAULT_HOLD_S,
@@ -27,11 +25,10 @@ from platoon.protocol.constants import (
 from platoon.protocol.errors import ScenarioError
 from platoon.protocol.scenario import Scenario, load_scenario, parse_design, parse_scenario
 from platoon.protocol.trajectory import Trajectory
-from platoon.tools.console import json_safe
 from platoon.tools.launch import DEFAULT_AGENT_START
 from platoon.tools.launch.launcher import LaunchOptions
 from platoon.tools.runner import execute
-from platoon.tools.verdict.records import Check
+from platoon.tools.verdict.records import Check, RobotSummary, Summary
 
 if TYPE_CHECKING:
     # Imported when used: the LMI stack (cvxpy) and the log session's (the in-process
@@ -53,65 +50,6 @@ __all__ = [
 ]
 
 PathLike = str | os.PathLike[str]
-
-
-class RobotSummary(msgspec.Struct, frozen=True, kw_only=True):
-    """One robot's results: its design and its error and input metrics (docs/outputs.md)."""
-
-    role: str
-    follows: str | None
-    K: list[list[float]]
-    P: list[list[float]]
-    design: dict[str, Any]
-    final_position_error: float | None
-    final_velocity_error: float | None
-    steady_state_position_error: float | None
-    peak_position_error: float | None
-    steady_state_error: float | None
-    max_feedback_norm: float | None
-    max_applied_feedback_norm: float | None
-    max_u_norm: float | None
-    max_accel_norm: float | None
-    eta: float | None
-    noise_bound: float | None
-    saturations: dict[str, int]
-    held_ticks: int
-    braked_ticks: int
-    max_command_age_ticks: int
-    assumption2: dict[str, Any] | None
-    hypotheses: dict[str, Any]
-
-
-class Summary(msgspec.Struct, frozen=True, kw_only=True):
-    """``summary.json`` as typed fields; :attr:`data` keeps the whole document.
-
-    The fields are the ones every run writes; a distributed run adds more (the bus
-    counters, the agents' start-up, exit codes), which are in :attr:`data`.
-    """
-
-    scenario: str
-    scenario_file: str
-    seed: int
-    mode: str
-    dt: float
-    ticks: int
-    sim_time: float
-    wall_time: float
-    noise_free: bool
-    verdict: str
-    passed: bool
-    robots: dict[str, RobotSummary]
-    checks: list[Check]
-    failed_checks: list[str]
-    not_verified: list[str]
-    string: dict[str, Any] | None
-    data: dict[str, Any] = msgspec.field(default_factory=dict)
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> Summary:
-        """Type a ``summary.json`` document (as :func:`json.load` returns it)."""
-        typed: Summary = msgspec.convert({**data, "data": dict(data)}, cls, strict=False)
-        return typed
 
 
 @dataclass(frozen=True)
@@ -283,7 +221,7 @@ def run(
         progress=progress,
     )
     return RunResult(
-        summary=Summary.from_dict(outputs.summary),
+        summary=outputs.summary,
         trajectory=outputs.trajectory,
         out_dir=outputs.out_dir,
         files=outputs.files,
@@ -377,7 +315,7 @@ class LogSession:
         """
         from platoon.tools.log.check import summarise_log
 
-        return Summary.from_dict(json_safe(summarise_log(self.recorded)))
+        return summarise_log(self.recorded)
 
 
 def open_log(path: PathLike) -> LogSession:

@@ -9,7 +9,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
@@ -22,6 +22,7 @@ from platoon.protocol.trajectory import Trajectory
 from platoon.tools.console import fmt_value, json_safe, wide_console
 from platoon.tools.launch.launcher import LaunchOptions
 from platoon.tools.launch.launcher import launch as launch_run
+from platoon.tools.verdict.records import Summary
 from platoon.tools.verdict.status import FAILED, NOT_APPLICABLE, NOT_EVALUATED, PASSED
 
 if TYPE_CHECKING:
@@ -37,7 +38,7 @@ __all__ = [
 ]
 
 
-def summarise_in_process(result: InProcessRun) -> dict[str, Any]:
+def summarise_in_process(result: InProcessRun) -> Summary:
     """The summary of an in-process run."""
     from platoon.tools.verdict.summary import DesignInfo, build_summary
 
@@ -65,7 +66,7 @@ def summarise_in_process(result: InProcessRun) -> dict[str, Any]:
 
 
 def write_outputs(
-    scenario: Scenario, traj: Trajectory, summary: dict[str, Any], out_dir: Path, *, plots: bool
+    scenario: Scenario, traj: Trajectory, summary: Summary, out_dir: Path, *, plots: bool
 ) -> list[Path]:
     """Write ``summary.json``, ``trajectory.npz``, ``report.html`` and (optionally) the figures.
 
@@ -77,12 +78,14 @@ def write_outputs(
 
     out_dir.mkdir(parents=True, exist_ok=True)
     written = [out_dir / "summary.json", out_dir / "trajectory.npz"]
-    written[0].write_text(json.dumps(json_safe(summary), indent=2, allow_nan=False) + "\n")
+    written[0].write_text(
+        json.dumps(json_safe(summary.to_dict()), indent=2, allow_nan=False) + "\n"
+    )
     traj.save(written[1])
     if plots:
         from platoon.tools.report.plots import make_plots
 
-        eta = {r: summary["robots"][r]["eta"] for r in summary["robots"]}
+        eta = {rid: r.eta for rid, r in summary.robots.items()}
         sigma = {r.id: r.sigma for r in scenario.robots if not r.is_leader}
         limits = (scenario.limits.accel, scenario.limits.omega)
         written += make_plots(
@@ -104,11 +107,11 @@ _RESULT = {
 }
 
 
-def print_summary(summary: dict[str, Any], console: Console) -> None:
+def print_summary(summary: Summary, console: Console) -> None:
     """Print the per-robot metrics and the checks as tables."""
     robots = Table(
-        title=f"{summary['scenario']} — seed {summary['seed']}, {summary['ticks']} ticks, "
-        + (f"{summary['wall_time']:.2f} s wall" if summary["mode"] != "log" else "from its log")
+        title=f"{summary.scenario} — seed {summary.seed}, {summary.ticks} ticks, "
+        + (f"{summary.wall_time:.2f} s wall" if summary.mode != "log" else "from its log")
     )
     for col in (
         "robot",
@@ -123,19 +126,19 @@ def print_summary(summary: dict[str, Any], console: Console) -> None:
         "saturations (ticks)",
     ):
         robots.add_column(col)
-    for rid, r in summary["robots"].items():
-        K = r["K"]
+    for rid, r in summary.robots.items():
+        K = r.K
         robots.add_row(
             rid,
-            r["role"],
-            r["design"]["method"],
-            f"{K[0][0]:.4g}, {K[0][2]:.4g}",
-            fmt_value(r["final_position_error"]),
-            fmt_value(r["steady_state_position_error"]),
-            fmt_value(r["max_feedback_norm"]),
-            fmt_value(r["eta"]),
-            fmt_value(r["noise_bound"]),
-            str(r["saturations"]["total"]),
+            r.role,
+            r.design.method,
+            f"{fmt_value(K[0][0])}, {fmt_value(K[0][2])}",
+            fmt_value(r.final_position_error),
+            fmt_value(r.steady_state_position_error),
+            fmt_value(r.max_feedback_norm),
+            fmt_value(r.eta),
+            fmt_value(r.noise_bound),
+            str(r.saturations.total),
         )
     console.print(robots)
     # The checks' notes are paragraphs: they are in summary.json and report.html, and a
@@ -143,19 +146,18 @@ def print_summary(summary: dict[str, Any], console: Console) -> None:
     checks = Table(title="checks (value and limit in the check's unit: docs/verdicts.md)")
     for col in ("check", "robot", "result", "value", "limit", "coverage (of the run)"):
         checks.add_column(col)
-    for c in summary["checks"]:
-        result = _RESULT[c["status"]]
+    for c in summary.checks:
         checks.add_row(
-            c["name"],
-            c["robot"],
-            result,
-            fmt_value(c["value"]),
-            fmt_value(c["limit"]),
-            f"{c['coverage']:.0%}",
+            c.name,
+            c.robot,
+            _RESULT[c.status],
+            fmt_value(c.value),
+            fmt_value(c.limit),
+            f"{c.coverage:.0%}",
         )
     console.print(checks)
-    string = summary.get("string")
-    if string:
+    string = summary.string
+    if string is not None:
         chain = Table(title="string growth and gain")
         for col in (
             "robot",
@@ -169,20 +171,20 @@ def print_summary(summary: dict[str, Any], console: Console) -> None:
             "gain: from the run",
         ):
             chain.add_column(col)
-        for link in string["links"]:
+        for link in string.links:
             chain.add_row(
-                link["robot"],
-                link["follows"],
-                fmt_value(link["peak_error"]),
-                fmt_value(link["peak_ratio"]),
-                fmt_value(link["steady_error"]),
-                fmt_value(link["steady_ratio"]),
-                fmt_value(string["slot_distance"][link["robot"]]["steady"]),
-                fmt_value(link.get("certified_gain")),
-                fmt_value(link.get("measured_gain")),
+                link.robot,
+                link.follows,
+                fmt_value(link.peak_error),
+                fmt_value(link.peak_ratio),
+                fmt_value(link.steady_error),
+                fmt_value(link.steady_ratio),
+                fmt_value(string.slot_distance[link.robot].steady),
+                fmt_value(link.certified_gain),
+                fmt_value(link.measured_gain),
             )
         console.print(chain)
-    links = summary.get("faults", {}).get("links", {})
+    links = summary.faults.get("links", {})
     if links:
         actions = sorted({a for c in links.values() for a in c} - {"sent", "delivered"})
         faults = Table(title="faults (messages per link)")
@@ -214,7 +216,7 @@ class RunOutputs:
     """
 
     scenario: Scenario
-    summary: dict[str, Any]
+    summary: Summary
     trajectory: Trajectory
     out_dir: Path
     files: list[Path]
@@ -326,29 +328,28 @@ def _distributed_progress(
 _SAID_IN_WORDS = frozenset({"certificate", "conformance", "sensors", "plant", "requirement"})
 
 
-def verdict_lines(summary: dict[str, Any]) -> list[str]:
+def verdict_lines(summary: Summary) -> list[str]:
     """The verdict line of a summary and, under it, what it rests on (docs/verdicts.md)."""
-    verdict = summary["verdict"]
-    checks = [c for c in summary["checks"] if c["status"] != NOT_APPLICABLE]
-    evaluated = [c for c in checks if c["status"] != NOT_EVALUATED]
-    held = sum(1 for c in evaluated if c["status"] == PASSED)
-    head = f"{verdict}: {len(evaluated)} of {len(checks)} checks evaluated, {held} held"
+    checks = [c for c in summary.checks if c.status != NOT_APPLICABLE]
+    evaluated = [c for c in checks if c.status != NOT_EVALUATED]
+    held = sum(1 for c in evaluated if c.status == PASSED)
+    head = f"{summary.verdict}: {len(evaluated)} of {len(checks)} checks evaluated, {held} held"
     lines = [head]
-    by_name = {f"{c['name']}:{c['robot']}": c for c in checks}
-    for name in summary["failed_checks"]:
+    by_name = {f"{c.name}:{c.robot}": c for c in checks}
+    for name in summary.failed_checks:
         c = by_name[name]
-        if c["limit"] is None or c["name"] in _SAID_IN_WORDS:
-            lines.append(f"  failed: {name}: {c['note']}")
+        if c.limit is None or c.at is None or c.name in _SAID_IN_WORDS:
+            lines.append(f"  failed: {name}: {c.note}")
         else:
             lines.append(
-                f"  failed: {name}: first at t = {c['at']:.2f} s; worst {fmt_value(c['value'])} "
-                f"against the limit {fmt_value(c['limit'])}"
+                f"  failed: {name}: first at t = {c.at:.2f} s; worst {fmt_value(c.value)} "
+                f"against the limit {fmt_value(c.limit)}"
             )
-    lines += [f"  not verified: {why}" for why in summary["not_verified"]]
+    lines += [f"  not verified: {why}" for why in summary.not_verified]
     return lines
 
 
-def report(summary: dict[str, Any], out: Path | None, quiet: bool) -> str:
+def report(summary: Summary, out: Path | None, quiet: bool) -> str:
     """Print a run's results (unless ``quiet``) and its verdict; return the verdict."""
     out_console = wide_console()
     if not quiet:
@@ -356,9 +357,7 @@ def report(summary: dict[str, Any], out: Path | None, quiet: bool) -> str:
     # A run in which a robot never applied a command of its own has nothing to check
     # for it: say so, whatever the verdict.
     idle = [
-        rid
-        for rid, r in summary["robots"].items()
-        if r["held_ticks"] + r["braked_ticks"] >= summary["ticks"]
+        rid for rid, r in summary.robots.items() if r.held_ticks + r.braked_ticks >= summary.ticks
     ]
     if idle:
         out_console.print(
@@ -368,10 +367,10 @@ def report(summary: dict[str, Any], out: Path | None, quiet: bool) -> str:
         )
     lines = verdict_lines(summary)
     where = f"; wrote {out}/summary.json" if out is not None else ""
-    if summary["mode"] == "log":
-        lines[0] += f"; {summary['ticks']} ticks from {summary['log']}"
+    if summary.mode == "log":
+        lines[0] += f"; {summary.ticks} ticks from {summary.extra.get('log')}"
     else:
-        lines[0] += f"; {summary['ticks']} ticks in {summary['wall_time']:.2f} s{where}"
+        lines[0] += f"; {summary.ticks} ticks in {summary.wall_time:.2f} s{where}"
     for line in lines:
         out_console.print(line, highlight=False, markup=False, soft_wrap=True)
-    return str(summary["verdict"])
+    return summary.verdict

@@ -33,6 +33,7 @@ from rich.table import Table
 
 from platoon.protocol.scenario import Scenario, load_scenario, parse_scenario
 from platoon.tools.console import json_safe, wide_console
+from platoon.tools.verdict.records import Summary
 
 __all__ = [
     "DEFAULT_TOLERANCE",
@@ -92,23 +93,30 @@ def swept_scenario(base: Scenario, fault: dict[str, Any], seed: int) -> Scenario
     return scn.with_overrides(seed=seed) if seed != scn.sim.seed else scn
 
 
-def _metrics(value: float, seed: int, summary: dict[str, Any], tol: float) -> SweepPoint:
-    robots = summary["robots"]
-    followers = [r for r in robots.values() if r["role"] == "follower"] or list(robots.values())
-    leader = next((r for r in robots.values() if r["role"] == "leader"), None)
-    steady = max(r["steady_state_position_error"] for r in followers)
+def _metrics(value: float, seed: int, summary: Summary, tol: float) -> SweepPoint:
+    robots = summary.robots
+    followers = [r for r in robots.values() if r.role == "follower"] or list(robots.values())
+    leader = next((r for r in robots.values() if r.role == "leader"), None)
+    steady = max(_nan(r.steady_state_position_error) for r in followers)
     return SweepPoint(
         value=value,
         seed=seed,
         steady_formation_error=steady,
-        peak_formation_error=max(r["peak_position_error"] for r in followers),
-        steady_leader_error=math.nan if leader is None else leader["steady_state_position_error"],
-        max_u=max(r["max_u_norm"] for r in robots.values()),
-        saturations=sum(r["saturations"]["total"] for r in robots.values()),
-        held_ticks=sum(r["held_ticks"] for r in robots.values()),
-        braked_ticks=sum(r["braked_ticks"] for r in robots.values()),
+        peak_formation_error=max(_nan(r.peak_position_error) for r in followers),
+        steady_leader_error=math.nan
+        if leader is None
+        else _nan(leader.steady_state_position_error),
+        max_u=max(_nan(r.max_u_norm) for r in robots.values()),
+        saturations=sum(r.saturations.total for r in robots.values()),
+        held_ticks=sum(r.held_ticks for r in robots.values()),
+        braked_ticks=sum(r.braked_ticks for r in robots.values()),
         passed=bool(math.isfinite(steady) and steady <= tol),
     )
+
+
+def _nan(x: float | None) -> float:
+    """A metric the run could not compute (None) as NaN, which fails a sweep's tolerance."""
+    return math.nan if x is None else x
 
 
 # -- in-process runs, optionally in worker processes -----------------------------------

@@ -53,15 +53,17 @@ def command(
     with exit_on_error("check: ", path=out):
         summary = summarise_log(load_run(open_log(file)))
         if out is not None:
-            out.write_text(json.dumps(json_safe(summary), indent=2, allow_nan=False) + "\n")
+            out.write_text(
+                json.dumps(json_safe(summary.to_dict()), indent=2, allow_nan=False) + "\n"
+            )
     if as_json:
-        emit(summary, "", as_json=True)
+        emit(summary.to_dict(), "", as_json=True)
     else:
-        if summary["salvaged"]:
+        if summary.extra.get("salvaged"):
             click.echo(f"note: {file} was salvaged; missing ticks are outside every window")
         report(summary, None, quiet)
     status = verdict_exit(
-        summary["verdict"], allow_failed=allow_failed_checks, allow_not_verified=allow_not_verified
+        summary.verdict, allow_failed=allow_failed_checks, allow_not_verified=allow_not_verified
     )
     if status:
         sys.exit(status)

@@ -60,9 +60,9 @@ def command(source: Path, out: Path | None, no_figures: bool, as_json: bool, ver
     result = {
         "report": str(path),
         "source": str(source),
-        "verdict": s["verdict"],
-        "robots": list(s["robots"]),
+        "verdict": s.verdict,
+        "robots": list(s.robots),
         "figures": not no_figures and record.trajectory is not None,
         "bytes": path.stat().st_size,
     }
-    emit(result, f"wrote {path} ({s['verdict']}, {len(s['robots'])} robots)", as_json=as_json)
+    emit(result, f"wrote {path} ({s.verdict}, {len(s.robots)} robots)", as_json=as_json)

@@ -145,9 +145,9 @@ def command(
             status=lambda line: click.echo(f"platoon-run: {line}", err=True),
         )
     if as_json:
-        emit(result.summary.data, "", as_json=True)
+        emit(result.summary.to_dict(), "", as_json=True)
     else:
-        report(result.summary.data, result.out_dir, quiet)
+        report(result.summary, result.out_dir, quiet)
     status = verdict_exit(
         result.verdict, allow_failed=allow_failed_checks, allow_not_verified=allow_not_verified
     )

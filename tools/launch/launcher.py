@@ -52,6 +52,7 @@ from platoon.tools.launch import AGENT_STARTS, DEFAULT_AGENT_START, LaunchError
 from platoon.tools.launch.agent import AgentCommand
 from platoon.tools.launch.children import DIE_WITH_PARENT_ENV, STOP_GRACE_S, platoon_exe
 from platoon.tools.launch.template import TEMPLATE_EXITED, AgentTemplate, ForkedProcess
+from platoon.tools.verdict.records import Summary
 
 __all__ = ["LaunchError", "LaunchOptions", "agent_command_argv", "launch"]
 
@@ -608,7 +609,7 @@ def _on_signal(signum: int, frame: FrameType | None) -> None:
     raise KeyboardInterrupt
 
 
-def launch(scenario_path: Path, scenario: Scenario, opts: LaunchOptions) -> dict[str, Any]:
+def launch(scenario_path: Path, scenario: Scenario, opts: LaunchOptions) -> Summary:
     """Run ``scenario`` as separate processes and return its summary.
 
     Raises
@@ -658,7 +659,7 @@ def launch(scenario_path: Path, scenario: Scenario, opts: LaunchOptions) -> dict
     return _summary(launcher)
 
 
-def _summary(launcher: _Launcher) -> dict[str, Any]:
+def _summary(launcher: _Launcher) -> Summary:
     # Imported only now: they load the LMI stack (cvxpy), a second or more that would
     # otherwise delay the world's start (docs/performance.md).
     from platoon.tools.verdict.summary import DesignInfo, build_summary

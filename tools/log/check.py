@@ -16,6 +16,7 @@ import numpy as np
 from platoon.protocol.trajectory import Trajectory
 from platoon.tools.log.session import RecordedRun, RunMessages
 from platoon.tools.verdict.hypotheses import speed_clipped
+from platoon.tools.verdict.records import Summary
 from platoon.tools.verdict.summary import DesignInfo, build_summary
 
 __all__ = ["summarise_log", "summarise_messages"]
@@ -49,7 +50,7 @@ def _saturations(rec: RunMessages, traj: Trajectory) -> dict[str, dict[str, int]
 
 def summarise_messages(
     msgs: RunMessages, *, mode: str, extra: dict[str, Any] | None = None
-) -> dict[str, Any]:
+) -> Summary:
     """The summary (metrics, checks, verdict) of the run whose messages ``msgs`` holds.
 
     A partial run (a live viewer's messages so far) gives a summary whose checks cover
@@ -70,7 +71,7 @@ def summarise_messages(
     )
 
 
-def summarise_log(rec: RecordedRun) -> dict[str, Any]:
+def summarise_log(rec: RecordedRun) -> Summary:
     """The summary (metrics, checks, verdict) of the run recorded in ``rec``."""
     return summarise_messages(
         rec,

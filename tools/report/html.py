@@ -25,6 +25,7 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import numpy as np
 
 from platoon.protocol.errors import PlatoonError
@@ -32,7 +33,7 @@ from platoon.protocol.faults import WHERE_AND_WHEN
 from platoon.protocol.trajectory import FALLBACK_BRAKE, FALLBACK_HOLD, Trajectory
 from platoon.tools.console import fmt_value
 from platoon.tools.exits import verdict_exit
-from platoon.tools.verdict.records import CHECK_UNITS
+from platoon.tools.verdict.records import CHECK_UNITS, Check, RobotSummary, Summary
 from platoon.tools.verdict.status import (
     FAILED,
     NOT_APPLICABLE,
@@ -73,8 +74,8 @@ class RunRecord:
 
     Attributes
     ----------
-    summary : dict
-        The run's ``summary.json``.
+    summary : Summary
+        The run's summary (``summary.json``, typed).
     trajectory : Trajectory or None
         Its ``trajectory.npz``; without it the page has no figures.
     world : dict or None
@@ -83,12 +84,12 @@ class RunRecord:
         Bus events ``{k, kind, robot, detail}``: ``world.json``'s, or a log's.
     fault_messages : list of dict
         A log's fault messages ``{k, link, fault, action}`` (one per message a fault acted
-        on); a run directory has only the counts, in ``summary["faults"]["links"]``.
+        on); a run directory has only the counts, in the summary's ``faults["links"]``.
     source : str
         Where the record was read from, for the page's footer.
     """
 
-    summary: dict[str, Any]
+    summary: Summary
     trajectory: Trajectory | None
     world: dict[str, Any] | None = None
     events: list[dict[str, Any]] = field(default_factory=list)
@@ -116,9 +117,13 @@ def load_dir(directory: Path) -> RunRecord:
     summary_path = directory / "summary.json"
     if not summary_path.is_file():
         raise ReportError(f"{directory}: no summary.json (not a run directory)")
-    summary = _read_json(summary_path)
-    if not isinstance(summary, dict) or not {"verdict", "checks", "robots"} <= summary.keys():
+    data = _read_json(summary_path)
+    if not isinstance(data, dict) or not {"verdict", "checks", "robots"} <= data.keys():
         raise ReportError(f"{summary_path}: not a run's summary (no verdict, checks, robots)")
+    try:
+        summary = Summary.from_dict(data)
+    except msgspec.ValidationError as exc:
+        raise ReportError(f"{summary_path}: not a summary this version reads ({exc})") from None
     traj_path = directory / "trajectory.npz"
     traj = Trajectory.load(traj_path) if traj_path.is_file() else None
     world_path = directory / "world.json"
@@ -216,8 +221,8 @@ def render(record: RunRecord, verdict_lines: Sequence[str], *, figures: bool = T
         says how to get them.
     """
     s = record.summary
-    verdict = str(s.get("verdict", ""))
-    name = str(s.get("scenario", ""))
+    verdict = s.verdict
+    name = s.scenario
     parts = [
         _verdict_section(s, verdict_lines),
         _checks_section(s),
@@ -250,8 +255,11 @@ def _meaning(verdict: str) -> str:
     share = f"{MIN_COVERAGE:.0%}"
     if verdict == VERDICT_PASSED:
         return (
-            "Every robot's design claims at least one guarantee, every claimed guarantee "
-            f"was evaluated on at least {share} of the run's steps, and every one held."
+            "Every robot's design claims a guarantee that the verdict certified itself, "
+            f"every check was evaluated on at least {share} of the run's steps, and every "
+            "one held: the laws sent exactly the commands they declare, the world measured "
+            "and moved as the scenario models it, the theorems' bounds held, and so did the "
+            "scenario's requirements."
         )
     if verdict == VERDICT_FAILED:
         return (
@@ -267,21 +275,21 @@ def _meaning(verdict: str) -> str:
     return "This verdict is not one of the three this version knows (docs/verdicts.md)."
 
 
-def _verdict_section(s: dict[str, Any], lines: Sequence[str]) -> str:
-    verdict = str(s.get("verdict", ""))
+def _verdict_section(s: Summary, lines: Sequence[str]) -> str:
+    verdict = s.verdict
     exit_note = ""
     if verdict in (VERDICT_PASSED, VERDICT_FAILED, NOT_VERIFIED):
         status = verdict_exit(verdict, allow_failed=False, allow_not_verified=False)
         exit_note = f" <code>platoon run</code> and <code>platoon check</code> exit {status}."
-    mode = s.get("mode", "")
+    mode = s.mode
     where = (
-        f"recomputed from its log {_e(s.get('log', ''))}"
+        f"recomputed from its log {_e(s.extra.get('log', ''))}"
         if mode == "log"
-        else f"{_e(mode)} run, {_num(s.get('wall_time'))} s wall"
+        else f"{_e(mode)} run, {_num(s.wall_time)} s wall"
     )
     meta = (
-        f"{_e(s.get('scenario', ''))} · seed {_num(s.get('seed'))} · {_num(s.get('ticks'))} "
-        f"ticks of {_num(s.get('dt'))} s ({_num(s.get('sim_time'))} s) · {where}"
+        f"{_e(s.scenario)} · seed {_num(s.seed)} · {_num(s.ticks)} "
+        f"ticks of {_num(s.dt)} s ({_num(s.sim_time)} s) · {where}"
     )
     head, rest = (lines[0], lines[1:]) if lines else ("", [])
     items = "".join(f"<li>{_e(line.strip())}</li>" for line in rest)
@@ -307,33 +315,29 @@ _STATUS = {
 }
 
 
-def _shown_status(c: dict[str, Any]) -> str:
+def _shown_status(c: Check) -> str:
     """A check's status as the page shows it: one that held on too little of the run to
     count (coverage below MIN_COVERAGE) is not shown as a pass."""
-    status = str(c.get("status", ""))
-    cov = c.get("coverage")
-    if status == PASSED and isinstance(cov, int | float) and cov < MIN_COVERAGE:
+    if c.status == PASSED and c.coverage < MIN_COVERAGE:
         return _TOO_LITTLE
-    return status
+    return c.status
 
 
-def _checks_section(s: dict[str, Any]) -> str:
+def _checks_section(s: Summary) -> str:
     rows = []
-    for c in s.get("checks", []):
+    for c in s.checks:
         status = _shown_status(c)
-        at = c.get("at")
-        cov = c.get("coverage")
         rows.append(
             (
                 f'<span class="st st-{_slug(status)}">{_e(_STATUS.get(status, status))}</span>',
-                _e(c.get("name", "")),
-                _e(c.get("robot", "")),
-                _num(c.get("value")),
-                _num(c.get("limit")),
-                _e(CHECK_UNITS.get(str(c.get("name")), "")),
-                "—" if cov is None else _e(f"{cov:.0%}"),
-                "—" if at is None or status != FAILED else _e(f"{at:.2f} s"),
-                f'<span class="note">{_e(c.get("note", ""))}</span>',
+                _e(c.name),
+                _e(c.robot),
+                _num(c.value),
+                _num(c.limit),
+                _e(CHECK_UNITS.get(c.name, "")),
+                _e(f"{c.coverage:.0%}"),
+                "—" if c.at is None or status != FAILED else _e(f"{c.at:.2f} s"),
+                f'<span class="note">{_e(c.note)}</span>',
             )
         )
     table = _table(
@@ -361,23 +365,23 @@ def _checks_section(s: dict[str, Any]) -> str:
     )
 
 
-def _string_section(s: dict[str, Any]) -> str:
-    string = s.get("string")
-    if not isinstance(string, dict) or not string.get("links"):
+def _string_section(s: Summary) -> str:
+    string = s.string
+    if string is None or not string.links:
         return ""
     rows = [
         (
-            _e(ln.get("robot", "")),
-            _e(ln.get("follows", "")),
-            _num(ln.get("peak_error")),
-            _num(ln.get("peak_ratio")),
-            _num(ln.get("steady_error")),
-            _num(ln.get("steady_ratio")),
-            _num(string.get("slot_distance", {}).get(ln.get("robot"), {}).get("steady")),
-            _num(ln.get("certified_gain")),
-            _num(ln.get("measured_gain")),
+            _e(ln.robot),
+            _e(ln.follows),
+            _num(ln.peak_error),
+            _num(ln.peak_ratio),
+            _num(ln.steady_error),
+            _num(ln.steady_ratio),
+            _num(string.slot_distance[ln.robot].steady),
+            _num(ln.certified_gain),
+            _num(ln.measured_gain),
         )
-        for ln in string["links"]
+        for ln in string.links
     ]
     table = _table(
         (
@@ -401,15 +405,15 @@ def _string_section(s: dict[str, Any]) -> str:
         "error and often near zero, so it can be large without anything growing. The error "
         "gain is the peak over frequency of the transfer function from the predecessor's "
         "error to the follower's: certified from the closed loop, and estimated from the "
-        f"run (docs/verdicts.md). Chain: certified {_num(string.get('chain_certified_gain'))}, "
-        f"from the run {_num(string.get('chain_measured_gain'))}.</p>"
+        f"run (docs/verdicts.md). Chain: certified {_num(string.chain_certified_gain)}, "
+        f"from the run {_num(string.chain_measured_gain)}.</p>"
         f"{table}</section>"
     )
 
 
-def _limits(s: dict[str, Any]) -> tuple[float, float] | None:
-    lim = s.get("limits")
-    if isinstance(lim, dict) and lim.get("accel") and lim.get("omega"):
+def _limits(s: Summary) -> tuple[float, float] | None:
+    lim = s.limits
+    if lim.get("accel") and lim.get("omega"):
         return float(lim["accel"]), float(lim["omega"])
     return None
 
@@ -417,7 +421,7 @@ def _limits(s: dict[str, Any]) -> tuple[float, float] | None:
 def _robots_section(record: RunRecord, figures: bool) -> str:
     s = record.summary
     traj = record.trajectory
-    robots: dict[str, Any] = s.get("robots", {})
+    robots = s.robots
     out = ['<section id="robots"><h2>Robots</h2>']
     draw = figures and traj is not None
     if draw:
@@ -425,7 +429,7 @@ def _robots_section(record: RunRecord, figures: bool) -> str:
 
         out.append(
             '<figure class="wide">'
-            + svg_text(paths_figure(traj, str(s.get("scenario", "")), max_points=_FIGURE_POINTS))
+            + svg_text(paths_figure(traj, s.scenario, max_points=_FIGURE_POINTS))
             + "<figcaption>Paths in the plane: each robot's path (wide, light), its target "
             "(dark dashes, drawn on top), start ○, end ×, the formation at three instants."
             "</figcaption></figure>"
@@ -437,17 +441,15 @@ def _robots_section(record: RunRecord, figures: bool) -> str:
             "<p>Figures were skipped (<code>--no-plots</code>); "
             "<code>platoon report DIR</code> draws them.</p>"
         )
-    checks_by_robot: dict[str, list[dict[str, Any]]] = defaultdict(list)
-    for c in s.get("checks", []):
-        checks_by_robot[str(c.get("robot"))].append(c)
+    checks_by_robot: dict[str, list[Check]] = defaultdict(list)
+    for c in s.checks:
+        checks_by_robot[c.robot].append(c)
     limits = _limits(s)
     for rid, r in robots.items():
         out.append(f'<article class="robot" id="robot-{_e(rid)}"><h3>{_e(rid)}</h3>')
         out.append(_robot_table(rid, r, checks_by_robot.get(rid, [])))
         if draw and traj is not None and rid in traj.robots:
-            fig = robot_figure(
-                traj, rid, eta=r.get("eta"), limits=limits, max_points=_FIGURE_POINTS
-            )
+            fig = robot_figure(traj, rid, eta=r.eta, limits=limits, max_points=_FIGURE_POINTS)
             against = "against the plant's limits" if limits else "(limits not recorded)"
             out.append(
                 f"<figure>{svg_text(fig)}<figcaption>{_e(rid)}: ‖e‖, ‖e_p‖ and the "
@@ -459,61 +461,47 @@ def _robots_section(record: RunRecord, figures: bool) -> str:
     return "".join(out)
 
 
-def _robot_table(rid: str, r: dict[str, Any], checks: list[dict[str, Any]]) -> str:
-    design = r.get("design", {})
-    cert = design.get("certificate", {}) or {}
-    K = r.get("K") or [[None] * 4]
-    sat = r.get("saturations", {}) or {}
-    hyp = r.get("hypotheses", {}) or {}
-    a2 = r.get("assumption2")
+def _robot_table(rid: str, r: RobotSummary, checks: list[Check]) -> str:
+    K = r.K
+    sat = r.saturations
+    a2 = r.assumption2
     counts = {st: sum(1 for c in checks if _shown_status(c) == st) for st in _STATUS}
-    own = next((c for c in checks if c.get("name") == "certificate"), None)
+    own = next((c for c in checks if c.name == "certificate"), None)
     rows = [
-        (
-            "role",
-            _e(r.get("role", "")) + (f", follows {_e(r['follows'])}" if r.get("follows") else ""),
-        ),
+        ("role", _e(r.role) + (f", follows {_e(r.follows)}" if r.follows else "")),
         (
             "design",
-            f"{_e(design.get('method', ''))}; certified by the verdict: "
-            + ("—" if own is None else _e(_STATUS.get(str(own.get("status")), "")))
-            + f" (its certificate says {_num(cert.get('certified'))})",
+            f"{_e(r.design.method)}; certified by the verdict: "
+            + ("—" if own is None else _e(_STATUS.get(own.status, "")))
+            + f" (its certificate says {_num(r.design.certificate.get('certified'))})",
         ),
-        ("law it is held to", _e(r.get("law") or "its own")),
+        ("law it is held to", _e(r.law or "its own")),
         ("K (k_p, k_v)", f"{_num(K[0][0])}, {_num(K[0][2] if len(K[0]) > 2 else None)}"),
         (
             "checks",
             f"{counts[PASSED]} passed, {counts[FAILED]} failed, "
             f"{counts[NOT_EVALUATED]} not evaluated, {counts[_TOO_LITTLE]} held on too little",
         ),
-        (
-            "hypotheses held on",
-            "—" if hyp.get("coverage") is None else _e(f"{hyp['coverage']:.1%} of the run"),
-        ),
-        ("final ‖e_p‖ [m]", _num(r.get("final_position_error"))),
-        ("steady-state ‖e_p‖ [m]", _num(r.get("steady_state_position_error"))),
-        ("peak ‖e_p‖ [m]", _num(r.get("peak_position_error"))),
-        ("max ‖K e‖ [m/s²]", _num(r.get("max_feedback_norm"))),
-        ("α, certified [1/s]", _num(r.get("alpha"))),
-        ("η, certified [m/s²]", _num(r.get("eta"))),
-        ("steady-state bound on ‖e‖, certified [m, m/s]", _num(r.get("noise_bound"))),
-        (
-            "saturated ticks (a, ω, v)",
-            f"{_num(sat.get('accel'))}, {_num(sat.get('omega'))}, {_num(sat.get('speed'))}",
-        ),
+        ("hypotheses held on", _e(f"{r.hypotheses.coverage:.1%} of the run")),
+        ("final ‖e_p‖ [m]", _num(r.final_position_error)),
+        ("steady-state ‖e_p‖ [m]", _num(r.steady_state_position_error)),
+        ("peak ‖e_p‖ [m]", _num(r.peak_position_error)),
+        ("max ‖K e‖ [m/s²]", _num(r.max_feedback_norm)),
+        ("α, certified [1/s]", _num(r.alpha)),
+        ("η, certified [m/s²]", _num(r.eta)),
+        ("steady-state bound on ‖e‖, certified [m, m/s]", _num(r.noise_bound)),
+        ("saturated ticks (a, ω, v)", f"{_num(sat.accel)}, {_num(sat.omega)}, {_num(sat.speed)}"),
         (
             "held, braked ticks; max command age",
-            f"{_num(r.get('held_ticks'))}, {_num(r.get('braked_ticks'))}; "
-            f"{_num(r.get('max_command_age_ticks'))} ticks",
+            f"{_num(r.held_ticks)}, {_num(r.braked_ticks)}; {_num(r.max_command_age_ticks)} ticks",
         ),
     ]
-    if isinstance(a2, dict):
+    if a2 is not None:
         rows.append(
             (
-                "Assumption 2 (predecessor's ‖s‖ ≤ σ)",
-                f"max {_num(a2.get('max_predecessor_accel'))} against σ = "
-                f"{_num(a2.get('sigma'))}, held on "
-                + ("—" if a2.get("held_fraction") is None else _e(f"{a2['held_fraction']:.1%}")),
+                "Assumption 2 (predecessor's ‖s‖ ≤ σ) [m/s²]",
+                f"max {_num(a2.max_predecessor_accel)} against σ = {_num(a2.sigma)}, held on "
+                + _e(f"{a2.held_fraction:.1%}"),
             )
         )
     return _table(("result", f"{_e(rid)}"), rows, "kv")
@@ -538,9 +526,9 @@ class _Row:
 
 def _timeline_rows(record: RunRecord) -> list[_Row]:
     s = record.summary
-    dt = float(s.get("dt") or 0.0)
+    dt = s.dt
     rows: list[_Row] = []
-    for f in s.get("faults", {}).get("scheduled", []):
+    for f in s.faults.get("scheduled", []):
         kind = str(f.get("kind", ""))
         robot = str(f.get("robot", ""))
         where = f"{f['link']}/{robot}" if f.get("link") else f"{robot} ({f.get('process', '')})"
@@ -654,7 +642,7 @@ _WHAT = {
 def _timeline_section(record: RunRecord) -> str:
     s = record.summary
     rows = _timeline_rows(record)
-    mode = s.get("mode")
+    mode = s.mode
     sources = ["the scenario's scheduled faults", "the held and braked ticks of trajectory.npz"]
     if record.world is not None:
         sources.append("world.json's events")
@@ -701,8 +689,8 @@ _COLOURS = {
 def _timeline_svg(record: RunRecord, rows: list[_Row]) -> str:
     """Lanes (the run, then each robot) with spans for windows and ticks for events."""
     s = record.summary
-    total = float(s.get("sim_time") or 0.0) or max((r.end or r.t for r in rows), default=1.0)
-    lanes = ["", *s.get("robots", {}).keys()]
+    total = s.sim_time or max((r.end or r.t for r in rows), default=1.0)
+    lanes = ["", *s.robots]
     lanes += sorted({r.lane for r in rows} - set(lanes))
     index = {lane: n for n, lane in enumerate(lanes)}
     width = _SVG_W - _LABEL_W - 10
@@ -757,23 +745,24 @@ def _timeline_svg(record: RunRecord, rows: list[_Row]) -> str:
 
 def _bus_section(record: RunRecord) -> str:
     s = record.summary
-    bus = s.get("bus") if isinstance(s.get("bus"), dict) else None
-    run = s.get("run_id")
+    # A distributed run's bus counters and a log's source are mode-specific: Summary.extra.
+    bus = s.extra.get("bus") if isinstance(s.extra.get("bus"), dict) else None
+    run = s.extra.get("run_id")
     out = ['<section id="bus"><h2>Bus and loss counters</h2>']
-    robots = list(s.get("robots", {}))
+    robots = list(s.robots)
     head = ["robot", "held ticks", "braked ticks", "max command age", "saturated (a, ω, v)"]
     if bus is not None:
         head += ["deadline misses", "stale commands", "agent: commands, rejected, stale"]
     rows = []
     for rid in robots:
-        r = s["robots"][rid]
-        sat = r.get("saturations", {}) or {}
+        r = s.robots[rid]
+        sat = r.saturations
         row = [
             _e(rid),
-            _num(r.get("held_ticks")),
-            _num(r.get("braked_ticks")),
-            _num(r.get("max_command_age_ticks")),
-            f"{_num(sat.get('accel'))}, {_num(sat.get('omega'))}, {_num(sat.get('speed'))}",
+            _num(r.held_ticks),
+            _num(r.braked_ticks),
+            _num(r.max_command_age_ticks),
+            f"{_num(sat.accel)}, {_num(sat.omega)}, {_num(sat.speed)}",
         ]
         if bus is not None:
             agent = (bus.get("agents") or {}).get(rid)
@@ -787,7 +776,7 @@ def _bus_section(record: RunRecord) -> str:
             ]
         rows.append(row)
     out.append(_table(head, rows))
-    links = s.get("faults", {}).get("links", {})
+    links = s.faults.get("links", {})
     if not links and record.fault_messages:
         counted: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
         for fm in record.fault_messages:
@@ -825,8 +814,8 @@ def _bus_section(record: RunRecord) -> str:
                 )
             )
     for key, label in (("clock", "clock"), ("policy", "loss policy"), ("endpoint", "endpoint")):
-        if s.get(key) is not None:
-            facts.append((label, _e(s[key])))
+        if s.extra.get(key) is not None:
+            facts.append((label, _e(s.extra[key])))
     world = record.world or {}
     for key, label in (("hold_s", "hold [s]"), ("deadline_s", "deadline [s]")):
         if world.get(key) is not None:
@@ -840,7 +829,7 @@ def _bus_section(record: RunRecord) -> str:
                 f"{_num(lock.get('round_trip_max_us'))}",
             )
         )
-    rt = s.get("realtime")
+    rt = s.extra.get("realtime")
     if isinstance(rt, dict):
         facts.append(
             (
@@ -849,12 +838,12 @@ def _bus_section(record: RunRecord) -> str:
                 f"{_num(rt.get('jitter_max_s'))}",
             )
         )
-    if s.get("mode") == "log":
+    if s.mode == "log":
         facts.append(
-            ("ticks in the log", f"{_num(s.get('recorded_ticks'))} of {_num(s.get('ticks'))}")
+            ("ticks in the log", f"{_num(s.extra.get('recorded_ticks'))} of {_num(s.ticks)}")
         )
-        facts.append(("salvaged file", _num(s.get("salvaged"))))
-    codes = s.get("exit_codes")
+        facts.append(("salvaged file", _num(s.extra.get("salvaged"))))
+    codes = s.extra.get("exit_codes")
     if isinstance(codes, dict):
         facts.append(("exit codes", ", ".join(f"{_e(k)}: {_num(v)}" for k, v in codes.items())))
     if facts:
@@ -886,7 +875,7 @@ def _bus_section(record: RunRecord) -> str:
 
 def _command_section(record: RunRecord) -> str:
     s = record.summary
-    command = s.get("command")
+    command = s.command
     out = ['<section id="reproduce"><h2>Run it again</h2>']
     if command:
         out.append(
@@ -894,7 +883,7 @@ def _command_section(record: RunRecord) -> str:
             '<button type="button" id="copy" hidden>copy</button>'
         )
         notes = []
-        if s.get("mode") == "log":
+        if s.mode == "log":
             notes.append("runs the log's scenario and seed again, lockstep, and compares the logs")
         else:
             notes.append(
@@ -918,8 +907,8 @@ def _command_section(record: RunRecord) -> str:
         out.append(
             "<p>The summary records no command: its scenario was not read from a file, or "
             "it was written by a version without <code>command</code>. "
-            f"Scenario file: <code>{_e(s.get('scenario_file', ''))}</code>, seed "
-            f"{_num(s.get('seed'))}.</p>"
+            f"Scenario file: <code>{_e(s.scenario_file)}</code>, seed "
+            f"{_num(s.seed)}.</p>"
         )
     return "".join(out) + "</section>"
 

@@ -125,14 +125,6 @@ class Hypotheses:
         ]
         return "; ".join(parts) if parts else "every hypothesis held"
 
-    def to_dict(self, dt: float) -> dict[str, object]:
-        """JSON-friendly form, windows in seconds."""
-        return {
-            "coverage": self.coverage,
-            "failed_steps": dict(self.failed),
-            "windows": [[w.start * dt, w.end * dt] for w in self.windows],
-        }
-
 
 def norms(x: np.ndarray) -> np.ndarray:
     """Euclidean norms along the last axis (``‖e‖`` of every row)."""

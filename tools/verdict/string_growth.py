@@ -9,11 +9,10 @@ distance is what a user of the whole platoon sees.
 
 from __future__ import annotations
 
-from typing import Any
-
 from platoon.protocol.scenario import Scenario
 from platoon.protocol.trajectory import Trajectory
 from platoon.tools.verdict.hypotheses import nanmax, norms
+from platoon.tools.verdict.records import SlotDistance, StringLink, StringSection
 from platoon.tools.verdict.string_certificate import LinkGain
 
 __all__ = ["string_growth"]
@@ -25,8 +24,8 @@ def _ratio(a: float, b: float) -> float | None:
 
 def string_growth(
     scenario: Scenario, traj: Trajectory, steady_from: int, gains: list[LinkGain] | None = None
-) -> dict[str, Any] | None:
-    """The ``summary["string"]`` section, or ``None`` for a run without followers.
+) -> StringSection | None:
+    """The summary's string section, or ``None`` for a run without followers.
 
     Parameters
     ----------
@@ -44,8 +43,9 @@ def string_growth(
     peak = nanmax(pos_err, axis=0)
     steady = nanmax(pos_err[steady_from:], axis=0)
     slot = {leader.id: traj.target[:, traj.column(leader.id), :]}
+    by_robot = {g.robot: g for g in gains or ()}
     links = []
-    slots: dict[str, dict[str, float]] = {}
+    slots: dict[str, SlotDistance] = {}
     for rid in scenario.chain_order():  # each robot after its predecessor
         r = scenario.robot(rid)
         if r.is_leader:
@@ -53,38 +53,33 @@ def string_growth(
         i, j = traj.column(r.id), traj.column(r.follows)
         slot[r.id] = slot[r.follows] + traj.offset[:, i, :]
         dist = norms(traj.state[:, i, :2] - slot[r.id])
+        g = by_robot.get(r.id)
         links.append(
-            {
-                "robot": r.id,
-                "follows": r.follows,
-                "peak_error": float(peak[i]),
-                "steady_error": float(steady[i]),
-                "peak_ratio": _ratio(float(peak[i]), float(peak[j])),
-                "steady_ratio": _ratio(float(steady[i]), float(steady[j])),
-            }
-        )
-        slots[r.id] = {
-            "peak": float(nanmax(dist)),
-            "steady": float(nanmax(dist[steady_from:])),
-            "final": float(dist[-1]),
-        }
-    by_robot = {g.robot: g for g in gains or ()}
-    for link in links:
-        g = by_robot.get(link["robot"])
-        if g is not None:
-            link.update(
-                certified_gain=g.peak,
-                certified_frequency=g.frequency,
-                measured_gain=g.measured,
-                measured_frequency=g.measured_frequency,
-                delay_ticks=g.delay,
-                gain_note=g.note,
+            StringLink(
+                robot=r.id,
+                follows=r.follows,  # type: ignore[arg-type]
+                peak_error=float(peak[i]),
+                steady_error=float(steady[i]),
+                peak_ratio=_ratio(float(peak[i]), float(peak[j])),
+                steady_ratio=_ratio(float(steady[i]), float(steady[j])),
+                certified_gain=None if g is None else g.peak,
+                certified_frequency=None if g is None else g.frequency,
+                measured_gain=None if g is None else g.measured,
+                measured_frequency=None if g is None else g.measured_frequency,
+                delay_ticks=0 if g is None else g.delay,
+                gain_note="" if g is None else g.note,
             )
+        )
+        slots[r.id] = SlotDistance(
+            peak=float(nanmax(dist)),
+            steady=float(nanmax(dist[steady_from:])),
+            final=float(dist[-1]),
+        )
     peaks = [g.peak for g in gains or () if g.peak is not None]
     measured = [g.measured for g in gains or () if g.measured is not None]
-    return {
-        "links": links,
-        "slot_distance": slots,
-        "chain_certified_gain": max(peaks) if peaks else None,
-        "chain_measured_gain": max(measured) if measured else None,
-    }
+    return StringSection(
+        links=links,
+        slot_distance=slots,
+        chain_certified_gain=max(peaks) if peaks else None,
+        chain_measured_gain=max(measured) if measured else None,
+    )

@@ -1,7 +1,8 @@
-"""Metrics, checks and the verdict of a run, gathered into ``summary.json``.
+"""Metrics, checks and the verdict of a run, gathered into its :class:`Summary`.
 
-The checks and the verdict are :mod:`platoon.tools.verdict`'s; this module adds the
-per-robot metrics and assembles the file (docs/outputs.md).
+The checks and the verdict are this package's; this module adds the per-robot metrics and
+assembles the typed summary, which becomes ``summary.json`` at the file's edge
+(``Summary.to_dict``, docs/outputs.md).
 """
 
 from __future__ import annotations
@@ -18,10 +19,18 @@ from platoon.protocol.scenario import Scenario, parse_scenario
 from platoon.protocol.trajectory import FALLBACK_BRAKE, FALLBACK_HOLD, Trajectory
 from platoon.tools.verdict import hypotheses
 from platoon.tools.verdict.checks import Check, DesignInfo, RobotEvaluation, evaluate_robot
+from platoon.tools.verdict.records import (
+    Assumption2Record,
+    DesignRecord,
+    HypothesesRecord,
+    RobotSummary,
+    SaturationRecord,
+    Summary,
+)
 from platoon.tools.verdict.requirements import monitor
 from platoon.tools.verdict.string_certificate import LinkGain, link_gains, string_checks
 from platoon.tools.verdict.string_growth import string_growth
-from platoon.tools.verdict.verdict import decide
+from platoon.tools.verdict.verdict import Verdict, decide
 
 __all__ = [
     "DesignInfo",
@@ -54,9 +63,9 @@ def evaluate_run(
     designs: dict[str, DesignInfo],
     *,
     lockstep: bool = True,
-) -> tuple[list[Check], dict[str, Any], dict[str, RobotEvaluation], list[LinkGain]]:
-    """Every robot's checks, the verdict section, each robot's evaluation and each link's
-    string gain of a run."""
+) -> tuple[list[Check], Verdict, dict[str, RobotEvaluation], list[LinkGain]]:
+    """Every robot's checks, the verdict, each robot's evaluation and each link's string
+    gain of a run."""
     evals = {
         r.id: evaluate_robot(scenario, traj, r.id, designs[r.id], lockstep=lockstep)
         for r in scenario.robots
@@ -70,7 +79,12 @@ def evaluate_run(
     checks += string_checks(gains, scenario.sim.dt)
     checks += [q.check() for q in monitor(scenario, traj)]
     claims = {rid: e.no_claim for rid, e in evals.items()}
-    return checks, decide(checks, claims).to_dict(), evals, gains
+    return checks, decide(checks, claims), evals, gains
+
+
+def _matrix(M: np.ndarray) -> list[list[float | None]]:
+    """A matrix as lists, a non-finite entry as None (a pinned gain's NaN ``P``)."""
+    return [[float(x) if math.isfinite(x) else None for x in row] for row in np.asarray(M)]
 
 
 def robot_metrics(
@@ -80,68 +94,70 @@ def robot_metrics(
     design: DesignInfo,
     saturations: dict[str, int],
     ev: RobotEvaluation,
-) -> dict[str, Any]:
-    """The ``summary["robots"][id]`` entry."""
+) -> RobotSummary:
+    """One robot's results: its design, its errors, inputs, faults and hypotheses."""
     robot = scenario.robot(robot_id)
     i = traj.column(robot_id)
     err = traj.error[:, i, :]
     ss = steady_state_start(traj.ticks)
     pos = _norms(err[:, :2])
     vel = _norms(err[:, 2:])
-    cert = design.certificate
-    return {
-        "role": robot.role,
-        "follows": robot.follows,
-        "K": design.K.tolist(),
-        "P": design.P.tolist(),
-        "design": {"method": design.method, "certificate": cert},
-        "final_position_error": float(pos[-1]),
-        "final_velocity_error": float(vel[-1]),
-        "steady_state_position_error": _max(pos[ss:]),
-        "peak_position_error": _max(pos),
-        "steady_state_error": _max(_norms(err[ss:])),
-        "max_feedback_norm": _max(_norms(err[:-1] @ design.K.T)),
-        "max_applied_feedback_norm": _max(_norms(traj.u_fb[:, i, :])),
-        "max_u_norm": _max(_norms(traj.u[:, i, :])),
-        "max_accel_norm": _max(_norms(traj.accel[:, i, :])),
+    cert = ev.certification
+    return RobotSummary(
+        role=robot.role,
+        follows=robot.follows,
+        K=_matrix(design.K),
+        P=_matrix(design.P),
+        design=DesignRecord(method=design.method, certificate=dict(design.certificate)),
+        final_position_error=float(pos[-1]),
+        final_velocity_error=float(vel[-1]),
+        steady_state_position_error=_max(pos[ss:]),
+        peak_position_error=_max(pos),
+        steady_state_error=_max(_norms(err[ss:])),
+        max_feedback_norm=_max(_norms(err[:-1] @ design.K.T)),
+        max_applied_feedback_norm=_max(_norms(traj.u_fb[:, i, :])),
+        max_u_norm=_max(_norms(traj.u[:, i, :])),
+        max_accel_norm=_max(_norms(traj.accel[:, i, :])),
         # What the verdict certified, not what the certificate says (docs/outputs.md).
-        "eta": ev.certification.eta if ev.certification.ok else None,
-        "noise_bound": ev.certification.noise_bound if ev.certification.ok else None,
-        "alpha": ev.certification.alpha if ev.certification.ok else None,
-        "law": ev.claims.law,
-        "saturations": saturations,
-        "held_ticks": int(np.count_nonzero(traj.fallback[:, i] == FALLBACK_HOLD)),
-        "braked_ticks": int(np.count_nonzero(traj.fallback[:, i] == FALLBACK_BRAKE)),
-        "max_command_age_ticks": int(traj.age[:, i].max(initial=0)),
-        "assumption2": _assumption2(scenario, traj, robot_id),
-        "hypotheses": _hypotheses_entry(ev.hypotheses, scenario.sim.dt),
-    }
+        eta=cert.eta if cert.ok else None,
+        noise_bound=cert.noise_bound if cert.ok else None,
+        alpha=cert.alpha if cert.ok else None,
+        law=ev.claims.law,
+        saturations=SaturationRecord(**saturations),
+        held_ticks=int(np.count_nonzero(traj.fallback[:, i] == FALLBACK_HOLD)),
+        braked_ticks=int(np.count_nonzero(traj.fallback[:, i] == FALLBACK_BRAKE)),
+        max_command_age_ticks=int(traj.age[:, i].max(initial=0)),
+        assumption2=_assumption2(scenario, traj, robot_id),
+        hypotheses=_hypotheses_entry(ev.hypotheses, scenario.sim.dt),
+    )
 
 
-def _assumption2(scenario: Scenario, traj: Trajectory, robot_id: str) -> dict[str, Any] | None:
+def _assumption2(scenario: Scenario, traj: Trajectory, robot_id: str) -> Assumption2Record | None:
     """The predecessor's measured ``max ‖s‖`` against ``σ`` (theory.md §4), for a follower."""
     robot = scenario.robot(robot_id)
     if robot.is_leader:
         return None
     s = _norms(traj.accel[:, traj.column(robot.follows), :])
-    return {
-        "predecessor": robot.follows,
-        "sigma": robot.sigma,
-        "max_predecessor_accel": _max(s),
-        "held_fraction": float(np.count_nonzero(s <= robot.sigma)) / s.size if s.size else 0.0,
-    }
+    return Assumption2Record(
+        predecessor=robot.follows,  # type: ignore[arg-type]
+        sigma=robot.sigma,
+        max_predecessor_accel=_max(s),
+        held_fraction=float(np.count_nonzero(s <= robot.sigma)) / s.size if s.size else 0.0,
+    )
 
 
-def _hypotheses_entry(hyp: hypotheses.Hypotheses, dt: float) -> dict[str, Any]:
-    out = hyp.to_dict(dt)
-    windows = out["windows"]
-    out["window_count"] = len(windows)  # type: ignore[arg-type]
-    out["windows"] = windows[:_LISTED_WINDOWS]  # type: ignore[index]
-    return out
+def _hypotheses_entry(hyp: hypotheses.Hypotheses, dt: float) -> HypothesesRecord:
+    windows = [[w.start * dt, w.end * dt] for w in hyp.windows]
+    return HypothesesRecord(
+        coverage=hyp.coverage,
+        failed_steps=dict(hyp.failed),
+        windows=windows[:_LISTED_WINDOWS],
+        window_count=len(windows),
+    )
 
 
 def reproduce_command(scenario: Scenario, mode: str, extra: dict[str, Any]) -> str | None:
-    """The shell command that runs ``scenario`` again as this run ran (``summary["command"]``).
+    """The shell command that runs ``scenario`` again as this run ran (``Summary.command``).
 
     Built from what the summary knows: the scenario's file, the seed actually used
     (always given, so a later edit of the file's seed does not change it), ``--noise-free``
@@ -192,8 +208,8 @@ def build_summary(
     faults: dict[str, dict[str, int]] | None = None,
     extra: dict[str, Any] | None = None,
     lockstep: bool = True,
-) -> dict[str, Any]:
-    """Assemble ``summary.json``.
+) -> Summary:
+    """The run's summary (``summary.json``, typed).
 
     Parameters
     ----------
@@ -212,7 +228,7 @@ def build_summary(
     faults : dict, optional
         Per link, the channel's counts (:meth:`platoon.world.channel.Channel.counts`).
     extra : dict, optional
-        Mode-specific sections merged into the top level.
+        Mode-specific sections (``Summary.extra``; ``summary.json``'s top level).
     lockstep : bool
         The run's clock was lockstep (the in-process reference's is).
     """
@@ -221,28 +237,31 @@ def build_summary(
         r.id: robot_metrics(scenario, traj, r.id, designs[r.id], saturations[r.id], evals[r.id])
         for r in scenario.robots
     }
-    summary: dict[str, Any] = {
-        "scenario": scenario.name,
-        "scenario_file": scenario.source,
-        "seed": scenario.sim.seed,
-        "mode": mode,
-        "dt": scenario.sim.dt,
-        "ticks": traj.ticks,
-        "sim_time": traj.ticks * scenario.sim.dt,
-        "wall_time": wall_time,
-        "ticks_per_second": traj.ticks / wall_time if wall_time > 0 else None,
-        "noise_free": scenario.sensors.delta_e() == 0.0 and not hypotheses.odometry_noise(scenario),
-        "limits": scenario.limits.model_dump(),
-        "robots": robots,
-        "checks": [c.to_dict() for c in checks],
-        **verdict,
-        "string": string_growth(scenario, traj, steady_state_start(traj.ticks), gains),
-        "faults": {
+    extra = dict(extra or {})
+    return Summary(
+        scenario=scenario.name,
+        scenario_file=scenario.source,
+        seed=scenario.sim.seed,
+        mode=mode,
+        dt=scenario.sim.dt,
+        ticks=traj.ticks,
+        sim_time=traj.ticks * scenario.sim.dt,
+        wall_time=wall_time,
+        ticks_per_second=traj.ticks / wall_time if wall_time > 0 else None,
+        noise_free=scenario.sensors.delta_e() == 0.0 and not hypotheses.odometry_noise(scenario),
+        limits=scenario.limits.model_dump(),
+        robots=robots,
+        checks=checks,
+        verdict=verdict.status,
+        passed=verdict.passed,
+        failed_checks=list(verdict.failed),
+        not_verified=list(verdict.reasons),
+        checks_evaluated=verdict.evaluated,
+        string=string_growth(scenario, traj, steady_state_start(traj.ticks), gains),
+        faults={
             "scheduled": [f.model_dump(exclude_none=True) for f in scenario.faults],
             "links": faults or {},
         },
-    }
-    if extra:
-        summary.update(extra)
-    summary["command"] = reproduce_command(scenario, mode, extra or {})
-    return summary
+        command=reproduce_command(scenario, mode, extra),
+        extra=extra,
+    )

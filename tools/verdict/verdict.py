@@ -1,8 +1,10 @@
 """PASSED, FAILED or NOT VERIFIED: what a run's checks add up to.
 
 - ``FAILED``: at least one check was evaluated and did not hold.
-- ``PASSED``: every robot's design claims at least one guarantee, every claimed
-  guarantee was evaluated on at least :data:`MIN_COVERAGE` of the run, and all held.
+- ``PASSED``: every robot's design claims a guarantee the verdict certified itself,
+  every check (the claims, the laws' conformance, the world's, the requirements) was
+  evaluated on at least :data:`MIN_COVERAGE` of the run, and all held. A check that does
+  not apply to a robot (``not applicable``) neither counts nor blocks.
 - ``NOT VERIFIED``: otherwise. ``reasons`` names each claim that could not be evaluated
   (or only on too little of the run) and why, and each robot that claims nothing.
 
@@ -48,16 +50,6 @@ class Verdict:
     def passed(self) -> bool:
         """Only ``PASSED`` passes."""
         return self.status == VERDICT_PASSED
-
-    def to_dict(self) -> dict[str, object]:
-        """JSON-friendly form."""
-        return {
-            "verdict": self.status,
-            "passed": self.passed,
-            "failed_checks": list(self.failed),
-            "not_verified": list(self.reasons),
-            "checks_evaluated": self.evaluated,
-        }
 
 
 def decide(checks: Iterable[Check], robots: Mapping[str, str | None]) -> Verdict:

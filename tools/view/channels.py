@@ -54,6 +54,7 @@ from foxglove.messages import (
 from platoon.protocol.scenario import Scenario
 from platoon.protocol.wire import EventMsg, FaultMsg, StateMsg
 from platoon.tools.console import json_safe
+from platoon.tools.verdict.records import Summary
 from platoon.tools.verdict.status import NOT_VERIFIED
 from platoon.tools.view.scene import Platoon, RobotView, reference_paths
 
@@ -401,7 +402,7 @@ class ViewChannels:
         )
 
     def publish_checks(
-        self, summary: dict[str, Any], k: int, log_time: int, *, final: bool, complete: bool
+        self, summary: Summary, k: int, log_time: int, *, final: bool, complete: bool
     ) -> None:
         """The checks of a summary of the ticks received so far.
 
@@ -416,18 +417,18 @@ class ViewChannels:
                     "t": k * self.scenario.sim.dt,
                     "final": final,
                     "complete": complete,
-                    "verdict": summary["verdict"] if complete else NOT_VERIFIED,
-                    "so_far": summary["verdict"],
+                    "verdict": summary.verdict if complete else NOT_VERIFIED,
+                    "so_far": summary.verdict,
                     "checks": [
                         {
-                            "name": c["name"],
-                            "robot": c["robot"],
-                            "status": c["status"],
-                            "value": c["value"],
-                            "limit": c["limit"],
-                            "coverage": c["coverage"],
+                            "name": c.name,
+                            "robot": c.robot,
+                            "status": c.status,
+                            "value": c.value,
+                            "limit": c.limit,
+                            "coverage": c.coverage,
                         }
-                        for c in summary["checks"]
+                        for c in summary.checks
                     ],
                 }
             ),
