@@ -33,6 +33,7 @@ from platoon.protocol.scenario import load_scenario, parse_fault, parse_scenario
 from platoon.protocol.trajectory import FALLBACK_BRAKE, FALLBACK_HOLD, FALLBACK_NONE
 from platoon.tools.bus.live_faults import request_payload
 from platoon.tools.inprocess import run_in_process
+from platoon.world import ticker
 from platoon.world.actuator import Actuator, PolicyAbort
 from platoon.world.channel import Channel, FaultEvent
 from platoon.world.live_faults import Outcome, apply_request
@@ -395,6 +396,24 @@ def test_in_process_runs_with_faults_are_bit_identical_per_seed(tmp_path: Path) 
     assert (traj.age[:, 2] >= 3).sum() > 100  # f2 answers 3-7 tick old measurements
     assert traj.tainted[:, 1].any() and not traj.tainted[:, 0].any()
     assert (traj.fallback[:, 1] == FALLBACK_HOLD).any()
+
+
+def test_records_written_in_batches_equal_records_written_tick_by_tick(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Duplicated, delayed and reordered messages cross the batches' boundaries: the first
+    # delivery and the first reply of each tick must be kept whatever the batch size.
+    scn = load_scenario(_with_faults(tmp_path, ALL_LINK_FAULTS))
+    edge = ticker.RECORD_FLUSH_TICKS
+    assert scn.ticks > edge + 10
+    batched = run_in_process(scn).trajectory
+    # f2's measurements are 3 to 7 ticks late: some measured before the first batch's end
+    # reached its agent, and were answered, after it.
+    ticks = np.arange(edge, edge + 8)
+    age = batched.age[ticks, 2]
+    assert ((age >= 0) & (ticks - age < edge)).any(), age
+    monkeypatch.setattr(ticker, "RECORD_FLUSH_TICKS", 1)
+    assert run_in_process(scn).trajectory.equal(batched)
 
 
 def test_a_killed_agent_is_held_then_braked_until_it_restarts(tmp_path: Path) -> None:

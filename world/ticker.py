@@ -32,7 +32,13 @@ from platoon.world.channel import Channel, FaultEvent, Item
 from platoon.world.schedule import ProcessAction, process_actions
 from platoon.world.world import Status, World
 
-__all__ = ["Reading", "Resolved", "Ticker"]
+__all__ = ["RECORD_FLUSH_TICKS", "Reading", "Resolved", "Ticker"]
+
+#: Ticks between two writes of the kept measurements and replies into the trajectory: one
+#: batch is vectorised (a list append costs a tenth of a row assignment), and the batches
+#: bound what is kept as objects (at the end of a run, 32 robots × 6000 ticks of messages
+#: held 380 MiB; 256 ticks of them hold about 16 MiB).
+RECORD_FLUSH_TICKS = 256
 
 
 @dataclass(frozen=True, slots=True)
@@ -226,11 +232,15 @@ class Ticker:
     def flush_records(self) -> None:
         """Write the measurements and replies recorded so far into :attr:`trajectory`."""
         self.trajectory.record_measurements(self._delivered, self._leads, self._biased)
-        self.trajectory.record_replies(self._replies)
         self._delivered.clear()
         self._leads.clear()
         self._biased.clear()
-        self._replies.clear()
+        # The world process records replies from its subscriber's thread: take the ones
+        # kept so far and delete only those (one slice each, atomic under the GIL), so one
+        # that arrives meanwhile stays for the next flush.
+        n = len(self._replies)
+        self.trajectory.record_replies(self._replies[:n])
+        del self._replies[:n]
 
     def apply(self, on_resolved: Callable[[Resolved], None] | None = None) -> None:
         """Phase 3: resolve, record and apply every robot's command; advance one tick.
@@ -269,6 +279,8 @@ class Ticker:
         a_applied, w_applied = world.last_applied  # type: ignore[misc]
         traj.cmd[k, :, 0] = a_applied
         traj.cmd[k, :, 1] = w_applied
+        if (k + 1) % RECORD_FLUSH_TICKS == 0:
+            self.flush_records()
 
     def record_final_state(self) -> None:
         """Record the state after the last step (row ``ticks`` of the trajectory), and the
