@@ -82,6 +82,31 @@ def test_lyapunov_catches_a_slow_one_percent_per_second_growth(case41: InProcess
     assert 100.0 < got["lyapunov"].at < 110.0  # caught within 10 s, not at the end
 
 
+@pytest.mark.parametrize(
+    ("robot", "expected"), [("leader", "PASSED"), ("f1", "FAILED"), ("f2", "FAILED")]
+)
+def test_a_smooth_threefold_growth_over_the_last_30_percent(
+    case2: InProcessRun, robot: str, expected: str
+) -> None:
+    # The case: one robot's error grows smoothly to three times itself over the
+    # last 30 % of case 2. The theorems allow it while it stays in the certified noise
+    # ball, so only the task's requirement can catch it: a follower's (about 8 mm, to
+    # 24 mm) breaks the 20 mm tracking requirement; the leader's (0.4 mm, to 1.1 mm)
+    # breaks nothing, and the run passes.
+    def grow(e: np.ndarray, t: np.ndarray) -> None:
+        k = int(0.7 * len(t))
+        e[k:] = e[k:] * (1.0 + 2.0 * (t[k:] - t[k]) / (t[-1] - t[k]))[:, None]
+
+    scn = case2.scenario
+    designs = {r.id: _info(case2, r.id) for r in scn.robots}
+    checks, verdict, _, _ = evaluate_run(scn, _tampered(case2, robot, grow), designs)
+    theorem = [c for c in checks if c.robot == robot and c.name in ("lyapunov", "noise_bound")]
+    assert len(theorem) == 2 and all(c.status == PASSED for c in theorem), theorem
+    assert verdict.status == expected, verdict
+    if expected == "FAILED":
+        assert verdict.failed == ("requirement:tracking",), verdict
+
+
 def test_frozen_error_is_caught_within_seconds_not_minutes(case41: InProcessRun) -> None:
     def freeze(e: np.ndarray, t: np.ndarray) -> None:
         k = int(np.searchsorted(t, 20.0))

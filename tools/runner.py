@@ -184,7 +184,7 @@ def print_summary(summary: Summary, console: Console) -> None:
                 fmt_value(link.measured_gain),
             )
         console.print(chain)
-    links = summary.faults.get("links", {})
+    links = summary.faults.links
     if links:
         actions = sorted({a for c in links.values() for a in c} - {"sent", "delivered"})
         faults = Table(title="faults (messages per link)")

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import math
 import sys
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import click
 from rich.table import Table
@@ -58,18 +59,19 @@ def run_design(
     return design_from_spec(parse_design(table, "design"), delta_e=delta_e)
 
 
-def print_design(data: dict[str, Any]) -> None:
+def print_design(result: GainResult) -> None:
     """Print K, P and the certificate of a design as tables."""
     console = wide_console()
-    cert = data["certificate"]
-    console.print(f"[bold]method[/]: {data['method']}   [bold]certified[/]: {cert['certified']}")
-    for name in ("K", "P"):
+    cert = result.certificate
+    console.print(f"[bold]method[/]: {result.method}   [bold]certified[/]: {cert.certified}")
+    for name, matrix in (("K", result.K), ("P", result.P)):
         table = Table(title=name, show_header=False)
-        for row in data[name]:
-            table.add_row(*("—" if x is None else f"{x: .6g}" for x in row))
+        for row in matrix:
+            table.add_row(*("—" if not math.isfinite(x) else f"{x: .6g}" for x in row))
         console.print(table)
     table = Table(title="certificate", show_header=False)
-    for key, value in cert.items():
+    # The terminal is an edge: the certificate's fields as its JSON form spells them.
+    for key, value in cert.to_dict().items():
         if key == "lmi_margins":
             value = ", ".join(f"{k}={v:.3g}" for k, v in value.items())
         elif key == "closed_loop_eigenvalues":
@@ -157,10 +159,9 @@ def command(
             delta_e=delta_e,
             margin=margin,
         )
-    data: dict[str, Any] = result.to_dict()
     if as_json:
-        emit(data, "", as_json=True)
+        emit(result.to_dict(), "", as_json=True)
     else:
-        print_design(data)
-    if verify is not None and not data["certificate"]["certified"]:
+        print_design(result)
+    if verify is not None and not result.certificate.certified:
         sys.exit(EXIT_CHECKS_FAILED)

@@ -25,6 +25,7 @@ __all__ = ["command"]
 @verbose_option
 def command(file: Path, out: Path, as_json: bool, verbose: bool) -> None:
     """Draw the run's figures (as `platoon run` does) from a session log alone."""
+    from platoon.tools.log.check import summarise_log
     from platoon.tools.log.reader import open_log
     from platoon.tools.log.session import load_run
     from platoon.tools.report.plots import make_plots
@@ -33,7 +34,9 @@ def command(file: Path, out: Path, as_json: bool, verbose: bool) -> None:
     with exit_on_error("plot: ", path=out):
         rec = load_run(open_log(file))
         traj = rec.trajectory()
-        eta = {r: g.certificate.get("eta") for r, g in rec.gains.items()}
+        # The bound the verdict certified, as `platoon run` draws it: never the published.
+        summary = summarise_log(rec)
+        eta = {rid: r.eta for rid, r in summary.robots.items()}
         sigma = {r.id: r.sigma for r in rec.scenario.robots if not r.is_leader}
         limits = (rec.scenario.limits.accel, rec.scenario.limits.omega)
         written = make_plots(

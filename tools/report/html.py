@@ -411,11 +411,8 @@ def _string_section(s: Summary) -> str:
     )
 
 
-def _limits(s: Summary) -> tuple[float, float] | None:
-    lim = s.limits
-    if lim.get("accel") and lim.get("omega"):
-        return float(lim["accel"]), float(lim["omega"])
-    return None
+def _limits(s: Summary) -> tuple[float, float]:
+    return s.limits.accel, s.limits.omega
 
 
 def _robots_section(record: RunRecord, figures: bool) -> str:
@@ -450,11 +447,10 @@ def _robots_section(record: RunRecord, figures: bool) -> str:
         out.append(_robot_table(rid, r, checks_by_robot.get(rid, [])))
         if draw and traj is not None and rid in traj.robots:
             fig = robot_figure(traj, rid, eta=r.eta, limits=limits, max_points=_FIGURE_POINTS)
-            against = "against the plant's limits" if limits else "(limits not recorded)"
             out.append(
                 f"<figure>{svg_text(fig)}<figcaption>{_e(rid)}: ‖e‖, ‖e_p‖ and the "
                 "feedback ‖K ẽ‖ (log, from a decade below the settled error), and the "
-                f"applied and requested (a, ω) {against}.</figcaption></figure>"
+                "applied and requested (a, ω) against the plant's limits.</figcaption></figure>"
             )
         out.append("</article>")
     out.append("</section>")
@@ -473,7 +469,8 @@ def _robot_table(rid: str, r: RobotSummary, checks: list[Check]) -> str:
             "design",
             f"{_e(r.design.method)}; certified by the verdict: "
             + ("—" if own is None else _e(_STATUS.get(own.status, "")))
-            + f" (its certificate says {_num(r.design.certificate.get('certified'))})",
+            + " (its certificate says "
+            + ("certified)" if r.design.claims_certified else "not certified)"),
         ),
         ("law it is held to", _e(r.law or "its own")),
         ("K (k_p, k_v)", f"{_num(K[0][0])}, {_num(K[0][2] if len(K[0]) > 2 else None)}"),
@@ -528,7 +525,7 @@ def _timeline_rows(record: RunRecord) -> list[_Row]:
     s = record.summary
     dt = s.dt
     rows: list[_Row] = []
-    for f in s.faults.get("scheduled", []):
+    for f in s.faults.scheduled:
         kind = str(f.get("kind", ""))
         robot = str(f.get("robot", ""))
         where = f"{f['link']}/{robot}" if f.get("link") else f"{robot} ({f.get('process', '')})"
@@ -776,7 +773,7 @@ def _bus_section(record: RunRecord) -> str:
             ]
         rows.append(row)
     out.append(_table(head, rows))
-    links = s.faults.get("links", {})
+    links = s.faults.links
     if not links and record.fault_messages:
         counted: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
         for fm in record.fault_messages:

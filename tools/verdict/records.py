@@ -130,6 +130,8 @@ class DesignRecord(msgspec.Struct, frozen=True, kw_only=True):
 
     method: str
     certificate: dict[str, Any]
+    #: Whether that certificate says ``certified = true`` (never trusted by the verdict).
+    claims_certified: bool = False
 
 
 class RobotSummary(msgspec.Struct, frozen=True, kw_only=True):
@@ -195,6 +197,22 @@ class StringSection(msgspec.Struct, frozen=True, kw_only=True):
     chain_measured_gain: float | None = None
 
 
+class LimitsRecord(msgspec.Struct, frozen=True, kw_only=True):
+    """The actuator limits the world enforced (the scenario's ``[limits]``)."""
+
+    accel: float
+    omega: float
+    speed: float
+
+
+class FaultsSection(msgspec.Struct, frozen=True, kw_only=True):
+    """The run's faults: the scheduled ``[[fault]]`` tables as written, and per link the
+    channel's counts (:meth:`platoon.world.channel.Channel.counts`)."""
+
+    scheduled: list[dict[str, Any]]
+    links: dict[str, dict[str, int]]
+
+
 class Summary(msgspec.Struct, frozen=True, kw_only=True):
     """A run's results and verdict: ``summary.json``, typed (docs/outputs.md).
 
@@ -215,7 +233,7 @@ class Summary(msgspec.Struct, frozen=True, kw_only=True):
     wall_time: float
     ticks_per_second: float | None
     noise_free: bool
-    limits: dict[str, float]
+    limits: LimitsRecord
     robots: dict[str, RobotSummary]
     checks: list[Check]
     verdict: str
@@ -224,7 +242,7 @@ class Summary(msgspec.Struct, frozen=True, kw_only=True):
     not_verified: list[str]
     checks_evaluated: int
     string: StringSection | None
-    faults: dict[str, Any]
+    faults: FaultsSection
     command: str | None = None
     extra: dict[str, Any] = msgspec.field(default_factory=dict)
 

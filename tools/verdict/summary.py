@@ -22,7 +22,9 @@ from platoon.tools.verdict.checks import Check, DesignInfo, RobotEvaluation, eva
 from platoon.tools.verdict.records import (
     Assumption2Record,
     DesignRecord,
+    FaultsSection,
     HypothesesRecord,
+    LimitsRecord,
     RobotSummary,
     SaturationRecord,
     Summary,
@@ -108,7 +110,11 @@ def robot_metrics(
         follows=robot.follows,
         K=_matrix(design.K),
         P=_matrix(design.P),
-        design=DesignRecord(method=design.method, certificate=dict(design.certificate)),
+        design=DesignRecord(
+            method=design.method,
+            certificate=dict(design.certificate),
+            claims_certified=ev.published.certified,
+        ),
         final_position_error=float(pos[-1]),
         final_velocity_error=float(vel[-1]),
         steady_state_position_error=_max(pos[ss:]),
@@ -249,7 +255,7 @@ def build_summary(
         wall_time=wall_time,
         ticks_per_second=traj.ticks / wall_time if wall_time > 0 else None,
         noise_free=scenario.sensors.delta_e() == 0.0 and not hypotheses.odometry_noise(scenario),
-        limits=scenario.limits.model_dump(),
+        limits=LimitsRecord(**scenario.limits.model_dump()),
         robots=robots,
         checks=checks,
         verdict=verdict.status,
@@ -258,10 +264,10 @@ def build_summary(
         not_verified=list(verdict.reasons),
         checks_evaluated=verdict.evaluated,
         string=string_growth(scenario, traj, steady_state_start(traj.ticks), gains),
-        faults={
-            "scheduled": [f.model_dump(exclude_none=True) for f in scenario.faults],
-            "links": faults or {},
-        },
+        faults=FaultsSection(
+            scheduled=[f.model_dump(exclude_none=True) for f in scenario.faults],
+            links=faults or {},
+        ),
         command=reproduce_command(scenario, mode, extra),
         extra=extra,
     )
