@@ -89,6 +89,23 @@ class _DoubleFeed(StringStable):
         self.law.lead = (2.0 * cmd.u[0], 2.0 * cmd.u[1])  # type: ignore[union-attr]
 
 
+def test_the_string_stable_law_on_the_papers_circle_keeps_its_input_bound() -> None:
+    # The issue's false FAIL: on §5.1's circle the check subtracted only the reference's
+    # feed-forward, not the predecessor's command the law adds (0.094 against 0.045).
+    from platoon.tools.runner import summarise_in_process
+
+    text = (SCENARIOS / "paper-5.1-formation-case1-printed.toml").read_text()
+    law = 'controller = "platoon.agents.builtin:StringStable"\n'
+    assert text.count('id = "f1"\n') == 1
+    scn = parse_scenario(text.replace('id = "f1"\n', 'id = "f1"\n' + law), "ss-5.1.toml")
+    summary = summarise_in_process(run_in_process(scn))
+    assert summary.robots["f1"].law == "string-stable"
+    bound = summary.check("input_bound", "f1")
+    assert bound is not None and bound.status == "passed", bound
+    assert bound.value is not None and bound.limit is not None and bound.value <= bound.limit
+    assert summary.verdict == "PASSED", summary.failed_checks + summary.not_verified
+
+
 def test_a_wrong_feed_forward_is_never_passed(tmp_path: Path) -> None:
     """The verdict computes what the law would have sent, not what the follower claims."""
     path = _scenario(tmp_path, 3, "string-stable", 30.0)
